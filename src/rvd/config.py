@@ -1,0 +1,365 @@
+"""Scenario configuration: typed dataclasses whose defaults are the paper's §5 scenario.
+
+One source of truth for every number. YAML files use the ROS parameter shape::
+
+    /**:
+      ros__parameters:
+        scenario:
+          orbit: {eccentricity: 0.3, ...}
+
+so the same file configures ``rvd-sim`` and every ROS node. Bad values raise
+:class:`ConfigError` naming the field, e.g. ``scenario.spacecraft.mass_kg``.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, get_type_hints
+
+import numpy as np
+import yaml
+
+
+class ConfigError(ValueError):
+    """A configuration value is missing, unknown or invalid; the message names the field."""
+
+
+def _vec(default, n=None, positive=False, nonneg=False, lengths=None):
+    """A list-of-floats field of length n (or one of ``lengths``)."""
+    return field(default_factory=lambda: list(default),
+                 metadata={"len": lengths or ((n,) if n else None), "positive": positive, "nonneg": nonneg})
+
+
+def _num(default, positive=False, nonneg=False, lo=None, hi=None):
+    return field(default=default, metadata={"positive": positive, "nonneg": nonneg, "lo": lo, "hi": hi})
+
+
+#: Controller gain presets of the paper, eq. (29) and (30): (K1 diagonal, K2 diagonal).
+GAIN_PRESETS = {
+    "29": ([0.1, 0.1, 0.1, 5.0, 5.0, 5.0], [1.25, 1.25, 1.25, 5.0, 5.0, 5.0]),
+    "30": ([0.2, 0.2, 0.2, 10.0, 10.0, 10.0], [2.5, 2.5, 2.5, 10.0, 10.0, 10.0]),
+}
+VARIANTS = ("full", "robust", "nn", "nominal")
+
+
+@dataclass
+class OrbitConfig:
+    """Target orbit (§5, NOTES items 1-2). Angles [rad]."""
+    mu_m3ps2: float = _num(3.986e14, positive=True)
+    earth_radius_m: float = _num(6378137.0, positive=True)
+    perigee_altitude_m: float = _num(400e3, nonneg=True)
+    eccentricity: float = _num(0.3, lo=0.0, hi=0.99)
+    true_anomaly0_rad: float = 0.0
+    raan_rad: float = 0.0
+    inclination_rad: float = 0.0
+    arg_perigee_rad: float = 0.0
+
+
+@dataclass
+class SpacecraftConfig:
+    """Pursuer mass [kg] and inertia [kg m^2] about its CoM in pb: diagonal (3) or row-major (9)."""
+    mass_kg: float = _num(60.0, positive=True)
+    inertia_kgm2: list = _vec([4.350, 4.337, 3.664], lengths=(3, 9))
+
+    def inertia_matrix(self) -> np.ndarray:
+        J = np.asarray(self.inertia_kgm2, dtype=float)
+        return np.diag(J) if J.size == 3 else J.reshape(3, 3)
+
+    def validate(self, prefix: str) -> None:
+        J = self.inertia_matrix()
+        if not np.allclose(J, J.T, rtol=0, atol=1e-12 * max(1.0, np.abs(J).max())) or np.linalg.eigvalsh(J).min() <= 0:
+            raise ConfigError(f"{prefix}.inertia_kgm2: must be symmetric positive definite, got {self.inertia_kgm2}")
+
+
+def _estimate_default():
+    return SpacecraftConfig(mass_kg=52.0, inertia_kgm2=[3.0, 6.0, 3.0])
+
+
+@dataclass
+class DisturbanceConfig:
+    """§5 disturbances (1 + sin(k n t) + cos(k n t)) * amplitude, pb components (NOTES 15)."""
+    force_amplitude_N: list = _vec([0.1, 0.2, 0.15], 3)
+    torque_amplitude_Nm: list = _vec([0.1, 0.2, 0.15], 3)
+    frequency_scale: float = _num(1.0, nonneg=True)  # k: multiples of the target's mean motion n
+
+
+@dataclass
+class InitialStateConfig:
+    """Relative state at t = 0 (§5; omega in rad/s, NOTES item 13), pb components."""
+    r_m: list = _vec([20.0, 10.0, -10.0], 3)
+    v_mps: list = _vec([0.5, -0.5, 0.1], 3)
+    sigma: list = _vec([-0.3, -0.4, 0.2], 3)
+    omega_radps: list = _vec([0.0, 0.0, 0.0], 3)
+
+
+@dataclass
+class ControllerConfig:
+    """Variant (full, robust, nn, nominal) and gains: a preset of eq. (29)/(30), or explicit diagonals."""
+    variant: str = "full"
+    gains: str = "29"
+    K1: list = _vec([], lengths=(0, 6), positive=True)  # empty: take the preset
+    K2: list = _vec([], lengths=(0, 6), positive=True)
+
+    def validate(self, prefix: str) -> None:
+        if self.variant not in VARIANTS:
+            raise ConfigError(f"{prefix}.variant: must be one of {', '.join(VARIANTS)}, got {self.variant!r}")
+        if self.gains not in GAIN_PRESETS and not (self.K1 and self.K2):
+            raise ConfigError(f"{prefix}.gains: unknown preset {self.gains!r} (known: {', '.join(GAIN_PRESETS)})")
+
+    def gain_diagonals(self):
+        """(K1, K2) diagonals (6,), explicit values overriding the preset."""
+        K1p, K2p = GAIN_PRESETS.get(self.gains, (None, None))
+        return (np.array(self.K1 or K1p, dtype=float), np.array(self.K2 or K2p, dtype=float))
+
+
+@dataclass
+class NetworkConfig:
+    """RBF network (§2.2, §5; NOTES items 4-7).
+
+    Centres: ``nodes`` points uniform on the sphere |y| = iota in R^13 (seeded).
+    Spread eta = spread_factor x the median nearest-neighbour distance of the
+    centres (the default comes from ``scripts/rbf_sweep.py``, see README).
+    gamma1: per-node gains given as k values for k equal blocks of nodes
+    (NOTES item 5). gamma2: one value (times I_12) or 12.
+    """
+    nodes: int = _num(200, positive=True)
+    iota: float = _num(30.0, positive=True)
+    spread_factor: float = _num(3.0, positive=True)
+    seed: int = _num(20190601, nonneg=True)
+    gamma1: list = _vec([0.01, 0.1], positive=True)
+    gamma2: list = _vec([0.2], lengths=(1, 12), positive=True)
+    vartheta: float = _num(0.01, nonneg=True)
+    varpi: float = _num(0.01, positive=True)
+    chi_epsilon: float = _num(1e-12, positive=True)  # guard of chi/|chi| at chi = 0 (NOTES 21)
+
+    def validate(self, prefix: str) -> None:
+        if self.nodes % len(self.gamma1):
+            raise ConfigError(f"{prefix}.gamma1: {len(self.gamma1)} blocks do not divide {self.nodes} nodes")
+
+    def gamma1_per_node(self) -> np.ndarray:
+        return np.repeat(np.asarray(self.gamma1, float), self.nodes // len(self.gamma1))
+
+    def gamma2_diag(self) -> np.ndarray:
+        g = np.asarray(self.gamma2, float)
+        return np.full(12, g[0]) if g.size == 1 else g
+
+
+@dataclass
+class SwitchingConfig:
+    """Switching function h (Definition 1, NOTES item 3).
+
+    mode ``region``: one h~(inner, outer, n) per group (|r|, |v|, |sigma|, |omega|, |nu|),
+    each bound pair [Omega_n2 bound, Omega_n1 bound], combined as h = 1 - prod(1 - h_g).
+    mode ``literal``: the paper's h~(a, b, n) of |y| (identically 1 with iota >= b).
+    """
+    mode: str = "region"
+    order: int = _num(2, positive=True)
+    r_m: list = _vec([5.0, 15.0], 2, positive=True)
+    v_mps: list = _vec([0.5, 1.5], 2, positive=True)
+    sigma: list = _vec([0.1, 0.2], 2, positive=True)
+    omega_radps: list = _vec([0.1, 0.15], 2, positive=True)
+    nu_rad: list = _vec([0.3 * math.pi, 0.8 * math.pi], 2, positive=True)
+    literal_ab: list = _vec([5.0, 28.0], 2, positive=True)
+
+    def validate(self, prefix: str) -> None:
+        if self.mode not in ("region", "literal"):
+            raise ConfigError(f"{prefix}.mode: must be 'region' or 'literal', got {self.mode!r}")
+        for name in ("r_m", "v_mps", "sigma", "omega_radps", "nu_rad", "literal_ab"):
+            a, b = getattr(self, name)
+            if not a < b:
+                raise ConfigError(f"{prefix}.{name}: need inner < outer bound, got {[a, b]}")
+
+    def bounds(self) -> np.ndarray:
+        """(2, 5) array: row 0 inner (Omega_n2) bounds, row 1 outer (Omega_n1) bounds."""
+        return np.array([self.r_m, self.v_mps, self.sigma, self.omega_radps, self.nu_rad], dtype=float).T
+
+
+@dataclass
+class TimingConfig:
+    """Control period and plant step [s] (NOTES item 19); duration of a run [s]."""
+    control_period_s: float = _num(0.1, positive=True)
+    plant_step_s: float = _num(0.01, positive=True)
+    duration_s: float = _num(200.0, positive=True)
+
+    def validate(self, prefix: str) -> None:
+        n = self.control_period_s / self.plant_step_s
+        if abs(n - round(n)) > 1e-9 or round(n) < 1:
+            raise ConfigError(f"{prefix}.control_period_s: must be a whole multiple of plant_step_s "
+                              f"({self.control_period_s} / {self.plant_step_s})")
+
+
+@dataclass
+class ScenarioConfig:
+    """The whole scenario; defaults reproduce the paper's §5 with gains (29)."""
+    orbit: OrbitConfig = field(default_factory=OrbitConfig)
+    spacecraft: SpacecraftConfig = field(default_factory=SpacecraftConfig)
+    estimate: SpacecraftConfig = field(default_factory=_estimate_default)
+    disturbance: DisturbanceConfig = field(default_factory=DisturbanceConfig)
+    initial_state: InitialStateConfig = field(default_factory=InitialStateConfig)
+    controller: ControllerConfig = field(default_factory=ControllerConfig)
+    network: NetworkConfig = field(default_factory=NetworkConfig)
+    switching: SwitchingConfig = field(default_factory=SwitchingConfig)
+    timing: TimingConfig = field(default_factory=TimingConfig)
+
+    # --- dict / YAML ---------------------------------------------------------
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict | None, prefix: str = "scenario") -> "ScenarioConfig":
+        """Strict: unknown keys, wrong types, lengths or values raise ConfigError naming the field."""
+        return _build(cls, d or {}, prefix)
+
+    def with_overrides(self, **sections) -> "ScenarioConfig":
+        """Copy with some fields replaced, e.g. ``with_overrides(controller={"variant": "nn"})``."""
+        d = self.to_dict()
+        for sec, vals in sections.items():
+            if sec not in d:
+                raise ConfigError(f"scenario.{sec}: unknown section")
+            d[sec].update(vals)
+        return ScenarioConfig.from_dict(d)
+
+    def to_yaml(self, node: str = "/**") -> str:
+        """YAML in the ROS parameter-file shape."""
+        return yaml.safe_dump({node: {"ros__parameters": {"scenario": self.to_dict()}}}, sort_keys=False)
+
+    def flat_parameters(self, prefix: str = "scenario") -> dict[str, Any]:
+        """Dotted ROS parameter names -> values, e.g. ``scenario.orbit.eccentricity``."""
+        return _flatten(self.to_dict(), prefix)
+
+
+def _flatten(d: dict, prefix: str) -> dict[str, Any]:
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(_flatten(v, f"{prefix}.{k}"))
+        else:
+            out[f"{prefix}.{k}"] = v
+    return out
+
+
+def unflatten(flat: dict[str, Any], prefix: str = "scenario") -> dict:
+    """Inverse of flat_parameters for the names under ``prefix.``."""
+    out: dict = {}
+    for name, v in flat.items():
+        if not name.startswith(prefix + "."):
+            continue
+        cur = out
+        parts = name[len(prefix) + 1:].split(".")
+        for p in parts[:-1]:
+            cur = cur.setdefault(p, {})
+        cur[parts[-1]] = v
+    return out
+
+
+def _build(cls, d, prefix):
+    if not isinstance(d, dict):
+        raise ConfigError(f"{prefix}: expected a mapping, got {type(d).__name__}")
+    hints = get_type_hints(cls)
+    names = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(d) - set(names))
+    if unknown:
+        raise ConfigError(f"{prefix}.{unknown[0]}: unknown key (known: {', '.join(names)})")
+    kwargs = {}
+    for name, f in names.items():
+        if name not in d:
+            continue
+        kwargs[name] = _coerce(hints[name], f, d[name], f"{prefix}.{name}")
+    obj = cls(**kwargs)
+    for name, f in names.items():
+        if dataclasses.is_dataclass(hints[name]):
+            continue
+        _check_value(f, getattr(obj, name), f"{prefix}.{name}")
+    if hasattr(obj, "validate"):
+        obj.validate(prefix)
+    return obj
+
+
+def _coerce(tp, f, v, name):
+    if dataclasses.is_dataclass(tp):
+        return _build(tp, v, name)
+    if tp is bool:
+        if not isinstance(v, bool):
+            raise ConfigError(f"{name}: expected true/false, got {v!r}")
+        return v
+    if tp is int:
+        if isinstance(v, bool) or not (isinstance(v, int) or (isinstance(v, float) and v.is_integer())):
+            raise ConfigError(f"{name}: expected an integer, got {v!r}")
+        return int(v)
+    if tp is float:
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise ConfigError(f"{name}: expected a number, got {v!r}")
+        return float(v)
+    if tp is str:
+        if not isinstance(v, (str, int)) or isinstance(v, bool):
+            raise ConfigError(f"{name}: expected a string, got {v!r}")
+        return str(v)
+    if tp is list:
+        if not isinstance(v, (list, tuple)) or any(isinstance(x, bool) or not isinstance(x, (int, float)) for x in v):
+            raise ConfigError(f"{name}: expected a list of numbers, got {v!r}")
+        return [float(x) for x in v]
+    raise ConfigError(f"{name}: unsupported type {tp}")  # pragma: no cover
+
+
+def _check_value(f, v, name):
+    md = f.metadata
+    vals = v if isinstance(v, list) else [v]
+    if isinstance(v, list):
+        lens = md.get("len")
+        if lens and len(v) not in lens:
+            raise ConfigError(f"{name}: expected {' or '.join(map(str, lens))} values, got {len(v)}")
+        if not v and not (lens and 0 in lens):
+            raise ConfigError(f"{name}: must not be empty")
+    for x in vals:
+        if isinstance(x, str):
+            continue
+        if not math.isfinite(x):
+            raise ConfigError(f"{name}: must be finite, got {v!r}")
+        if md.get("positive") and not x > 0:
+            raise ConfigError(f"{name}: must be > 0, got {v!r}")
+        if md.get("nonneg") and x < 0:
+            raise ConfigError(f"{name}: must be >= 0, got {v!r}")
+        if md.get("lo") is not None and x < md["lo"]:
+            raise ConfigError(f"{name}: must be >= {md['lo']}, got {v!r}")
+        if md.get("hi") is not None and x > md["hi"]:
+            raise ConfigError(f"{name}: must be <= {md['hi']}, got {v!r}")
+
+
+def scenario_section(doc: dict, path: str = "<yaml>") -> dict:
+    """Merge the ``scenario`` mappings of every node section of a ROS parameter file (``/**`` first)."""
+    if not isinstance(doc, dict):
+        raise ConfigError(f"{path}: expected a mapping of node names to ros__parameters")
+    merged: dict = {}
+    for node in sorted(doc, key=lambda n: n != "/**"):
+        sec = doc[node]
+        if not isinstance(sec, dict) or "ros__parameters" not in sec:
+            raise ConfigError(f"{path}: section {node!r} has no ros__parameters")
+        params = sec["ros__parameters"] or {}
+        scen = params.get("scenario", {})
+        # dotted names (scenario.orbit.x: 1) are allowed too, as ROS allows them
+        scen = _deep_merge(scen, unflatten({k: v for k, v in params.items() if k.startswith("scenario.")}))
+        merged = _deep_merge(merged, scen)
+    return merged
+
+
+def _deep_merge(a: dict, b: dict) -> dict:
+    out = dict(a)
+    for k, v in b.items():
+        out[k] = _deep_merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+def load_scenario(path: str | Path | None = None, **overrides) -> ScenarioConfig:
+    """Load a scenario from a ROS-parameter YAML file (None: the paper defaults), then apply overrides."""
+    d: dict = {}
+    if path is not None:
+        try:
+            doc = yaml.safe_load(Path(path).read_text())
+        except yaml.YAMLError as exc:
+            raise ConfigError(f"{path}: not valid YAML: {exc}") from exc
+        d = scenario_section(doc or {}, str(path))
+    for sec, vals in overrides.items():
+        d.setdefault(sec, {}).update(vals)
+    return ScenarioConfig.from_dict(d)

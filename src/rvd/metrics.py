@@ -1,0 +1,67 @@
+"""Metrics of a run (the keys of ``rvd-sim --json``), from the sampled series alone."""
+from __future__ import annotations
+
+import numpy as np
+
+METRIC_KEYS = ("final_position_error_m", "final_velocity_error_mps", "final_attitude_error_mrp",
+               "final_angular_rate_error_radps", "settle_time_position_0p1m_s", "settle_time_position_0p01m_s",
+               "settle_time_attitude_1e-3_s", "peak_force_N", "peak_torque_Nm", "force_impulse_Ns",
+               "torque_impulse_Nms", "h_fraction")
+
+
+def settle_time(t: np.ndarray, norm: np.ndarray, threshold: float):
+    """First time after which ``norm`` stays below ``threshold`` to the end; None if it ends above."""
+    above = np.nonzero(norm >= threshold)[0]
+    if len(above) == 0:
+        return float(t[0])
+    if above[-1] == len(norm) - 1:
+        return None
+    return float(t[above[-1] + 1])
+
+
+def compute_metrics(t, x, u, h, final_window_s: float = 20.0) -> dict:
+    """t (K+1,), x (K+1, 12), u (K, 6) held over [t_k, t_k+1), h (K,) or NaN."""
+    t, x, u, h = (np.asarray(a, float) for a in (t, x, u, h))
+    n = {name: np.linalg.norm(x[:, sl], axis=1) for name, sl in
+         (("r", slice(0, 3)), ("sigma", slice(3, 6)), ("v", slice(6, 9)), ("omega", slice(9, 12)))}
+    last = t >= t[-1] - final_window_s
+    dt = np.diff(t)
+    hf = None
+    if len(h) and not np.all(np.isnan(h)):
+        hf = {"nn_only": float(np.mean(h <= 0.0)), "blend": float(np.mean((h > 0.0) & (h < 1.0))),
+              "robust_only": float(np.mean(h >= 1.0))}
+    return {
+        "final_position_error_m": float(n["r"][last].mean()),
+        "final_velocity_error_mps": float(n["v"][last].mean()),
+        "final_attitude_error_mrp": float(n["sigma"][last].mean()),
+        "final_angular_rate_error_radps": float(n["omega"][last].mean()),
+        "settle_time_position_0p1m_s": settle_time(t, n["r"], 0.1),
+        "settle_time_position_0p01m_s": settle_time(t, n["r"], 0.01),
+        "settle_time_attitude_1e-3_s": settle_time(t, n["sigma"], 1e-3),
+        "peak_force_N": np.abs(u[:, 0:3]).max(axis=0).tolist(),
+        "peak_torque_Nm": np.abs(u[:, 3:6]).max(axis=0).tolist(),
+        "force_impulse_Ns": float(np.sum(np.linalg.norm(u[:, 0:3], axis=1) * dt)),
+        "torque_impulse_Nms": float(np.sum(np.linalg.norm(u[:, 3:6], axis=1) * dt)),
+        "h_fraction": hf,
+    }
+
+
+def format_table(rows: dict[str, dict]) -> str:
+    """A text table: one column per run label, one row per metric."""
+    labels = list(rows)
+    def fmt(v):
+        if v is None:
+            return "-"
+        if isinstance(v, dict):
+            return "/".join(f"{x:.2f}" for x in v.values())
+        if isinstance(v, list):
+            return "[" + ", ".join(f"{x:.3g}" for x in v) + "]"
+        return f"{v:.4g}"
+    names = list(METRIC_KEYS)
+    width = max(len(s) for s in names) + 2
+    cols = [max(len(lb), *(len(fmt(rows[lb][k])) for k in names)) + 2 for lb in labels]
+    out = ["metric".ljust(width) + "".join(lb.rjust(c) for lb, c in zip(labels, cols))]
+    for k in names:
+        key = k + (" (nn/blend/robust)" if k == "h_fraction" else "")
+        out.append(key.ljust(width) + "".join(fmt(rows[lb][k]).rjust(c) for lb, c in zip(labels, cols)))
+    return "\n".join(out)

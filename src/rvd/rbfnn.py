@@ -1,0 +1,57 @@
+"""Gaussian radial-basis-function network of §2.2: phi_i(y) = exp(-|y - mu_i|^2 / eta_i^2)."""
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+from scipy.spatial import cKDTree
+
+
+def sphere_centres(nodes: int, dim: int, radius: float, seed: int) -> np.ndarray:
+    """``nodes`` centres uniform on the sphere |y| = radius in R^dim (NOTES item 4), seeded."""
+    g = np.random.default_rng(seed).standard_normal((nodes, dim))
+    return radius * g / np.linalg.norm(g, axis=1, keepdims=True)
+
+
+def median_nn_distance(centres: np.ndarray) -> float:
+    """Median distance from each centre to its nearest neighbour."""
+    d, _ = cKDTree(centres).query(centres, k=2)
+    return float(np.median(d[:, 1]))
+
+
+@njit(cache=True)
+def rbf_phi(y, centres, inv_eta2):
+    """Phi(y) (l,) for centres (l, m) and 1/eta_i^2 (l,)."""
+    l, m = centres.shape
+    phi = np.empty(l)
+    for i in range(l):
+        s = 0.0
+        for j in range(m):
+            dj = y[j] - centres[i, j]
+            s += dj * dj
+        phi[i] = np.exp(-s * inv_eta2[i])
+    return phi
+
+
+class RBFNetwork:
+    """Centres and spreads of the network; ``phi(y)`` evaluates the basis."""
+
+    def __init__(self, centres: np.ndarray, spreads: np.ndarray):
+        self.centres = np.ascontiguousarray(centres, dtype=float)
+        self.spreads = np.broadcast_to(np.asarray(spreads, float), (len(self.centres),)).copy()
+        if np.any(self.spreads <= 0):
+            raise ValueError("RBF spreads must be > 0")
+        self.inv_eta2 = 1.0 / self.spreads ** 2
+
+    @classmethod
+    def from_config(cls, nc, dim: int = 13) -> "RBFNetwork":
+        """Centres on |y| = iota in R^13; eta = spread_factor x median nearest-neighbour distance."""
+        c = sphere_centres(nc.nodes, dim, nc.iota, nc.seed)
+        eta = nc.spread_factor * median_nn_distance(c) if nc.nodes > 1 else nc.spread_factor * nc.iota
+        return cls(c, eta)
+
+    @property
+    def nodes(self) -> int:
+        return len(self.centres)
+
+    def phi(self, y) -> np.ndarray:
+        return rbf_phi(np.asarray(y, float), self.centres, self.inv_eta2)

@@ -1,0 +1,86 @@
+"""In-process closed loop: plant and controller stepped at the control period (ZOH)."""
+from __future__ import annotations
+
+import sys
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .backstepping import DIAG_FIELDS, Controller, d_star, make_controller
+from .config import ScenarioConfig
+from .orbit import KeplerOrbit, TargetState
+from .plant import Plant
+
+
+@dataclass
+class RunSeries:
+    """One run sampled at the control period, as the loop, a node or a bag gives it.
+
+    t (K+1,) [s]; x (K+1, 12) relative state; u (K, 6) wrench held over
+    [t_k, t_k+1); h (K,) switching value (NaN where the controller has none);
+    diag (K, len(DIAG_FIELDS)) controller diagnostics (optional).
+    """
+    t: np.ndarray
+    x: np.ndarray
+    u: np.ndarray
+    h: np.ndarray
+    label: str = ""
+    diag: np.ndarray | None = None
+    meta: dict = field(default_factory=dict)
+
+    @property
+    def control_period(self) -> float:
+        return float(np.median(np.diff(self.t))) if len(self.t) > 1 else 0.0
+
+    def approximation_error(self, cfg: ScenarioConfig) -> np.ndarray:
+        """d* minus the compensation the controller applied, (K, 6): the residual of Fig. 4.
+
+        d* = d - D~ x2 - N~1 (16) from the true and estimated models; the
+        compensation is (1-h)(Ŵ^T Phi + Tanh(z2/varpi) ε̂) + h Tanh(z2/varpi) γ̂
+        (the negative of the adaptive terms of (20)).
+        """
+        if self.diag is None:
+            raise ValueError("this run has no controller diagnostics")
+        orbit = KeplerOrbit.from_config(cfg.orbit)
+        plant = Plant(cfg)
+        i0 = DIAG_FIELDS.index("robust_0")
+        out = np.empty((len(self.u), 6))
+        for k in range(len(self.u)):
+            r, v = orbit.eci_state(self.t[k])
+            tgt = TargetState.from_eci(r, v, orbit.mu)
+            out[k] = d_star(self.x[k], tgt, cfg, plant.disturbance(self.t[k])) + self.diag[k, i0:i0 + 6]
+        return out
+
+
+def run_closed_loop(cfg: ScenarioConfig, controller: Controller | None = None, label: str = "",
+                    progress: bool = False) -> RunSeries:
+    """Run the scenario of ``cfg`` for cfg.timing.duration_s; returns the sampled run."""
+    plant = Plant(cfg)
+    ctrl = controller if controller is not None else make_controller(cfg)
+    ctrl.reset()
+    T = cfg.timing.control_period_s
+    K = int(round(cfg.timing.duration_s / T))
+    t = np.empty(K + 1)
+    x = np.empty((K + 1, 12))
+    u = np.empty((K, 6))
+    diag = np.zeros((K, len(DIAG_FIELDS)))
+    has_diag = hasattr(ctrl, "diag")
+    nominal = getattr(ctrl, "variant", "") == "nominal"
+    wall0 = time.perf_counter()
+    next_report = 0.1
+    for k in range(K):
+        t[k] = plant.t
+        x[k] = plant.x
+        u[k] = ctrl.compute(plant.t, plant.x, plant.target_state())
+        if has_diag:
+            diag[k] = ctrl.diag
+        plant.step(u[k], T)
+        if progress and (k + 1) / K >= next_report:
+            if time.perf_counter() - wall0 > 1.0:
+                print(f"[rvd-sim] {label or 'run'}: t = {plant.t:.1f} / {K * T:.1f} s", file=sys.stderr)
+            next_report += 0.1
+    t[K] = plant.t
+    x[K] = plant.x
+    h = np.full(K, np.nan) if (nominal or not has_diag) else diag[:, 0].copy()
+    return RunSeries(t=t, x=x, u=u, h=h, label=label, diag=diag if has_diag else None)
