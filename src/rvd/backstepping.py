@@ -27,7 +27,7 @@ from typing import Protocol
 import numpy as np
 from numba import njit
 
-from .attitude import mrp_G_dot
+from .attitude import mrp_G, mrp_G_dot
 from .config import VARIANTS, ScenarioConfig
 from .orbit import TargetState
 from .rbfnn import RBFNetwork, rbf_phi
@@ -41,17 +41,18 @@ DIAG_FIELDS = (["h", "W_norm", "phi_max"] + [f"nn_out_{i}" for i in range(6)]
 
 @njit(cache=True)
 def backstepping_terms(x, tgt, m, J, K1):
-    """z1, z2 (10)-(11), C, D, N1 (15) for model mass m and inertia J. tgt = [r_t, nu, nu_dot, nu_ddot, mu]."""
+    """z1, z2 (10)-(11), C^T, D, N1 (15) for model mass m and inertia J. tgt = [r_t, nu, nu_dot, nu_ddot, mu]."""
     A, C, M, D, N, _ = model_terms(x, m, J, tgt[0], tgt[2], tgt[3], tgt[4])
+    CT = np.ascontiguousarray(C.T)
     z1 = x[0:6]                                    # (10)
-    CTz1 = C.T @ z1
+    CTz1 = CT @ z1
     alpha = -K1 * CTz1                             # alpha = -K1 C^T z1
     z2 = x[6:12] - alpha                           # (11)
     Cdot = np.zeros((6, 6))                        # NOTES item 9
-    Cdot[3:6, 3:6] = mrp_G_dot(x[3:6], C[3:6, 3:6] @ x[9:12])
-    inner = Cdot.T @ z1 + C.T @ (A @ z1) + C.T @ (C @ z2) - C.T @ (C @ (K1 * CTz1))  # Lambda = A (NOTES 8)
+    Cdot[3:6, 3:6] = mrp_G_dot(x[3:6], mrp_G(x[3:6]) @ x[9:12])
+    inner = np.ascontiguousarray(Cdot.T) @ z1 + CT @ (A @ z1 + C @ z2 - C @ (K1 * CTz1))  # Lambda = A (NOTES 8)
     N1 = M @ (K1 * inner) + N                      # (15)
-    return z1, z2, C, D, N1
+    return z1, z2, CT, D, N1
 
 
 @njit(cache=True)
@@ -60,8 +61,8 @@ def alpha_dot(x, tgt, K1):
     A, C, M, D, N, _ = model_terms(x, 1.0, np.eye(3), tgt[0], tgt[2], tgt[3], tgt[4])
     z1 = x[0:6]
     Cdot = np.zeros((6, 6))
-    Cdot[3:6, 3:6] = mrp_G_dot(x[3:6], C[3:6, 3:6] @ x[9:12])
-    return -K1 * (Cdot.T @ z1 + C.T @ (A @ z1 + C @ x[6:12]))
+    Cdot[3:6, 3:6] = mrp_G_dot(x[3:6], mrp_G(x[3:6]) @ x[9:12])
+    return -K1 * (np.ascontiguousarray(Cdot.T) @ z1 + np.ascontiguousarray(C.T) @ (A @ z1 + C @ x[6:12]))
 
 
 @njit(cache=True)
@@ -94,8 +95,8 @@ def controller_step(x, tgt, dt, m_hat, J_hat, K1, K2, variant, sw_mode, sw_bound
             Theta_hat[j] = dec * Theta_hat[j] + gain * psi
 
     # --- (20) -----------------------------------------------------------------
-    z1, z2, C, D, N1 = backstepping_terms(x, tgt, m_hat, J_hat, K1)
-    u = -C.T @ z1 - K2 * z2 - D @ x[6:12] - N1
+    z1, z2, CT, D, N1 = backstepping_terms(x, tgt, m_hat, J_hat, K1)
+    u = -CT @ z1 - K2 * z2 - D @ x[6:12] - N1
     diag[:] = 0.0
     if variant == 3:                                   # nominal
         return u

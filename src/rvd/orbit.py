@@ -7,6 +7,7 @@ normal, y = z x x (along-track for a circular orbit). Units SI: m, s, rad.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from numba import njit
@@ -101,7 +102,7 @@ class KeplerOrbit:
     def period(self) -> float:
         return 2.0 * np.pi / self.mean_motion
 
-    @property
+    @cached_property
     def M0(self) -> float:
         return float(true_to_mean_anomaly(self.nu0, self.e))
 
@@ -109,6 +110,7 @@ class KeplerOrbit:
         """(nu, nu_dot, nu_ddot, r_t) at time t [s]."""
         return target_kinematics(float(t), self.mu, self.a, self.e, self.M0)
 
+    @cached_property
     def perifocal_to_eci(self) -> np.ndarray:
         """C_eci<-perifocal."""
         return (_rot3(self.arg_perigee) @ _rot1(self.inclination) @ _rot3(self.raan)).T
@@ -117,9 +119,11 @@ class KeplerOrbit:
         """Target position [m] and velocity [m/s] in ``eci`` at time t [s]."""
         nu, _, _, r = self.kinematics(t)
         p = self.a * (1.0 - self.e ** 2)
-        r_pf = r * np.array([np.cos(nu), np.sin(nu), 0.0])
-        v_pf = np.sqrt(self.mu / p) * np.array([-np.sin(nu), self.e + np.cos(nu), 0.0])
-        Q = self.perifocal_to_eci()
+        c, s = np.cos(nu), np.sin(nu)
+        k = np.sqrt(self.mu / p)
+        r_pf = np.array([r * c, r * s, 0.0])
+        v_pf = np.array([-k * s, k * (self.e + c), 0.0])
+        Q = self.perifocal_to_eci
         return Q @ r_pf, Q @ v_pf
 
 

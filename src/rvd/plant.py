@@ -15,13 +15,13 @@ from .relative_dynamics import disturbance, relative_derivative
 
 
 @njit(cache=True)
-def _deriv(x, t, u, m, J, orb, dist_n, dist_amp):
+def _deriv(x, t, u, m, J, J_inv, orb, dist_n, dist_amp):
     _, nu_dot, nu_ddot, r_t = target_kinematics(t, orb[0], orb[1], orb[2], orb[3])
-    return relative_derivative(x, u, disturbance(t, dist_n, dist_amp), m, J, r_t, nu_dot, nu_ddot, orb[0])
+    return relative_derivative(x, u, disturbance(t, dist_n, dist_amp), m, J, J_inv, r_t, nu_dot, nu_ddot, orb[0])
 
 
 @njit(cache=True)
-def rk4_propagate(x, t0, u, h, n_steps, m, J, orb, dist_n, dist_amp):
+def rk4_propagate(x, t0, u, h, n_steps, m, J, J_inv, orb, dist_n, dist_amp):
     """Integrate n_steps RK4 steps of size h [s] from t0 with u held constant.
 
     ``orb`` = [mu, a, e, M0]. After each step sigma is switched to its shadow
@@ -30,10 +30,10 @@ def rk4_propagate(x, t0, u, h, n_steps, m, J, orb, dist_n, dist_amp):
     x = x.copy()
     t = t0
     for _ in range(n_steps):
-        k1 = _deriv(x, t, u, m, J, orb, dist_n, dist_amp)
-        k2 = _deriv(x + 0.5 * h * k1, t + 0.5 * h, u, m, J, orb, dist_n, dist_amp)
-        k3 = _deriv(x + 0.5 * h * k2, t + 0.5 * h, u, m, J, orb, dist_n, dist_amp)
-        k4 = _deriv(x + h * k3, t + h, u, m, J, orb, dist_n, dist_amp)
+        k1 = _deriv(x, t, u, m, J, J_inv, orb, dist_n, dist_amp)
+        k2 = _deriv(x + 0.5 * h * k1, t + 0.5 * h, u, m, J, J_inv, orb, dist_n, dist_amp)
+        k3 = _deriv(x + 0.5 * h * k2, t + 0.5 * h, u, m, J, J_inv, orb, dist_n, dist_amp)
+        k4 = _deriv(x + h * k3, t + h, u, m, J, J_inv, orb, dist_n, dist_amp)
         x = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
         x[3:6] = mrp_to_short(x[3:6])
         t = t + h
@@ -50,6 +50,7 @@ class Plant:
         self._orb = np.array([self.orbit.mu, self.orbit.a, self.orbit.e, self.orbit.M0])
         self._m = float(cfg.spacecraft.mass_kg)
         self._J = np.array(cfg.spacecraft.inertia_matrix(), dtype=float)
+        self._J_inv = np.linalg.inv(self._J)
         self._dist_amp = np.concatenate([cfg.disturbance.force_amplitude_N, cfg.disturbance.torque_amplitude_Nm]).astype(float)
         self._dist_n = self.orbit.mean_motion * cfg.disturbance.frequency_scale
         self.h = float(cfg.timing.plant_step_s)
@@ -72,7 +73,7 @@ class Plant:
     def step(self, u, dt: float) -> np.ndarray:
         """Advance by dt [s] (a whole number of plant steps) holding u (6,) constant."""
         n = self.substeps(dt)
-        self.x = rk4_propagate(self.x, self.t, np.asarray(u, dtype=float), self.h, n, self._m, self._J,
+        self.x = rk4_propagate(self.x, self.t, np.asarray(u, dtype=float), self.h, n, self._m, self._J, self._J_inv,
                                self._orb, self._dist_n, self._dist_amp)
         self.k += n
         self.t = self.k * self.h

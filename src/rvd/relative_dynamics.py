@@ -52,16 +52,36 @@ def model_terms(x, m, J, r_t, nu_dot, nu_ddot, mu):
 
 
 @njit(cache=True)
-def relative_derivative(x, u, d, m, J, r_t, nu_dot, nu_ddot, mu):
-    """x_dot of (8)-(9) with control u and disturbance d (both pb components)."""
-    A, C, M, D, N, _ = model_terms(x, m, J, r_t, nu_dot, nu_ddot, mu)
-    x1 = x[0:6]
-    x2 = x[6:12]
+def _cross(a, b):
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+
+@njit(cache=True)
+def relative_derivative(x, u, d, m, J, J_inv, r_t, nu_dot, nu_ddot, mu):
+    """x_dot of (8)-(9) with control u and disturbance d (pb components), J_inv = J^-1.
+
+    Written block by block, (1), (4), (6), (7), for speed; it equals the matrix
+    form A x1 + C x2, M^-1 (D x2 + N + u + d) of :func:`model_terms` (tested).
+    """
+    r = x[0:3]
+    sigma = x[3:6]
+    v = x[6:9]
+    omega = x[9:12]
+    R = mrp_to_dcm(sigma)
+    w_t = R[:, 2] * nu_dot                                     # R_t^p omega_t
+    omega_p = omega + w_t
+    r_p = r + R[:, 0] * r_t                                    # r + R_t^p r_t
+    rp2 = r_p @ r_p
+    s2 = sigma @ sigma
     xdot = np.empty(12)
-    xdot[0:6] = A @ x1 + C @ x2                               # (8)
-    rhs = D @ x2 + N + u + d                                  # (9)
-    xdot[6:9] = rhs[0:3] / m
-    xdot[9:12] = np.linalg.solve(J, rhs[3:6])
+    xdot[0:3] = v - _cross(omega_p, r)                         # (6)
+    xdot[3:6] = 0.25 * ((1.0 - s2) * omega + 2.0 * _cross(sigma, omega) + 2.0 * (sigma @ omega) * sigma)  # (1)-(2)
+    xdot[6:9] = (-_cross(omega_p, v) - mu * r_p / (rp2 * np.sqrt(rp2))
+                 + R[:, 0] * (mu / (r_t * r_t)) + (u[0:3] + d[0:3]) / m)                          # (7)
+    # (4): J omega_dot = tau + tau_d - omega_p x J omega_p + J (omega x w_t) - J R omega_t_dot
+    Jw = J @ omega_p
+    rhs = u[3:6] + d[3:6] - _cross(omega_p, Jw) + J @ (_cross(omega, w_t) - R[:, 2] * nu_ddot)
+    xdot[9:12] = J_inv @ rhs
     return xdot
 
 
