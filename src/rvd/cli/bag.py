@@ -15,11 +15,40 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
-from rvd.recording.repair import mcap_files, recover_records, repair_bag
+from mcap.reader import make_reader
+
+from rvd.recording.repair import is_finalized, mcap_files, recover_records, repair_bag
+
+
+def _summary_info(mcap_path: Path) -> dict[str, Any] | None:
+    """Summary of a finalized .mcap file from its summary section (None if it has none)."""
+    with open(mcap_path, "rb") as handle:
+        reader = make_reader(handle)
+        summary = reader.get_summary()
+        if summary is None or summary.statistics is None:
+            return None
+        names = [m.name for m in reader.iter_metadata()]
+    stats = summary.statistics
+    topics = [{"topic": c.topic,
+               "type": summary.schemas[c.schema_id].name if c.schema_id in summary.schemas else "",
+               "count": stats.channel_message_counts.get(cid, 0)}
+              for cid, c in sorted(summary.channels.items())]
+    compressions = {ci.compression for ci in summary.chunk_indexes}
+    return {
+        "file": str(mcap_path), "size_bytes": mcap_path.stat().st_size, "finalized": True,
+        "compression": ",".join(sorted(c or "none" for c in compressions)) or "none",
+        "chunks": stats.chunk_count, "message_count": stats.message_count,
+        "start_ns": stats.message_start_time, "end_ns": stats.message_end_time,
+        "topics": topics, "metadata_records": names,
+    }
 
 
 def _file_info(mcap_path: Path) -> dict[str, Any]:
-    """Summary of one .mcap file from a scan of its complete records."""
+    """Summary of one .mcap file: from its summary if finalized, else a scan of its records."""
+    if is_finalized(mcap_path):
+        info = _summary_info(mcap_path)
+        if info is not None:
+            return info
     rec = recover_records(mcap_path)
     counts = Counter(m.channel_id for m in rec.messages)
     times = [m.log_time for m in rec.messages]

@@ -194,7 +194,8 @@ def _has_footer(view: memoryview) -> bool:
 
 # --------------------------------------------------------------------------- reading
 
-def _is_finalized(mcap_path: Path) -> bool:
+def is_finalized(mcap_path: str | os.PathLike[str]) -> bool:
+    """True if the file ends with a footer and the closing magic (its writer finished)."""
     with open(mcap_path, "rb") as handle:
         size = os.fstat(handle.fileno()).st_size
         if size < 2 * len(MAGIC) + 29:
@@ -206,7 +207,7 @@ def _is_finalized(mcap_path: Path) -> bool:
 
 def _file_messages(mcap_path: Path) -> Iterator[BagMessage]:
     """Messages of one file in log-time order (index-based when finalized, else recovered)."""
-    if _is_finalized(mcap_path):
+    if is_finalized(mcap_path):
         with open(mcap_path, "rb") as handle:
             reader = make_reader(handle)
             for schema, channel, msg in reader.iter_messages(log_time_order=True):
@@ -240,7 +241,7 @@ def read_bag_metadata(path: str | os.PathLike[str]) -> dict[str, dict[str, str]]
     """MCAP metadata records by name (the ``rosbag2`` record included)."""
     result: dict[str, dict[str, str]] = {}
     for mcap_path in mcap_files(path):
-        if _is_finalized(mcap_path):
+        if is_finalized(mcap_path):
             with open(mcap_path, "rb") as handle:
                 records = list(make_reader(handle).iter_metadata())
         else:
@@ -313,6 +314,6 @@ def repair_bag(path: str | os.PathLike[str]) -> RepairResult:
 
 
 __all__ = [
-    "BagMessage", "Recovered", "RepairResult", "mcap_files", "read_bag_messages",
+    "BagMessage", "Recovered", "RepairResult", "is_finalized", "mcap_files", "read_bag_messages",
     "read_bag_metadata", "recover_records", "repair_bag",
 ]
