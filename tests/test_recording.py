@@ -110,6 +110,7 @@ TOPICS = {
     "/clock": ("rosgraph_msgs/msg/Clock", make_clock, 240),
     "/diagnostics": ("diagnostic_msgs/msg/DiagnosticArray", make_diag, 24),
 }
+CUSTOM_DATA = {"mission": "v-bar approach: 100 m -> 0 m", "seed": "3", "odd key: #1": "true"}
 USER_METADATA = {
     "scenario": {"config_yaml": "scenario:\n  name: v-bar approach\n  dt_s: 0.01\n"},
     "software": {"version": "0.1.0", "git_commit": "0123456789abcdef"},
@@ -150,7 +151,7 @@ def write_sample_bag(bag_dir: Path, compression: str, chunk_size: int = 16 * 102
     originals: dict[str, list] = {t: [] for t in TOPICS}
     qos = {"/clock": [qos_profile(reliability="best_effort", depth=1)]}
     with BagWriter(bag_dir, compression=compression, chunk_size=chunk_size,
-                   metadata=USER_METADATA, qos_by_topic=qos) as writer:
+                   metadata=USER_METADATA, qos_by_topic=qos, custom_data=CUSTOM_DATA) as writer:
         for topic, (type_name, _, _) in TOPICS.items():
             if topic == "/diagnostics":
                 writer.add_topic(topic, type_name, [qos_profile(durability="transient_local")])
@@ -333,7 +334,7 @@ def test_metadata_yaml_matches_rosbag2_v9(sample_bag):
         "topics_with_message_count", "compression_format", "compression_mode",
         "relative_file_paths", "files", "custom_data", "ros_distro"]
     assert info["version"] == 9 and info["storage_identifier"] == "mcap"
-    assert info["ros_distro"] == "jazzy"
+    assert info["ros_distro"] == "jazzy" and info["custom_data"] == CUSTOM_DATA
     assert info["compression_format"] == "" and info["compression_mode"] == ""
     log_times = [t for msgs in originals.values() for t, _ in msgs]
     assert info["message_count"] == len(log_times)
@@ -546,6 +547,8 @@ def test_repair_of_finished_bag_keeps_everything(sample_bag, tmp_path):
     assert result.messages == sum(len(v) for v in originals.values())
     assert list(read_bag_messages(copy)) == before
     assert {k: v for k, v in read_bag_metadata(copy).items() if k != "rosbag2"} == USER_METADATA
+    info = yaml.safe_load((copy / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert info["custom_data"] == CUSTOM_DATA
     _check_with_rosbags(copy, originals)
 
 

@@ -169,7 +169,8 @@ def _is_block(value: Any) -> bool:
 def _emit_map(mapping: Mapping[str, Any], indent: int) -> list[str]:
     pad = " " * indent
     lines: list[str] = []
-    for key, value in mapping.items():
+    for raw_key, value in mapping.items():
+        key = _scalar(str(raw_key))
         if isinstance(value, Mapping) and value:
             lines.append(f"{pad}{key}:")
             lines.extend(_emit_map(value, indent + 2))

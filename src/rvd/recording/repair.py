@@ -26,7 +26,7 @@ from mcap.reader import make_reader
 from mcap.records import Channel, Chunk, McapRecord, Message, Metadata, Schema
 from mcap.stream_reader import breakup_chunk
 
-from rvd.recording.bag_writer import METADATA_FILE, ROSBAG2_RECORD, BagWriter
+from rvd.recording.bag_writer import METADATA_FILE, ROSBAG2_RECORD, ROSBAG2_RECORD_KEY, BagWriter
 
 MAGIC = b"\x89MCAP0\r\n"
 _RECORD_HEADER = 9  # [B] opcode (1) + length (8)
@@ -259,12 +259,24 @@ def _qos_list(channel: Channel) -> list[dict]:
     return list(loaded) if isinstance(loaded, list) else []
 
 
+def _old_custom_data(rec: Recovered) -> dict[str, str]:
+    """``custom_data`` of a previous ``rosbag2`` record (a finished bag), else empty."""
+    for record in rec.metadata:
+        if record.name == ROSBAG2_RECORD:
+            text = record.metadata.get(ROSBAG2_RECORD_KEY, "")
+            custom = (yaml.safe_load(text) or {}).get("custom_data") if text else None
+            if isinstance(custom, dict):
+                return {str(k): str(v) for k, v in custom.items()}
+    return {}
+
+
 def _rewrite(rec: Recovered, out_dir: Path, file_name: str) -> tuple[int, int]:
     """Write the recovered records as a finalized bag in ``out_dir``; return (topics, schemas)."""
     compression = rec.compression or "none"
     user_meta = {m.name: dict(m.metadata) for m in rec.metadata if m.name != ROSBAG2_RECORD}
     writer = BagWriter(out_dir, compression=compression, max_chunk_interval_s=None,
-                       metadata=user_meta, file_name=file_name, background_flush=False)
+                       metadata=user_meta, custom_data=_old_custom_data(rec),
+                       file_name=file_name, background_flush=False)
     try:
         topic_of: dict[int, str] = {}
         for cid, channel in rec.channels.items():
