@@ -13,10 +13,10 @@ def settle_time(t: np.ndarray, norm: np.ndarray, threshold: float):
     """First time after which ``norm`` stays below ``threshold`` to the end; None if it ends above."""
     above = np.nonzero(norm >= threshold)[0]
     if len(above) == 0:
-        return float(t[0])
+        return round(float(t[0]), 9)
     if above[-1] == len(norm) - 1:
         return None
-    return float(t[above[-1] + 1])
+    return round(float(t[above[-1] + 1]), 9)
 
 
 def compute_metrics(t, x, u, h, final_window_s: float = 20.0) -> dict:

@@ -415,7 +415,7 @@ class BagWriter:
             return self._metadata_locked()
 
     def close(self) -> dict[str, Any]:
-        """Finish the file (summary, indexes, statistics, ``rosbag2`` record), write metadata.yaml."""
+        """Finish the file (rosbag2 record, summary, indexes, statistics), write metadata.yaml."""
         with self._lock:
             if self._closed:
                 return self._metadata_locked()

@@ -69,7 +69,7 @@ def share_search_paths() -> tuple[Path, ...]:
 
 
 def split_type_name(type_name: str) -> tuple[str, str, str]:
-    """``'nav_msgs/msg/Odometry'`` or ``'nav_msgs/Odometry'`` -> ``('nav_msgs', 'msg', 'Odometry')``."""
+    """Split ``'nav_msgs/msg/Odometry'`` or ``'nav_msgs/Odometry'`` into (package, 'msg', type)."""
     match = _TYPE_NAME_RE.match(type_name)
     if match is None:
         raise ValueError(f"not a ROS 2 message type name: {type_name!r}")
@@ -154,7 +154,7 @@ def type_hash(type_name: str, paths: tuple[Path, ...] | None = None) -> str:
 
 
 def message_schema(type_name: str, paths: tuple[Path, ...] | None = None) -> MessageSchema:
-    """Schema name, encoding, full text and RIHS01 hash for a topic type, as rosbag2 records them."""
+    """Schema name, encoding, full text and RIHS01 hash of a topic type, as rosbag2 has them."""
     paths = share_search_paths() if paths is None else tuple(paths)
     return MessageSchema(
         name=canonical_type_name(type_name),
