@@ -1,0 +1,281 @@
+"""``rvd-replay``: re-run the controller on a recorded bag, or republish the bag onto DDS.
+
+    rvd-replay BAG --rerun-controller [--controller VARIANT] [--config FILE]
+                   [--json PATH] [--tolerance X]
+    rvd-replay BAG [--rate R] [--start-offset S] [--topics T [T ...]] [--loop]
+
+``--rerun-controller`` (offline, no ROS): the recorded ``/rvd/relative/estimate`` and
+``/rvd/target/odom`` messages, paired by stamp and in stamp order, go through a fresh controller
+(``make_controller(cfg, variant)``, ``compute(t, x, target)`` with t = stamp seconds); its wrench
+is compared with the recorded ``/rvd/wrench_cmd`` of the same stamp. Prints the largest absolute
+difference per axis and the number of steps compared; ``--tolerance`` makes the exit code 1 when
+the largest difference exceeds it. The scenario is the bag's ``scenario`` record unless
+``--config`` names a file; ``--controller`` overrides its variant.
+
+Without ``--rerun-controller`` the bag is republished by the ROS package's ``bag_player``
+executable (needs the built workspace ``ros2_ws``), which this command execs with the remaining
+arguments. It is looked up as ``$RVD_BAG_PLAYER``, then ``<prefix>/lib/rvd_ros/bag_player`` for
+each ``$AMENT_PREFIX_PATH`` entry, then in ``<ws>/install/rvd_ros`` (or a merged
+``<ws>/install``) with ``<ws>`` = ``$RVD_ROS2_WS`` or the repository's ``ros2_ws``.
+"""
+from __future__ import annotations
+
+import argparse
+import glob
+import json
+import math
+import os
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from ..config import VARIANTS, ConfigError, load_scenario
+from ..recording.runs import (
+    TOPIC_ESTIMATE,
+    TOPIC_TARGET,
+    TOPIC_WRENCH,
+    WRENCH_AXES,
+    bag_scenario,
+    by_stamp,
+    ns_to_seconds,
+    odometry_to_state,
+    odometry_to_target,
+    read_stamped,
+    wrench_to_array,
+)
+
+PACKAGE = "rvd_ros"
+PLAYER = "bag_player"
+REPO_ROOT = Path(__file__).resolve().parents[3]  # src/rvd/cli/replay.py -> the repository
+
+
+# --------------------------------------------------------------------------- controller re-run
+
+def rerun_controller(bag, cfg, variant: str | None = None) -> dict:
+    """Feed the bag's estimates and targets through a fresh controller; compare the wrenches.
+
+    Estimates are taken in stamp order; each is paired with the target of the same stamp (or,
+    if there is none, the last earlier target; estimates before any target are skipped).
+    Returns a dict with the per-axis maximum absolute difference, the number of steps compared
+    (estimates with a recorded wrench of the same stamp) and the counts of the other cases.
+    """
+    from ..backstepping import make_controller
+
+    msgs = read_stamped(bag, (TOPIC_ESTIMATE, TOPIC_TARGET, TOPIC_WRENCH))
+    estimates = by_stamp(msgs[TOPIC_ESTIMATE])
+    targets = by_stamp(msgs[TOPIC_TARGET])
+    wrenches = by_stamp(msgs[TOPIC_WRENCH])
+    target_stamps = np.array(list(targets), dtype=np.int64)
+    target_msgs = list(targets.values())
+    mu = cfg.orbit.mu_m3ps2
+    ctrl = make_controller(cfg, variant)
+    ctrl.reset()
+    max_diff = np.zeros(6)
+    worst_t = None
+    steps = unanswered = skipped = target_held = 0
+    for stamp, est in estimates.items():
+        i = int(np.searchsorted(target_stamps, stamp, side="right")) - 1
+        if i < 0:
+            skipped += 1
+            continue
+        if target_stamps[i] != stamp:
+            target_held += 1
+        u = ctrl.compute(ns_to_seconds(stamp), odometry_to_state(est.msg),
+                         odometry_to_target(target_msgs[i].msg, mu))
+        rec = wrenches.get(stamp)
+        if rec is None:
+            unanswered += 1
+            continue
+        diff = np.abs(np.asarray(u, float) - wrench_to_array(rec.msg))
+        diff[np.isnan(diff)] = np.inf
+        if diff.max() > max_diff.max():
+            worst_t = ns_to_seconds(stamp)
+        max_diff = np.maximum(max_diff, diff)
+        steps += 1
+    return {
+        "bag": str(bag),
+        "controller": ctrl.variant,
+        "steps": steps,
+        "estimates": len(estimates),
+        "estimates_without_wrench": unanswered,
+        "estimates_without_target": skipped,
+        "targets_held": target_held,
+        "max_abs_diff": {a: float(d) for a, d in zip(WRENCH_AXES, max_diff)},
+        "max": float(max_diff.max()) if steps else math.nan,
+        "worst_t_s": worst_t,
+    }
+
+
+def _print_result(res: dict, tolerance: float | None) -> None:
+    print(f"bag:        {res['bag']}")
+    print(f"controller: {res['controller']} (fresh, offline)")
+    print(f"steps compared: {res['steps']} of {res['estimates']} estimates "
+          f"({res['estimates_without_wrench']} without a recorded wrench, "
+          f"{res['estimates_without_target']} before the first target, "
+          f"{res['targets_held']} with an earlier target)")
+    print("axis  max |u_replay - u_recorded|")
+    for axis, unit in zip(WRENCH_AXES, ("N",) * 3 + ("N m",) * 3):
+        print(f"{axis:<5} {res['max_abs_diff'][axis]:.3e} {unit}")
+    line = f"max   {res['max']:.3e}"
+    if res["worst_t_s"] is not None:
+        line += f" (at t = {res['worst_t_s']:.9g} s)"
+    if tolerance is not None:
+        line += f"  tolerance {tolerance:.3e}: {'PASS' if res['pass'] else 'FAIL'}"
+    print(line)
+
+
+def _cmd_rerun(args, extra: list[str]) -> int:
+    if extra:
+        print(f"rvd-replay: unrecognized arguments with --rerun-controller: {' '.join(extra)}",
+              file=sys.stderr)
+        return 2
+    try:
+        if args.config is not None:
+            cfg = load_scenario(args.config)
+        else:
+            cfg = bag_scenario(args.bag)
+            if cfg is None:
+                print(f"rvd-replay: {args.bag} has no 'scenario' metadata record; "
+                      "give the scenario with --config FILE", file=sys.stderr)
+                return 2
+    except ConfigError as exc:
+        print(f"rvd-replay: invalid configuration: {exc}", file=sys.stderr)
+        return 2
+    except (FileNotFoundError, ValueError) as exc:
+        print(f"rvd-replay: {exc}", file=sys.stderr)
+        return 1
+    try:
+        res = rerun_controller(args.bag, cfg, args.controller)
+    except (FileNotFoundError, ValueError) as exc:
+        print(f"rvd-replay: {exc}", file=sys.stderr)
+        return 1
+    res["tolerance"] = args.tolerance
+    res["pass"] = bool(res["steps"] > 0 and (args.tolerance is None or res["max"] <= args.tolerance))
+    _print_result(res, args.tolerance)
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(res, indent=2) + "\n")
+    if res["steps"] == 0:
+        print("rvd-replay: no estimate has a recorded wrench of the same stamp: nothing compared",
+              file=sys.stderr)
+        return 1
+    return 0 if res["pass"] else 1
+
+
+# --------------------------------------------------------------------------- republishing
+
+def player_candidates() -> list[tuple[Path, Path | None]]:
+    """(executable, workspace install prefix or None) candidates for ``bag_player``, in order.
+
+    The prefix is given for the repository workspace only, which may be built but not sourced.
+    """
+    out: list[tuple[Path, Path | None]] = []
+    explicit = os.environ.get("RVD_BAG_PLAYER")
+    if explicit:
+        out.append((Path(explicit), None))
+    for prefix in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep):
+        if prefix:
+            out.append((Path(prefix) / "lib" / PACKAGE / PLAYER, None))
+    ws = Path(os.environ.get("RVD_ROS2_WS") or REPO_ROOT / "ros2_ws")
+    for prefix in (ws / "install" / PACKAGE, ws / "install"):  # isolated, then merged install
+        out.append((prefix / "lib" / PACKAGE / PLAYER, prefix))
+    return out
+
+
+def find_bag_player() -> tuple[Path, Path | None] | None:
+    """The first existing ``bag_player`` and, if found in an unsourced workspace, its prefix."""
+    for path, prefix in player_candidates():
+        if path.is_file():
+            return path, prefix
+    return None
+
+
+def _workspace_env(prefix: Path) -> dict[str, str]:
+    """The environment of a workspace that was built but not sourced (its Python path, prefix)."""
+    env = dict(os.environ)
+    site = sorted(glob.glob(str(prefix / "lib" / "python3*" / "site-packages")))
+    if site:
+        env["PYTHONPATH"] = os.pathsep.join(site + ([env["PYTHONPATH"]] if env.get("PYTHONPATH") else []))
+    ament = [p for p in env.get("AMENT_PREFIX_PATH", "").split(os.pathsep) if p]
+    if str(prefix) not in ament:
+        env["AMENT_PREFIX_PATH"] = os.pathsep.join([str(prefix)] + ament)
+    return env
+
+
+def player_arguments(args, extra: list[str]) -> list[str]:
+    """The command line handed to ``bag_player``: BAG then the playback options given."""
+    out = [str(args.bag)]
+    if args.rate is not None:
+        out += ["--rate", repr(args.rate)]
+    if args.start_offset is not None:
+        out += ["--start-offset", repr(args.start_offset)]
+    if args.topics:
+        out += ["--topics", *args.topics]
+    if args.loop:
+        out.append("--loop")
+    return out + list(extra)
+
+
+def _cmd_play(args, extra: list[str]) -> int:
+    if args.controller or args.config or args.json or args.tolerance is not None:
+        print("rvd-replay: --controller, --config, --json and --tolerance need --rerun-controller",
+              file=sys.stderr)
+        return 2
+    if not Path(args.bag).exists():
+        print(f"rvd-replay: no bag at {args.bag}", file=sys.stderr)
+        return 1
+    found = find_bag_player()
+    if found is None:
+        tried = "\n  ".join(str(p) for p, _ in player_candidates())
+        print("rvd-replay: republishing a bag onto DDS needs the ROS 2 workspace's "
+              f"'{PLAYER}' executable (package {PACKAGE}), which was not found. Tried:\n  {tried}\n"
+              f"Build and source the workspace first:\n"
+              f"  cd {REPO_ROOT / 'ros2_ws'} && colcon build && source install/setup.bash\n"
+              "(or compare the controller offline, without ROS: rvd-replay BAG --rerun-controller)",
+              file=sys.stderr)
+        return 1
+    path, prefix = found
+    argv = player_arguments(args, extra)
+    env = _workspace_env(prefix) if prefix is not None else dict(os.environ)
+    cmd = [str(path), *argv] if os.access(path, os.X_OK) else [sys.executable, str(path), *argv]
+    sys.stdout.flush()
+    sys.stderr.flush()
+    try:
+        os.execve(cmd[0], cmd, env)
+    except OSError as exc:
+        print(f"rvd-replay: cannot run {path}: {exc}", file=sys.stderr)
+        return 1
+    return 0  # pragma: no cover (execve does not return)
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="rvd-replay", description=__doc__.splitlines()[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter,
+                                epilog="\n".join(__doc__.splitlines()[2:]))
+    p.add_argument("bag", type=Path, metavar="BAG", help="bag directory or .mcap file")
+    off = p.add_argument_group("offline controller re-run")
+    off.add_argument("--rerun-controller", action="store_true",
+                     help="re-run a fresh controller on the recorded estimates and compare wrenches")
+    off.add_argument("--controller", choices=VARIANTS, help="controller variant (default: the scenario's)")
+    off.add_argument("--config", type=Path, help="scenario YAML instead of the bag's scenario record")
+    off.add_argument("--json", type=Path, help="write the comparison as JSON here")
+    off.add_argument("--tolerance", type=float,
+                     help="exit code 1 when the largest absolute difference exceeds this")
+    play = p.add_argument_group("republishing onto DDS (bag_player of the ROS workspace)")
+    play.add_argument("--rate", type=float, help="playback rate factor")
+    play.add_argument("--start-offset", type=float, help="start this many seconds into the bag")
+    play.add_argument("--topics", nargs="+", help="republish only these topics")
+    play.add_argument("--loop", action="store_true", help="play in a loop")
+    return p
+
+
+def main(argv=None) -> int:
+    args, extra = _parser().parse_known_args(argv)
+    if args.rerun_controller:
+        return _cmd_rerun(args, extra)
+    return _cmd_play(args, extra)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

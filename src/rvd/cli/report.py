@@ -1,0 +1,189 @@
+"""``rvd-report``: the metrics table, JSON, figures and a one-file HTML report of recorded bags.
+
+    rvd-report BAG [BAG ...] --out DIR [--labels L [L ...]] [--state truth|estimate]
+
+Prints the same table as ``rvd-sim`` (one column per bag) and writes into DIR:
+``metrics.json`` (one bag: rvd-sim's keys; several: {label: metrics}), the rvd-sim figure
+set (Figs. 2-4 per bag, Figs. 7-10 overlaying all bags) and ``report.html`` (the table, the
+figures embedded as base64 PNG, the scenario summary and the bags).
+"""
+from __future__ import annotations
+
+import argparse
+import base64
+import datetime as _dt
+import html
+import json
+import sys
+from pathlib import Path
+
+from .. import __version__
+from ..config import ConfigError, ScenarioConfig
+from ..metrics import METRIC_KEYS, compute_metrics, format_table
+from ..recording.runs import STATE_TOPICS, bag_name, load_run
+
+
+def default_labels(bags: list[str]) -> list[str]:
+    """Bag names, made unique with ``#i`` where two bags share one."""
+    names = [bag_name(b) for b in bags]
+    if len(set(names)) == len(names):
+        return names
+    return [f"{n}#{i}" if names.count(n) > 1 else n for i, n in enumerate(names)]
+
+
+def _fmt(v) -> str:
+    """A metric value as ``format_table`` prints it."""
+    if v is None:
+        return "-"
+    if isinstance(v, dict):
+        return "/".join(f"{x:.2f}" for x in v.values())
+    if isinstance(v, list):
+        return "[" + ", ".join(f"{x:.3g}" for x in v) + "]"
+    return f"{v:.4g}"
+
+
+def scenario_summary(cfg: ScenarioConfig) -> list[tuple[str, str]]:
+    """The scenario's headline numbers as (name, value) rows."""
+    c, o, s, e, i, tm = (cfg.controller, cfg.orbit, cfg.spacecraft, cfg.estimate, cfg.initial_state,
+                         cfg.timing)
+    K1, K2 = c.gain_diagonals()
+    n, sw, d = cfg.network, cfg.switching, cfg.disturbance
+
+    def vec(v):
+        return "[" + ", ".join(f"{float(x):g}" for x in v) + "]"
+
+    return [
+        ("controller variant", c.variant),
+        ("gains", f"preset ({c.gains})" if not (c.K1 or c.K2) else "explicit"),
+        ("K1 diagonal", vec(K1)),
+        ("K2 diagonal", vec(K2)),
+        ("control period / plant step [s]", f"{tm.control_period_s:g} / {tm.plant_step_s:g}"),
+        ("scenario duration [s]", f"{tm.duration_s:g}"),
+        ("orbit eccentricity", f"{o.eccentricity:g}"),
+        ("perigee altitude [m]", f"{o.perigee_altitude_m:g}"),
+        ("true anomaly at t=0 [rad]", f"{o.true_anomaly0_rad:g}"),
+        ("pursuer mass [kg] (true / model)", f"{s.mass_kg:g} / {e.mass_kg:g}"),
+        ("inertia [kg m^2] (true / model)", f"{vec(s.inertia_kgm2)} / {vec(e.inertia_kgm2)}"),
+        ("disturbance force / torque amplitude", f"{vec(d.force_amplitude_N)} / {vec(d.torque_amplitude_Nm)}"),
+        ("initial r [m] / v [m/s]", f"{vec(i.r_m)} / {vec(i.v_mps)}"),
+        ("initial sigma / omega [rad/s]", f"{vec(i.sigma)} / {vec(i.omega_radps)}"),
+        ("RBF network (nodes, iota, spread)", f"{n.nodes}, {n.iota:g}, {n.spread_factor:g}"),
+        ("switching (mode, order)", f"{sw.mode}, {sw.order}"),
+    ]
+
+
+_CSS = """
+body { font-family: system-ui, sans-serif; margin: 2em auto; max-width: 1100px; color: #222; }
+table { border-collapse: collapse; margin: 0.5em 0 1.5em; font-size: 0.9em; }
+th, td { border: 1px solid #ccc; padding: 0.25em 0.6em; text-align: right; vertical-align: top; }
+th:first-child, td:first-child { text-align: left; }
+thead th { background: #f0f0f0; }
+pre { background: #f7f7f7; padding: 0.6em; overflow-x: auto; font-size: 0.85em; }
+figure { margin: 1em 0; } figure img { max-width: 100%; border: 1px solid #ddd; }
+figcaption { font-size: 0.85em; color: #555; }
+"""
+
+
+def _table(header: list[str], rows: list[list[str]]) -> str:
+    head = "".join(f"<th>{html.escape(h)}</th>" for h in header)
+    body = "".join("<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in row) + "</tr>"
+                   for row in rows)
+    return f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>"
+
+
+def render_html(labels: list[str], metrics: dict[str, dict], infos: list[dict],
+                cfgs: list[ScenarioConfig], figures: list[Path], table_text: str) -> str:
+    """The self-contained report page."""
+    esc = html.escape
+    parts = [
+        "<!DOCTYPE html>", '<html lang="en"><head><meta charset="utf-8">',
+        f"<title>rvd report: {esc(', '.join(labels))}</title><style>{_CSS}</style></head><body>",
+        "<h1>Rendezvous and docking: recorded run report</h1>",
+        f"<p>Generated {esc(_dt.datetime.now().astimezone().isoformat(timespec='seconds'))} "
+        f"by rvd-report {esc(__version__)} from {len(labels)} bag(s).</p>",
+        "<h2>Bags</h2>",
+    ]
+    bag_rows = []
+    for label, info in zip(labels, infos):
+        sw = info["metadata"].get("software", {})
+        cmd = info["metadata"].get("command_line", {})
+        bag_rows.append([
+            label, info["name"], info["bag"], info["state_topic"],
+            f"{info['t_start_s']:g} .. {info['t_end_s']:g}", str(info["steps"]),
+            f"{info['wrench_matched']} matched, {info['wrench_held']} held",
+            ", ".join(f"{k}={v}" for k, v in sw.items()) or "-",
+            " ".join(str(v) for v in cmd.values()) or "-",
+        ])
+    parts.append(_table(["label", "bag", "path", "state from", "t [s]", "steps", "wrench",
+                         "software", "command line"], bag_rows))
+    parts.append("<h2>Metrics</h2>")
+    rows = []
+    for k in METRIC_KEYS:
+        name = k + (" (nn/blend/robust)" if k == "h_fraction" else "")
+        rows.append([name] + [_fmt(metrics[lb][k]) for lb in labels])
+    parts.append(_table(["metric"] + labels, rows))
+    parts.append(f'<pre class="metrics-table">{esc(table_text)}</pre>')
+    parts.append("<h2>Scenario</h2>")
+    summaries = [scenario_summary(c) for c in cfgs]
+    rows = [[name] + [s[j][1] for s in summaries] for j, (name, _) in enumerate(summaries[0])]
+    parts.append(_table(["parameter"] + labels, rows))
+    for label, info in zip(labels, infos):
+        parts.append(f"<details><summary>full scenario of {esc(label)} (YAML)</summary>"
+                     f"<pre>{esc(info['scenario_yaml'])}</pre></details>")
+    parts.append("<h2>Figures</h2>")
+    for path in figures:
+        data = base64.b64encode(Path(path).read_bytes()).decode("ascii")
+        parts.append(f'<figure><img alt="{esc(path.name)}" src="data:image/png;base64,{data}">'
+                     f"<figcaption>{esc(path.name)}</figcaption></figure>")
+    parts.append("</body></html>")
+    return "\n".join(parts) + "\n"
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="rvd-report", description=__doc__.splitlines()[0])
+    p.add_argument("bags", nargs="+", metavar="BAG", help="bag directory or .mcap file")
+    p.add_argument("--out", type=Path, required=True, help="output directory")
+    p.add_argument("--labels", nargs="+", help="one label per bag (default: the bag names)")
+    p.add_argument("--state", choices=sorted(STATE_TOPICS), default="truth",
+                   help="relative state from the truth (default) or the estimate topic")
+    args = p.parse_args(argv)
+    if args.labels is not None and len(args.labels) != len(args.bags):
+        p.error(f"--labels: {len(args.labels)} labels for {len(args.bags)} bags")
+    labels = args.labels or default_labels(args.bags)
+    if len(set(labels)) != len(labels):
+        p.error("--labels: labels must be unique")
+    runs, cfgs, infos = [], [], []
+    for bag, label in zip(args.bags, labels):
+        try:
+            run, cfg, info = load_run(bag, state=args.state, label=label)
+        except ConfigError as exc:
+            print(f"rvd-report: {bag}: invalid scenario record: {exc}", file=sys.stderr)
+            return 2
+        except (FileNotFoundError, ValueError) as exc:
+            print(f"rvd-report: {exc}", file=sys.stderr)
+            return 1
+        runs.append(run)
+        cfgs.append(cfg)
+        infos.append(info)
+    metrics = {lb: compute_metrics(r.t, r.x, r.u, r.h) for lb, r in zip(labels, runs)}
+    table = format_table(metrics)
+    print(table)
+    out = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    payload = metrics[labels[0]] if len(labels) == 1 else metrics
+    (out / "metrics.json").write_text(json.dumps(payload, indent=2) + "\n")
+
+    from ..plots import figure_set
+    errs = {}
+    for i, (run, cfg, info) in enumerate(zip(runs, cfgs, infos)):
+        if run.diag is not None and info["variant"] != "nominal" and args.state == "truth":
+            errs[i] = run.approximation_error(cfg)
+    figures = figure_set(runs, out, errs)
+    (out / "report.html").write_text(render_html(labels, metrics, infos, cfgs, figures, table),
+                                     encoding="utf-8")
+    print(f"wrote metrics.json, {len(figures)} figures and report.html to {out}", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,399 @@
+"""rvd-report, rvd-replay and rvd.recording.runs on real bags.
+
+The bags are recorded from in-process closed-loop runs (rvd.simulation.run_closed_loop) of the
+paper scenario: every sample becomes real ROS 2 messages (nav_msgs/Odometry, WrenchStamped,
+Clock, DiagnosticArray) serialized by rclpy (no DDS) and written with BagWriter, with the
+scenario metadata record, as the recorder node writes them. The controller sees a slightly
+noisy estimate, so truth and estimate differ and the replay must use the estimate.
+"""
+from __future__ import annotations
+
+import base64
+import html
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import WrenchStamped
+from nav_msgs.msg import Odometry
+from rclpy.serialization import serialize_message
+from rosgraph_msgs.msg import Clock
+
+from rvd.attitude import mrp_to_short
+from rvd.backstepping import DIAG_FIELDS, make_controller
+from rvd.cli.replay import main as replay_main
+from rvd.cli.report import main as report_main
+from rvd.config import load_scenario
+from rvd.metrics import compute_metrics, format_table
+from rvd.orbit import KeplerOrbit, TargetState, lvlh_rates_from_eci
+from rvd.recording import BagWriter
+from rvd.recording.runs import (
+    TOPIC_CLOCK,
+    TOPIC_ESTIMATE,
+    TOPIC_STATUS,
+    TOPIC_TARGET,
+    TOPIC_TRUTH,
+    TOPIC_WRENCH,
+    load_run,
+    odometry_to_state,
+    odometry_to_target,
+    seconds_to_ns,
+    state_to_odometry,
+)
+from rvd.simulation import run_closed_loop
+
+NOISE = np.array([1e-3] * 3 + [1e-4] * 3 + [1e-4] * 3 + [1e-5] * 3)  # estimate noise (1 sigma)
+LATENCY_NS = 2_000_000  # [ns] wrench and status received 2 ms after the estimate
+TYPES = {
+    TOPIC_CLOCK: "rosgraph_msgs/msg/Clock",
+    TOPIC_TARGET: "nav_msgs/msg/Odometry",
+    TOPIC_TRUTH: "nav_msgs/msg/Odometry",
+    TOPIC_ESTIMATE: "nav_msgs/msg/Odometry",
+    TOPIC_WRENCH: "geometry_msgs/msg/WrenchStamped",
+    TOPIC_STATUS: "diagnostic_msgs/msg/DiagnosticArray",
+}
+FIGS_ONE = {"fig2_translation.png", "fig3_rotation.png", "fig4_approximation_error.png",
+            "fig7_compare_r.png", "fig8_compare_sigma.png", "fig9_compare_v.png",
+            "fig10_compare_omega.png"}
+
+
+class NoisyEstimate:
+    """A controller seeing the state through a noisy estimator; keeps what it saw."""
+
+    def __init__(self, inner, seed: int):
+        self.inner = inner
+        self.variant = inner.variant
+        self.rng = np.random.default_rng(seed)
+        self.seen: list[tuple[float, np.ndarray]] = []
+
+    @property
+    def diag(self):
+        return self.inner.diag
+
+    def reset(self):
+        self.inner.reset()
+        self.seen.clear()
+
+    def compute(self, t, x, target):
+        xe = x + NOISE * self.rng.standard_normal(12)
+        self.seen.append((t, xe))
+        return self.inner.compute(t, xe, target)
+
+
+# --------------------------------------------------------------------------- messages
+
+def _stamp(msg, t_ns: int) -> None:
+    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(t_ns, 1_000_000_000)
+
+
+def relative_odom(t_ns: int, x) -> Odometry:
+    msg = Odometry()
+    _stamp(msg, t_ns)
+    msg.header.frame_id, msg.child_frame_id = "target_lvlh", "pursuer_body"
+    f = state_to_odometry(x)
+    p, q = msg.pose.pose.position, msg.pose.pose.orientation
+    p.x, p.y, p.z = map(float, f.position)
+    q.x, q.y, q.z, q.w = map(float, f.orientation)
+    lin, ang = msg.twist.twist.linear, msg.twist.twist.angular
+    lin.x, lin.y, lin.z = map(float, f.linear)
+    ang.x, ang.y, ang.z = map(float, f.angular)
+    return msg
+
+
+def target_odom(t_ns: int, r_eci, v_eci) -> Odometry:
+    msg = Odometry()
+    _stamp(msg, t_ns)
+    msg.header.frame_id, msg.child_frame_id = "eci", "target_lvlh"
+    p = msg.pose.pose.position
+    p.x, p.y, p.z = map(float, r_eci)
+    _, r_dot, nu_dot = lvlh_rates_from_eci(r_eci, v_eci)
+    msg.twist.twist.linear.x = r_dot
+    msg.twist.twist.angular.z = nu_dot
+    return msg
+
+
+def wrench(t_ns: int, u) -> WrenchStamped:
+    msg = WrenchStamped()
+    _stamp(msg, t_ns)
+    msg.header.frame_id = "pursuer_body"
+    f, tq = msg.wrench.force, msg.wrench.torque
+    f.x, f.y, f.z, tq.x, tq.y, tq.z = map(float, u)
+    return msg
+
+
+def status(t_ns: int, diag, variant: str) -> DiagnosticArray:
+    msg = DiagnosticArray()
+    _stamp(msg, t_ns)
+    values = [KeyValue(key=k, value=repr(float(v))) for k, v in zip(DIAG_FIELDS, diag)]
+    values.append(KeyValue(key="variant", value=variant))
+    msg.status = [DiagnosticStatus(name="rvd_controller", hardware_id="rvd", message="ok",
+                                   values=values)]
+    return msg
+
+
+def clock(t_ns: int) -> Clock:
+    msg = Clock()
+    msg.clock.sec, msg.clock.nanosec = divmod(t_ns, 1_000_000_000)
+    return msg
+
+
+def record(cfg, bag_dir: Path, seed: int, *, with_status: bool = True, close: bool = True):
+    """Run the closed loop of ``cfg`` and write it as the recorder would; (run, seen, writer)."""
+    ctrl = NoisyEstimate(make_controller(cfg), seed)
+    run = run_closed_loop(cfg, controller=ctrl)
+    orbit = KeplerOrbit.from_config(cfg.orbit)
+    writer = BagWriter(bag_dir, max_chunk_interval_s=None, background_flush=False, metadata={
+        "scenario": {"yaml": cfg.to_yaml()},
+        "software": {"version": "0.1.0", "git_commit": "0123456789abcdef"},
+        "command_line": {"argv": "ros2 launch rvd_ros rendezvous.launch.py"},
+    })
+    for topic, type_name in TYPES.items():
+        if with_status or topic != TOPIC_STATUS:
+            writer.add_topic(topic, type_name)
+
+    def put(topic, msg, log_ns):
+        writer.write(topic, serialize_message(msg), log_ns)
+
+    K = len(run.u)
+    for k in range(K + 1):
+        t_ns = seconds_to_ns(run.t[k])
+        put(TOPIC_CLOCK, clock(t_ns), t_ns)
+        put(TOPIC_TRUTH, relative_odom(t_ns, run.x[k]), t_ns)
+        if k == K:
+            break
+        r_eci, v_eci = orbit.eci_state(run.t[k])
+        put(TOPIC_TARGET, target_odom(t_ns, r_eci, v_eci), t_ns)
+        put(TOPIC_ESTIMATE, relative_odom(t_ns, ctrl.seen[k][1]), t_ns)
+        put(TOPIC_WRENCH, wrench(t_ns, run.u[k]), t_ns + LATENCY_NS)
+        if with_status:
+            put(TOPIC_STATUS, status(t_ns, run.diag[k], cfg.controller.variant), t_ns + LATENCY_NS)
+    if close:
+        writer.close()
+    else:
+        writer.flush()
+    return run, np.array([x for _, x in ctrl.seen]), writer
+
+
+@pytest.fixture(scope="module")
+def bags(tmp_path_factory):
+    root = tmp_path_factory.mktemp("bags")
+    out = {}
+    for gains, duration in (("29", 60.0), ("30", 40.0)):
+        cfg = load_scenario(None, controller={"gains": gains}, timing={"duration_s": duration})
+        path = root / f"gains_{gains}"
+        run, seen, _ = record(cfg, path, seed=int(gains))
+        out[gains] = (path, cfg, run, seen)
+    return out
+
+
+def _same_metrics(got: dict, want: dict) -> None:
+    assert set(got) == set(want)
+    for k, v in want.items():
+        if v is None or got[k] is None:
+            assert got[k] == v, k
+        elif isinstance(v, dict):
+            assert got[k] == pytest.approx(v, rel=1e-9, abs=1e-12), k
+        else:
+            assert got[k] == pytest.approx(v, rel=1e-9, abs=1e-12), k
+
+
+# --------------------------------------------------------------------------- helpers
+
+def test_odometry_helpers_round_trip():
+    rng = np.random.default_rng(7)
+    cfg = load_scenario(None)
+    orbit = KeplerOrbit.from_config(cfg.orbit)
+    for _ in range(20):
+        x = rng.normal(size=12) * [20, 20, 20, 0.4, 0.4, 0.4, 1, 1, 1, 0.1, 0.1, 0.1]
+        x[3:6] = mrp_to_short(x[3:6])  # the wire carries the short set
+        back = odometry_to_state(relative_odom(0, x))
+        assert np.allclose(back, x, rtol=0, atol=1e-13)
+        t = rng.uniform(0, 6000)
+        r, v = orbit.eci_state(t)
+        got = odometry_to_target(target_odom(0, r, v), orbit.mu)
+        want = TargetState.from_eci(r, v, orbit.mu)
+        assert np.allclose(got.as_array(), want.as_array(), rtol=1e-14, atol=0)
+
+
+# --------------------------------------------------------------------------- load_run
+
+def test_load_run_gives_back_the_run(bags):
+    path, cfg, run, _ = bags["29"]
+    got, got_cfg, info = load_run(path)
+    assert got_cfg.to_dict() == cfg.to_dict()
+    assert got.label == "gains_29"
+    assert np.allclose(got.t, run.t, rtol=0, atol=1e-12)
+    assert np.allclose(got.x, run.x, rtol=0, atol=1e-12)
+    assert np.array_equal(got.u, run.u)
+    assert np.array_equal(got.h, run.h)
+    assert np.array_equal(got.diag, run.diag)
+    assert info["steps"] == len(run.u) and info["wrench_matched"] == len(run.u)
+    assert info["wrench_held"] == 0 and info["status_matched"] == len(run.u)
+    assert info["metadata"]["software"]["git_commit"] == "0123456789abcdef"
+    assert info["variant"] == "full"
+
+
+def test_load_run_from_the_estimate(bags):
+    path, _, run, seen = bags["29"]
+    got, _, info = load_run(path, state="estimate", label="est")
+    assert info["state_topic"] == TOPIC_ESTIMATE and got.label == "est"
+    assert len(got.t) == len(run.u)  # the controller saw K estimates
+    assert np.allclose(got.x, seen, rtol=0, atol=1e-12)
+    assert not np.allclose(got.x, run.x[:-1], rtol=0, atol=1e-6)
+    assert np.array_equal(got.u, run.u[:-1])
+
+
+def test_load_run_of_an_unfinished_bag_without_status(tmp_path):
+    cfg = load_scenario(None, controller={"variant": "nominal"}, timing={"duration_s": 5.0})
+    run, _, writer = record(cfg, tmp_path / "killed", seed=1, with_status=False, close=False)
+    try:
+        assert not (tmp_path / "killed" / "metadata.yaml").exists()
+        got, _, info = load_run(tmp_path / "killed")
+        assert np.allclose(got.x, run.x, rtol=0, atol=1e-12)
+        assert np.array_equal(got.u, run.u)
+        assert np.all(np.isnan(got.h)) and got.diag is None
+        assert info["status_matched"] == 0 and not info["has_diagnostics"]
+    finally:
+        writer.close()
+
+
+# --------------------------------------------------------------------------- rvd-report
+
+def test_report_one_bag(bags, tmp_path, capsys):
+    path, cfg, run, _ = bags["29"]
+    out = tmp_path / "report"
+    assert report_main([str(path), "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    metrics = json.loads((out / "metrics.json").read_text())
+    _same_metrics(metrics, compute_metrics(run.t, run.x, run.u, run.h))
+    table = format_table({"gains_29": metrics})
+    assert table in printed
+    assert printed.splitlines()[0].split() == ["metric", "gains_29"]
+    pngs = {p.name for p in out.glob("*.png")}
+    assert pngs == FIGS_ONE
+    page = (out / "report.html").read_text()
+    assert html.escape(table) in page
+    images = page.split('src="data:image/png;base64,')[1:]
+    assert len(images) == len(FIGS_ONE)
+    assert base64.b64decode(images[0].split('"', 1)[0])[:8] == b"\x89PNG\r\n\x1a\n"
+    for text in ("gains_29", str(path), "controller variant", "0123456789abcdef",
+                 "eccentricity", "ros__parameters"):
+        assert text in page
+
+
+def test_report_overlays_two_bags(bags, tmp_path, capsys):
+    (p29, _, r29, _), (p30, _, r30, _) = bags["29"][0:4], bags["30"][0:4]
+    out = tmp_path / "both"
+    assert report_main([str(p29), str(p30), "--out", str(out),
+                        "--labels", "gains (29)", "gains (30)"]) == 0
+    header = capsys.readouterr().out.splitlines()[0]
+    assert "gains (29)" in header and "gains (30)" in header
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert list(metrics) == ["gains (29)", "gains (30)"]
+    _same_metrics(metrics["gains (29)"], compute_metrics(r29.t, r29.x, r29.u, r29.h))
+    _same_metrics(metrics["gains (30)"], compute_metrics(r30.t, r30.x, r30.u, r30.h))
+    assert max(metrics["gains (30)"]["peak_force_N"]) > max(metrics["gains (29)"]["peak_force_N"])
+    pngs = {p.name for p in out.glob("*.png")}
+    per_run = {n.replace(".png", f"_{i}.png") for n in FIGS_ONE if n[:4] in ("fig2", "fig3", "fig4")
+               for i in (0, 1)}
+    assert pngs == per_run | {n for n in FIGS_ONE if n[:4] not in ("fig2", "fig3", "fig4")}
+    assert (out / "report.html").read_text().count("data:image/png;base64,") == len(pngs)
+
+
+def test_report_rejects_bad_labels_and_missing_bags(bags, tmp_path, capsys):
+    path = str(bags["29"][0])
+    with pytest.raises(SystemExit) as exc:
+        report_main([path, "--out", str(tmp_path), "--labels", "a", "b"])
+    assert exc.value.code == 2
+    assert report_main([str(tmp_path / "nope"), "--out", str(tmp_path / "o")]) == 1
+    assert "no bag at" in capsys.readouterr().err
+
+
+# --------------------------------------------------------------------------- rvd-replay
+
+def test_replay_reproduces_the_recorded_wrench(bags, tmp_path, capsys):
+    path, _, run, _ = bags["29"]
+    out = tmp_path / "replay.json"
+    assert replay_main([str(path), "--rerun-controller", "--json", str(out),
+                        "--tolerance", "1e-9"]) == 0
+    printed = capsys.readouterr().out
+    res = json.loads(out.read_text())
+    assert res["steps"] == len(run.u) and res["controller"] == "full" and res["pass"]
+    assert set(res["max_abs_diff"]) == {"fx", "fy", "fz", "tx", "ty", "tz"}
+    assert res["max"] < 1e-9
+    for axis in ("fx", "fy", "fz", "tx", "ty", "tz"):
+        assert any(line.split()[:1] == [axis] for line in printed.splitlines())
+    assert f"steps compared: {len(run.u)}" in printed
+
+
+def test_replay_with_another_controller_differs(bags, tmp_path, capsys):
+    path = bags["29"][0]
+    out = tmp_path / "nominal.json"
+    assert replay_main([str(path), "--rerun-controller", "--controller", "nominal",
+                        "--json", str(out), "--tolerance", "1e-9"]) == 1
+    res = json.loads(out.read_text())
+    assert res["controller"] == "nominal" and not res["pass"]
+    assert res["max"] > 1e-2
+    assert "FAIL" in capsys.readouterr().out
+    # without a tolerance the comparison is only reported
+    assert replay_main([str(path), "--rerun-controller", "--controller", "nominal"]) == 0
+
+
+def test_replay_with_a_config_file(bags, tmp_path):
+    path, cfg, _, _ = bags["30"]
+    cfg_file = tmp_path / "scenario.yaml"
+    cfg_file.write_text(cfg.to_yaml())
+    out = tmp_path / "r.json"
+    assert replay_main([str(path), "--rerun-controller", "--config", str(cfg_file),
+                        "--json", str(out), "--tolerance", "1e-9"]) == 0
+    # the gains (29) scenario is not the one that ran
+    cfg_file.write_text(cfg.with_overrides(controller={"gains": "29"}).to_yaml())
+    assert replay_main([str(path), "--rerun-controller", "--config", str(cfg_file),
+                        "--tolerance", "1e-9"]) == 1
+
+
+def _isolated_env(tmp_path: Path, prefix: Path | None = None) -> dict[str, str]:
+    env = dict(os.environ)
+    env.pop("RVD_BAG_PLAYER", None)
+    env["AMENT_PREFIX_PATH"] = str(prefix) if prefix else str(tmp_path / "no-prefix")
+    env["RVD_ROS2_WS"] = str(tmp_path / "no-ws")
+    return env
+
+
+def test_replay_without_a_built_workspace_says_so(bags, tmp_path, monkeypatch, capsys):
+    for k, v in _isolated_env(tmp_path).items():
+        monkeypatch.setenv(k, v)
+    monkeypatch.delenv("RVD_BAG_PLAYER", raising=False)
+    assert replay_main([str(bags["29"][0]), "--rate", "2"]) == 1
+    err = capsys.readouterr().err
+    assert "bag_player" in err and "colcon build" in err and "--rerun-controller" in err
+
+
+def test_replay_execs_the_bag_player(bags, tmp_path):
+    prefix = tmp_path / "prefix"
+    player = prefix / "lib" / "rvd_ros" / "bag_player"
+    player.parent.mkdir(parents=True)
+    player.write_text(f"#!{sys.executable}\nimport json, sys\nprint(json.dumps(sys.argv[1:]))\n")
+    player.chmod(0o755)
+    bag = str(bags["29"][0])
+    proc = subprocess.run(
+        [sys.executable, "-m", "rvd.cli.replay", bag, "--rate", "2", "--start-offset", "1.5",
+         "--topics", "/rvd/relative/estimate", "/rvd/target/odom", "--loop"],
+        env=_isolated_env(tmp_path, prefix), capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads(proc.stdout) == [bag, "--rate", "2.0", "--start-offset", "1.5", "--topics",
+                                       "/rvd/relative/estimate", "/rvd/target/odom", "--loop"]
+
+
+def test_library_and_clis_do_not_import_ros():
+    code = ("import sys, rvd.recording.runs, rvd.cli.report, rvd.cli.replay; "
+            "bad = [m for m in sys.modules if m.split('.')[0] in "
+            "('rclpy', 'nav_msgs', 'geometry_msgs', 'diagnostic_msgs', 'rosgraph_msgs', 'rosbags')]; "
+            "print(bad); sys.exit(1 if bad else 0)")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
