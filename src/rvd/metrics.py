@@ -58,7 +58,7 @@ def format_table(rows: dict[str, dict]) -> str:
             return "[" + ", ".join(f"{x:.3g}" for x in v) + "]"
         return f"{v:.4g}"
     names = list(METRIC_KEYS)
-    width = max(len(s) for s in names) + 2
+    width = max(len(s) for s in names) + len(" (nn/blend/robust)") + 2
     cols = [max(len(lb), *(len(fmt(rows[lb][k])) for k in names)) + 2 for lb in labels]
     out = ["metric".ljust(width) + "".join(lb.rjust(c) for lb, c in zip(labels, cols))]
     for k in names:
