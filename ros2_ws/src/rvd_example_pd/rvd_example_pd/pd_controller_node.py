@@ -1,0 +1,176 @@
+"""ROS 2 node ``pd_controller``: answers each relative estimate with a PD wrench.
+
+Subscribes ``/rvd/relative/estimate`` and ``/rvd/target/odom`` (nav_msgs/Odometry), publishes
+``/rvd/wrench_cmd`` (geometry_msgs/WrenchStamped, frame ``pursuer_body``) stamped with the
+stamp of the estimate it answers: the plant runs in lockstep and waits for exactly that
+stamp. QoS reliable, keep_last 10, volatile on all three topics. The law is
+:mod:`rvd_example_pd.pd_law`; its parameters are ROS parameters (``config/pd.yaml``).
+
+Target odometry: the one with the estimate's stamp if it has arrived, else the latest one
+(the two topics are not ordered with respect to each other). Before any target odometry
+the orbital terms are left out (they are of the order of 1e-3 N here).
+
+Never publishes a non-finite wrench: if an estimate or the result is not finite, the last
+good wrench is held (zero before the first), so the lockstep plant is never left waiting.
+"""
+from __future__ import annotations
+
+import sys
+from collections import OrderedDict
+
+import numpy as np
+import rclpy
+from geometry_msgs.msg import WrenchStamped
+from nav_msgs.msg import Odometry
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from .pd_law import PDParams, TargetRates, pd_wrench
+
+ESTIMATE_TOPIC = '/rvd/relative/estimate'
+TARGET_TOPIC = '/rvd/target/odom'
+WRENCH_TOPIC = '/rvd/wrench_cmd'
+BODY_FRAME = 'pursuer_body'
+QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=10,
+                 durability=DurabilityPolicy.VOLATILE)
+_TARGET_BUFFER = 32  # target odometries kept for matching stamps
+
+
+def _stamp_key(stamp) -> tuple:
+    return (int(stamp.sec), int(stamp.nanosec))
+
+
+def target_from_msg(msg: Odometry) -> TargetRates:
+    """r_t = |pose.position|, r_dot = twist.linear.x, nu_dot = twist.angular.z of ``/rvd/target/odom``."""
+    p, lin, ang = msg.pose.pose.position, msg.twist.twist.linear, msg.twist.twist.angular
+    return TargetRates.from_odometry((p.x, p.y, p.z), (lin.x, lin.y, lin.z), (ang.x, ang.y, ang.z))
+
+
+def wrench_from_estimate(msg: Odometry, target: TargetRates | None, params: PDParams) -> np.ndarray:
+    """The wrench (6,) answering one ``/rvd/relative/estimate``; ValueError if not finite."""
+    p, q = msg.pose.pose.position, msg.pose.pose.orientation
+    v, w = msg.twist.twist.linear, msg.twist.twist.angular
+    return pd_wrench((p.x, p.y, p.z), (q.x, q.y, q.z, q.w), (v.x, v.y, v.z), (w.x, w.y, w.z), target, params)
+
+
+def wrench_msg(stamp, u) -> WrenchStamped:
+    """WrenchStamped in ``pursuer_body`` with the given stamp; u = [f, tau] (6,)."""
+    out = WrenchStamped()
+    out.header.stamp = stamp
+    out.header.frame_id = BODY_FRAME
+    f, t = out.wrench.force, out.wrench.torque
+    f.x, f.y, f.z, t.x, t.y, t.z = (float(a) for a in u)
+    return out
+
+
+class PDControllerNode(Node):
+    """Thin rclpy shell around :func:`pd_law.pd_wrench`."""
+
+    def __init__(self, **kwargs):
+        super().__init__('pd_controller', **kwargs)
+        defaults = PDParams()
+        for name in PDParams.names():
+            value = getattr(defaults, name)
+            self.declare_parameter(name, [float(x) for x in value] if isinstance(value, list) else value)
+        self.params = self._params_from(self._current())  # raises on bad start-up values
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+
+        self._targets: OrderedDict = OrderedDict()   # stamp -> TargetRates
+        self._latest_target: TargetRates | None = None
+        self._last_good = np.zeros(6)
+        self._warned_no_target = False
+        self.answered = 0
+        self.held = 0
+        self._pub = self.create_publisher(WrenchStamped, WRENCH_TOPIC, QOS)
+        self.create_subscription(Odometry, TARGET_TOPIC, self._on_target, QOS)
+        self.create_subscription(Odometry, ESTIMATE_TOPIC, self._on_estimate, QOS)
+        self.get_logger().info(
+            f'pd_controller: kp_r={self.params.kp_r} kd_r={self.params.kd_r} kp_sigma={self.params.kp_sigma} '
+            f'kd_omega={self.params.kd_omega} m_hat={self.params.mass_hat_kg} '
+            f'use_sim_time={self.get_parameter("use_sim_time").value}')
+
+    # --- parameters
+    def _current(self) -> dict:
+        return {name: self.get_parameter(name).value for name in PDParams.names()}
+
+    @staticmethod
+    def _params_from(values: dict) -> PDParams:
+        vals = dict(values)
+        vals['inertia_hat_kgm2'] = [float(x) for x in vals['inertia_hat_kgm2']]
+        for name in ('kp_r', 'kd_r', 'kp_sigma', 'kd_omega', 'mass_hat_kg', 'mu_m3ps2', 'max_force_N',
+                     'max_torque_Nm'):
+            if isinstance(vals[name], int) and not isinstance(vals[name], bool):
+                vals[name] = float(vals[name])
+        return PDParams(**vals)
+
+    def _on_set_parameters(self, changed) -> SetParametersResult:
+        values = self._current()
+        for p in changed:
+            if p.name in values:
+                values[p.name] = p.value
+        try:
+            new = self._params_from(values)
+        except (ValueError, TypeError) as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        self.params = new
+        return SetParametersResult(successful=True)
+
+    # --- callbacks
+    def _on_target(self, msg: Odometry) -> None:
+        tgt = target_from_msg(msg)
+        if not (np.isfinite([tgt.r_t, tgt.r_dot, tgt.nu_dot]).all() and tgt.r_t > 0.0):
+            self.get_logger().warning('ignoring non-finite target odometry', throttle_duration_sec=5.0)
+            return
+        self._latest_target = tgt
+        self._targets[_stamp_key(msg.header.stamp)] = tgt
+        while len(self._targets) > _TARGET_BUFFER:
+            self._targets.popitem(last=False)
+
+    def _on_estimate(self, msg: Odometry) -> None:
+        target = self._targets.get(_stamp_key(msg.header.stamp), self._latest_target)
+        if target is None and not self._warned_no_target:
+            self._warned_no_target = True
+            self.get_logger().warning(f'no {TARGET_TOPIC} yet: answering without the orbital terms')
+        try:
+            u = wrench_from_estimate(msg, target, self.params)
+            self._last_good = u
+        except (ValueError, FloatingPointError, np.linalg.LinAlgError) as exc:
+            u = self._last_good
+            self.held += 1
+            self.get_logger().warning(f'holding the last wrench: {exc}', throttle_duration_sec=5.0)
+        self._pub.publish(wrench_msg(msg.header.stamp, u))
+        self.answered += 1
+
+
+def _sim_time_given(argv) -> bool:
+    return any('use_sim_time' in a for a in argv)
+
+
+def main(args=None) -> int:
+    argv = sys.argv if args is None else args
+    rclpy.init(args=argv)
+    node = None
+    try:
+        # use_sim_time defaults to true (the plant publishes /clock); an explicit
+        # ``-p use_sim_time:=false`` on the command line wins.
+        overrides = [] if _sim_time_given(argv) else [Parameter('use_sim_time', Parameter.Type.BOOL, True)]
+        node = PDControllerNode(parameter_overrides=overrides)
+        # SingleThreadedExecutor: rclpy 7.1.6's experimental EventsExecutor (faster per round trip)
+        # was measured here to ignore SIGINT/SIGTERM and spin a core at 100 %.
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
