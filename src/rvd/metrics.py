@@ -46,17 +46,21 @@ def compute_metrics(t, x, u, h, final_window_s: float = 20.0) -> dict:
     }
 
 
+def format_value(v) -> str:
+    """A metric value as the tables print it."""
+    if v is None:
+        return "-"
+    if isinstance(v, dict):
+        return "/".join(f"{x:.2f}" for x in v.values())
+    if isinstance(v, list):
+        return "[" + ", ".join(f"{x:.3g}" for x in v) + "]"
+    return f"{v:.4g}"
+
+
 def format_table(rows: dict[str, dict]) -> str:
     """A text table: one column per run label, one row per metric."""
     labels = list(rows)
-    def fmt(v):
-        if v is None:
-            return "-"
-        if isinstance(v, dict):
-            return "/".join(f"{x:.2f}" for x in v.values())
-        if isinstance(v, list):
-            return "[" + ", ".join(f"{x:.3g}" for x in v) + "]"
-        return f"{v:.4g}"
+    fmt = format_value
     names = list(METRIC_KEYS)
     width = max(len(s) for s in names) + len(" (nn/blend/robust)") + 2
     cols = [max(len(lb), *(len(fmt(rows[lb][k])) for k in names)) + 2 for lb in labels]

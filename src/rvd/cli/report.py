@@ -19,7 +19,7 @@ from pathlib import Path
 
 from .. import __version__
 from ..config import ConfigError, ScenarioConfig
-from ..metrics import METRIC_KEYS, compute_metrics, format_table
+from ..metrics import METRIC_KEYS, compute_metrics, format_table, format_value
 from ..recording.runs import STATE_TOPICS, bag_name, load_run
 
 
@@ -29,17 +29,6 @@ def default_labels(bags: list[str]) -> list[str]:
     if len(set(names)) == len(names):
         return names
     return [f"{n}#{i}" if names.count(n) > 1 else n for i, n in enumerate(names)]
-
-
-def _fmt(v) -> str:
-    """A metric value as ``format_table`` prints it."""
-    if v is None:
-        return "-"
-    if isinstance(v, dict):
-        return "/".join(f"{x:.2f}" for x in v.values())
-    if isinstance(v, list):
-        return "[" + ", ".join(f"{x:.3g}" for x in v) + "]"
-    return f"{v:.4g}"
 
 
 def scenario_summary(cfg: ScenarioConfig) -> list[tuple[str, str]]:
@@ -120,7 +109,7 @@ def render_html(labels: list[str], metrics: dict[str, dict], infos: list[dict],
     rows = []
     for k in METRIC_KEYS:
         name = k + (" (nn/blend/robust)" if k == "h_fraction" else "")
-        rows.append([name] + [_fmt(metrics[lb][k]) for lb in labels])
+        rows.append([name] + [format_value(metrics[lb][k]) for lb in labels])
     parts.append(_table(["metric"] + labels, rows))
     parts.append(f'<pre class="metrics-table">{esc(table_text)}</pre>')
     parts.append("<h2>Scenario</h2>")
