@@ -33,7 +33,8 @@ def test_quaternion_and_dcm_round_trips(sigma):
     q = mrp_to_quat(sigma)
     assert np.isclose(np.linalg.norm(q), 1.0) and q[3] >= 0.0
     assert np.allclose(quat_to_mrp(q), s, atol=1e-12)
-    assert np.allclose(quat_to_mrp(-q), s, atol=1e-12)          # q and -q: same attitude
+    # q and -q: the same attitude (at |sigma| = 1, w = 0, the two MRPs are each other's shadow)
+    assert np.allclose(mrp_to_dcm(quat_to_mrp(-q)), mrp_to_dcm(sigma), atol=1e-11)
     assert np.allclose(quat_to_dcm(q), mrp_to_dcm(sigma), atol=1e-12)
     assert np.allclose(mrp_to_dcm(dcm_to_mrp(mrp_to_dcm(sigma))), mrp_to_dcm(sigma), atol=1e-11)
 

@@ -1,0 +1,89 @@
+#!/usr/bin/env python3
+"""Benchmark the ROS 2 loop: lockstep over DDS at 10 Hz and 100 Hz control; prints one JSON object.
+
+    .venv/bin/python scripts/bench_dds.py [--duration 200] [--repeats 1] [--domain-id N]
+
+Three processes (plant_sim -> state_estimator -> adaptive_controller -> plant_sim) on a private
+ROS_DOMAIN_ID, localhost only, the paper scenario for ``--duration`` s, lockstep:
+
+* ``dds_lockstep_realtime_factor_10hz`` / ``_100hz``: simulated time / wall time of the loop
+  (from the first wrench to the last step, measured in the plant; process start-up and
+  discovery excluded, reported as ``dds_startup_s_*``); 100 Hz is control_period_s 0.01;
+* ``dds_cycle_ms_median`` / ``dds_cycle_ms_p99``: per step, truth published -> wrench of that
+  stamp received back by the plant (10 Hz run; the 100 Hz figures have ``_100hz`` appended);
+* ``dds_controller_compute_ms_median_*``: ctrl.compute alone, from the status topic;
+* ``dds_final_state_rel_err_10hz``: |x_K - x_K(run_closed_loop)| / |x_K(run_closed_loop)|.
+
+With ``--repeats N`` each figure is the median over N runs.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import rvd_system  # noqa: E402
+
+from rvd.config import ScenarioConfig  # noqa: E402
+from rvd.simulation import run_closed_loop  # noqa: E402
+
+
+def one_run(cfg, domain_id, ws) -> dict:
+    with tempfile.TemporaryDirectory(prefix='rvd_bench_') as tmp:
+        t0 = time.monotonic()
+        out = rvd_system.run_system(cfg, mode='lockstep', out_dir=Path(tmp), domain_id=domain_id, ws=ws,
+                                    timeout_s=600, log=lambda s: None)
+        total = time.monotonic() - t0
+    r = out.results
+    if r is None or not r['complete']:
+        raise SystemExit('bench_dds: the run did not complete')
+    cyc = r['cycle_s'][r['cycle_s'] >= 0] * 1e3
+    sim = r['steps'] * r['control_period_s']
+    return {'realtime_factor': sim / r['loop_wall_s'], 'cycle_ms_median': float(np.median(cyc)),
+            'cycle_ms_p99': float(np.percentile(cyc, 99)),
+            'compute_ms_median': float(np.nanmedian(r['compute_time_s']) * 1e3),
+            'startup_s': total - r['loop_wall_s'], 'timeouts': int(r['timeouts']), 'x_final': r['x'][-1]}
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument('--duration', type=float, default=200.0, help='simulated time [s]')
+    p.add_argument('--repeats', type=int, default=1)
+    p.add_argument('--domain-id', type=int, help='ROS_DOMAIN_ID (default: $ROS_DOMAIN_ID, else 100 + pid %% 100)')
+    args = p.parse_args(argv)
+    ws = rvd_system.Workspace()
+    ws.ensure_built(lambda s: print(s, file=sys.stderr))
+    domain = rvd_system.default_domain_id() if args.domain_id is None else args.domain_id
+    base = ScenarioConfig().with_overrides(timing={'duration_s': args.duration})
+    out = {}
+    for tag, period in (('10hz', 0.1), ('100hz', 0.01)):
+        cfg = base.with_overrides(timing={'control_period_s': period})
+        runs = [one_run(cfg, domain, ws) for _ in range(args.repeats)]
+        med = {k: float(np.median([r[k] for r in runs])) for k in runs[0] if k != 'x_final'}
+        out[f'dds_lockstep_realtime_factor_{tag}'] = round(med['realtime_factor'], 2)
+        suffix = '' if tag == '10hz' else '_100hz'
+        out[f'dds_cycle_ms_median{suffix}'] = round(med['cycle_ms_median'], 3)
+        out[f'dds_cycle_ms_p99{suffix}'] = round(med['cycle_ms_p99'], 3)
+        out[f'dds_controller_compute_ms_median_{tag}'] = round(med['compute_ms_median'], 4)
+        out[f'dds_startup_s_{tag}'] = round(med['startup_s'], 2)
+        out[f'dds_timeouts_{tag}'] = int(sum(r['timeouts'] for r in runs))
+        if tag == '10hz':
+            ref = run_closed_loop(cfg).x[-1]
+            err = max(np.linalg.norm(r['x_final'] - ref) / np.linalg.norm(ref) for r in runs)
+            out['dds_final_state_rel_err_10hz'] = float(f'{err:.3g}')
+    out.update({'dds_duration_s': args.duration, 'dds_repeats': args.repeats, 'dds_executor': 'EventsExecutor',
+                'dds_rmw': os.environ.get('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp (default)')})
+    print(json.dumps(out))
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

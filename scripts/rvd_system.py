@@ -1,0 +1,373 @@
+"""Build the ROS 2 workspace and run plant, estimator and controller as separate processes.
+
+Plain Python (no rclpy here): each node is started as ``ros2 run rvd_ros <node>``
+would start it, i.e. the executable ``<install>/rvd_ros/lib/rvd_ros/<node>`` with
+``--ros-args --params-file <out>/params.yaml`` (plus ``-p use_sim_time:=true``
+for the estimator and controller), in an environment like the one
+``source install/setup.bash`` gives, on a private ROS_DOMAIN_ID with
+ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST. The plant ends the run; the others are
+then stopped with SIGINT (SIGTERM, SIGKILL if they do not exit). Metrics come
+from the plant's results file with :mod:`rvd.metrics`, as in ``rvd-sim``.
+
+Used by ``scripts/run_system.py`` (``scripts/demo.sh``), ``scripts/bench_dds.py``
+and ``tests/test_ros_nodes.py``.
+"""
+from __future__ import annotations
+
+import argparse
+import ctypes
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from datetime import datetime
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+PACKAGE = 'rvd_ros'
+NODES = ('state_estimator', 'adaptive_controller', 'plant_sim')   # start order; the plant last
+SIM_TIME_NODES = ('state_estimator', 'adaptive_controller')
+STOP_GRACE_S = (5.0, 2.0)        # wait after SIGINT, then after SIGTERM, before SIGKILL
+
+
+class RunError(RuntimeError):
+    """The workspace did not build, a node failed, or the run timed out."""
+
+
+# --- the workspace ----------------------------------------------------------------------
+
+@dataclass
+class Workspace:
+    """A colcon workspace: sources, and where build, install and log go."""
+    src: Path = ROOT / 'ros2_ws' / 'src'
+    build_base: Path = ROOT / 'ros2_ws' / 'build'
+    install: Path = ROOT / 'ros2_ws' / 'install'
+    log_base: Path = ROOT / 'ros2_ws' / 'log'
+
+    @classmethod
+    def under(cls, base: Path, src: Path | None = None) -> 'Workspace':
+        """Build, install and log below ``base`` (e.g. a temporary directory)."""
+        base = Path(base)
+        return cls(src=Path(src) if src else cls.src, build_base=base / 'build', install=base / 'install',
+                   log_base=base / 'log')
+
+    @property
+    def prefix(self) -> Path:
+        """The package's install prefix (colcon's isolated layout)."""
+        return self.install / PACKAGE
+
+    @property
+    def stamp(self) -> Path:
+        return self.install / f'.{PACKAGE}_built'
+
+    def executable(self, node: str) -> Path:
+        return self.prefix / 'lib' / PACKAGE / node
+
+    def share(self, *parts) -> Path:
+        return self.prefix.joinpath('share', PACKAGE, *parts)
+
+    def needs_build(self) -> bool:
+        """True when install/ lacks an executable or a source file is newer than the last build."""
+        if not self.stamp.exists() or not all(self.executable(n).exists() for n in NODES):
+            return True
+        built = self.stamp.stat().st_mtime
+        for p in (self.src / PACKAGE).rglob('*'):
+            if p.is_file() and '__pycache__' not in p.parts and p.stat().st_mtime > built:
+                return True
+        return False
+
+    def build(self, quiet: bool = True) -> None:
+        """``colcon build --packages-up-to rvd_ros`` into this workspace's build/install/log."""
+        colcon = Path(sys.executable).with_name('colcon')
+        cmd = [str(colcon) if colcon.exists() else 'colcon', '--log-base', str(self.log_base), 'build',
+               '--base-paths', str(self.src), '--build-base', str(self.build_base),
+               '--install-base', str(self.install), '--packages-up-to', PACKAGE]
+        t0 = time.time()
+        proc = subprocess.run(cmd, cwd=ROOT, capture_output=quiet, text=True)
+        if proc.returncode != 0:
+            tail = (proc.stdout or '')[-3000:] + (proc.stderr or '')[-3000:]
+            raise RunError(f'colcon build failed ({" ".join(cmd)}):\n{tail}')
+        self.stamp.parent.mkdir(parents=True, exist_ok=True)
+        self.stamp.write_text(f'{t0}\n')
+        os.utime(self.stamp, (t0, t0))   # sources edited during the build stay "newer"
+
+    def ensure_built(self, log=print) -> None:
+        if self.needs_build():
+            log(f'[run_system] building {PACKAGE} with colcon into {self.install}')
+            self.build()
+
+    def environment(self, domain_id: int, base: dict | None = None) -> dict:
+        """The child environment: ``source install/setup.bash`` plus the DDS settings."""
+        env = dict(os.environ if base is None else base)
+        site = sorted(self.prefix.glob('lib/python3*/site-packages'))
+        if site:
+            env['PYTHONPATH'] = os.pathsep.join([str(site[-1])] + [p for p in [env.get('PYTHONPATH')] if p])
+        venv = Path(sys.prefix)
+        ament = [str(self.prefix)] + ([str(venv)] if (venv / 'share' / 'ament_index').exists() else [])
+        ament += [p for p in env.get('AMENT_PREFIX_PATH', '').split(os.pathsep) if p and p not in ament]
+        env['AMENT_PREFIX_PATH'] = os.pathsep.join(ament)
+        env['ROS_DOMAIN_ID'] = str(int(domain_id))
+        env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+        profile = self.share('config', 'fastdds_discovery.xml')
+        if profile.exists():
+            env.setdefault('FASTRTPS_DEFAULT_PROFILES_FILE', str(profile))
+        env['PYTHONUNBUFFERED'] = '1'
+        return env
+
+
+def default_domain_id() -> int:
+    """ROS_DOMAIN_ID of the environment if set (scripts/_env.sh sets a private one), else 100..199 by pid."""
+    env = os.environ.get('ROS_DOMAIN_ID')
+    return int(env) if env else 100 + os.getpid() % 100
+
+
+# --- processes ------------------------------------------------------------------------------
+
+def _die_with_parent() -> None:
+    """preexec: SIGTERM to the child if the launcher dies without cleaning up (Linux)."""
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)   # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+
+def node_command(ws: Workspace, node: str, params_file: Path) -> list[str]:
+    """The command line of one node, as ``ros2 run rvd_ros <node> --ros-args ...``."""
+    cmd = [str(ws.executable(node)), '--ros-args', '--params-file', str(params_file)]
+    if node in SIM_TIME_NODES:
+        cmd += ['-p', 'use_sim_time:=true']
+    return cmd
+
+
+def start_node(ws: Workspace, node: str, params_file: Path, env: dict, log_dir: Path) -> subprocess.Popen:
+    """Start one node in its own session (Ctrl-C on the terminal reaches only the launcher)."""
+    log_dir.mkdir(parents=True, exist_ok=True)
+    with open(log_dir / f'{node}.log', 'wb') as out:
+        return subprocess.Popen(node_command(ws, node, params_file), env=env, stdin=subprocess.DEVNULL,
+                                stdout=out, stderr=subprocess.STDOUT, start_new_session=True,
+                                preexec_fn=_die_with_parent)
+
+
+def stop_processes(procs: dict[str, subprocess.Popen], grace=STOP_GRACE_S) -> dict[str, int]:
+    """SIGINT to every live process, wait; then SIGTERM, wait; then SIGKILL. Returns exit codes."""
+    for sig, wait_s in ((signal.SIGINT, grace[0]), (signal.SIGTERM, grace[1]), (signal.SIGKILL, 5.0)):
+        live = [p for p in procs.values() if p.poll() is None]
+        if not live:
+            break
+        for p in live:
+            try:
+                p.send_signal(sig)
+            except ProcessLookupError:
+                pass
+        deadline = time.monotonic() + wait_s
+        for p in live:
+            try:
+                p.wait(timeout=max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                pass
+    return {n: p.wait() for n, p in procs.items()}
+
+
+# --- one run ----------------------------------------------------------------------------------
+
+@dataclass
+class RunOutcome:
+    """What a run left: results (the plant's npz as a dict), metrics, exit codes, paths."""
+    out_dir: Path
+    results: dict | None
+    metrics: dict | None
+    exit_codes: dict
+    pids: dict
+    interrupted: bool = False
+    label: str = ''
+    logs: dict = field(default_factory=dict)
+
+
+def write_params(cfg, out_dir: Path, plant: dict) -> Path:
+    """``<out>/params.yaml``: the scenario under ``/**`` and the node sections."""
+    sys.path.insert(0, str(ROOT / 'ros2_ws' / 'src' / PACKAGE))
+    try:
+        from rvd_ros.params import params_file_text  # noqa: E402 (ROS-free at import)
+    finally:
+        sys.path.pop(0)
+    path = out_dir / 'params.yaml'
+    path.write_text(params_file_text(cfg, {'plant_sim': plant}))
+    return path
+
+
+def load_results(path: Path) -> dict:
+    with np.load(path) as d:
+        return {k: (d[k].item() if d[k].shape == () else d[k]) for k in d.files}
+
+
+def run_system(cfg, *, mode: str = 'lockstep', speed_factor: float = 1.0, out_dir: Path | None = None,
+               domain_id: int | None = None, ws: Workspace | None = None, timeout_s: float | None = None,
+               plant_params: dict | None = None, log=print, on_started=None) -> RunOutcome:
+    """Run the scenario ``cfg`` (rvd.config.ScenarioConfig) over DDS to its end; returns the outcome.
+
+    ``on_started(procs)`` is called once all processes are started. KeyboardInterrupt
+    (Ctrl-C, or SIGTERM mapped to it by :func:`main`) stops the nodes cleanly and
+    returns with ``interrupted=True``. Raises RunError if a node fails.
+    """
+    from rvd.metrics import compute_metrics
+
+    ws = ws or Workspace()
+    ws.ensure_built(log)
+    out_dir = Path(out_dir or ROOT / 'runs' / datetime.now().strftime('%Y%m%d-%H%M%S'))
+    out_dir.mkdir(parents=True, exist_ok=True)
+    results_path = out_dir / 'plant_results.npz'
+    results_path.unlink(missing_ok=True)
+    plant = {'mode': mode, 'speed_factor': float(speed_factor), 'results_path': str(results_path)}
+    plant.update(plant_params or {})
+    params = write_params(cfg, out_dir, plant)
+    domain_id = default_domain_id() if domain_id is None else int(domain_id)
+    env = ws.environment(domain_id)
+    label = f'{cfg.controller.variant}, gains ({cfg.controller.gains})'
+    log(f'[run_system] {label}, {mode}, {cfg.timing.duration_s:g} s on ROS_DOMAIN_ID={domain_id}; '
+        f'output in {out_dir}')
+    procs: dict[str, subprocess.Popen] = {}
+    interrupted = False
+    failure = None
+    t0 = time.monotonic()
+    try:
+        for node in NODES:
+            procs[node] = start_node(ws, node, params, env, out_dir / 'logs')
+        pids = {n: p.pid for n, p in procs.items()}
+        (out_dir / 'pids.json').write_text(json.dumps(pids) + '\n')
+        if on_started:
+            on_started(procs)
+        while procs['plant_sim'].poll() is None:
+            dead = [n for n, p in procs.items() if p.poll() is not None]
+            if dead:
+                failure = f'{dead[0]} exited with code {procs[dead[0]].returncode} before the plant finished'
+                break
+            if timeout_s is not None and time.monotonic() - t0 > timeout_s:
+                failure = f'run did not finish within {timeout_s} s'
+                break
+            time.sleep(0.05)
+        else:
+            if procs['plant_sim'].returncode != 0:
+                failure = f'plant_sim exited with code {procs["plant_sim"].returncode}'
+    except KeyboardInterrupt:
+        interrupted = True
+    finally:
+        # a second Ctrl-C (or a SIGTERM) must not cut the cleanup short
+        previous = {s: signal.signal(s, signal.SIG_IGN) for s in (signal.SIGINT, signal.SIGTERM)}
+        try:
+            codes = stop_processes(procs)
+        finally:
+            for s, h in previous.items():
+                signal.signal(s, h)
+    logs = {n: (out_dir / 'logs' / f'{n}.log') for n in procs}
+    if failure and not interrupted:
+        tails = '\n'.join(f'--- {n}.log\n' + p.read_text(errors='replace')[-1500:] for n, p in logs.items()
+                          if p.exists())
+        raise RunError(f'{failure}\n{tails}')
+    results = load_results(results_path) if results_path.exists() else None
+    metrics = None
+    if results is not None and results['steps'] > 0:
+        metrics = compute_metrics(results['t'], results['x'], results['u'], results['h'])
+    return RunOutcome(out_dir=out_dir, results=results, metrics=metrics, exit_codes=codes,
+                      pids={n: p.pid for n, p in procs.items()}, interrupted=interrupted, label=label, logs=logs)
+
+
+def summary_lines(outcome: RunOutcome) -> list[str]:
+    """The counters and speed of a run, for the console."""
+    r = outcome.results
+    if r is None:
+        return []
+    sim = r['steps'] * r['control_period_s']
+    lines = [f"{r['mode']}: {r['steps']} steps ({sim:g} s simulated) in {r['loop_wall_s']:.2f} s wall "
+             f"({sim / r['loop_wall_s']:.1f}x real time); timeouts {r['timeouts']}, late {r['late_commands']}, "
+             f"stale {r['stale_commands']}, rejected {r['rejected_commands']}"]
+    cyc = r['cycle_s'][r['cycle_s'] >= 0] * 1e3
+    if cyc.size:
+        lines.append(f'cycle (state published -> wrench back) median {np.median(cyc):.2f} ms, '
+                     f'p99 {np.percentile(cyc, 99):.2f} ms')
+    return lines
+
+
+# --- command line -------------------------------------------------------------------------------
+
+def build_parser() -> argparse.ArgumentParser:
+    from rvd.cli.sim import add_scenario_args
+
+    p = argparse.ArgumentParser(prog='run_system.py', description='Run plant, estimator and adaptive '
+                                'controller as ROS 2 processes and print the metrics table of rvd-sim.')
+    add_scenario_args(p)
+    p.add_argument('--mode', choices=('lockstep', 'realtime'), default='lockstep', help='plant time discipline')
+    p.add_argument('--speed-factor', type=float, default=1.0, help='realtime: simulated s per wall s')
+    p.add_argument('--lockstep-timeout', type=float, help='lockstep: wall s to wait for each wrench')
+    p.add_argument('--timeout-policy', choices=('hold_last', 'zero'), help='lockstep: wrench after a timeout')
+    p.add_argument('--domain-id', type=int, help='ROS_DOMAIN_ID (default: $ROS_DOMAIN_ID, else 100 + pid %% 100)')
+    p.add_argument('--out', type=Path, help='output directory (default runs/<timestamp>)')
+    p.add_argument('--timeout', type=float, help='give up after this many wall-clock seconds')
+    p.add_argument('--workspace-base', type=Path,
+                   help='colcon build/install/log below this directory instead of ros2_ws/')
+    return p
+
+
+def _sigterm_as_interrupt(signum, frame):
+    raise KeyboardInterrupt
+
+
+def main(argv=None) -> int:
+    from rvd.cli.sim import scenario_from_args
+    from rvd.config import ConfigError
+    from rvd.metrics import format_table
+
+    args = build_parser().parse_args(argv)
+    try:
+        cfg = scenario_from_args(args)
+    except ConfigError as exc:
+        print(f'run_system: invalid configuration: {exc}', file=sys.stderr)
+        return 2
+    if args.speed_factor <= 0:
+        print('run_system: --speed-factor must be > 0', file=sys.stderr)
+        return 2
+    plant = {}
+    if args.lockstep_timeout is not None:
+        plant['lockstep_timeout_s'] = args.lockstep_timeout
+    if args.timeout_policy:
+        plant['timeout_policy'] = args.timeout_policy
+    signal.signal(signal.SIGTERM, _sigterm_as_interrupt)
+    log = lambda s: print(s, file=sys.stderr, flush=True)  # noqa: E731
+    ws = Workspace.under(args.workspace_base) if args.workspace_base else Workspace()
+    try:
+        outcome = run_system(cfg, mode=args.mode, speed_factor=args.speed_factor, out_dir=args.out,
+                             domain_id=args.domain_id, ws=ws, timeout_s=args.timeout, plant_params=plant,
+                             log=log)
+    except KeyboardInterrupt:      # during the build
+        return 0
+    except RunError as exc:
+        print(f'run_system: {exc}', file=sys.stderr)
+        return 1
+    if outcome.interrupted:
+        r = outcome.results
+        done = f" at t = {r['steps'] * r['control_period_s']:g} s" if r else ''
+        log(f'[run_system] interrupted{done}; all nodes stopped (exit codes {outcome.exit_codes})')
+        return 0
+    if outcome.metrics is None:
+        print('run_system: the plant wrote no results', file=sys.stderr)
+        return 1
+    print(format_table({outcome.label: outcome.metrics}))
+    for line in summary_lines(outcome):
+        log(f'[run_system] {line}')
+    (outcome.out_dir / 'metrics.json').write_text(json.dumps(outcome.metrics, indent=2) + '\n')
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(outcome.metrics, indent=2) + '\n')
+    bad = {n: c for n, c in outcome.exit_codes.items() if c != 0}
+    if bad:
+        print(f'run_system: nodes exited with {bad}', file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
