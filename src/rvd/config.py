@@ -177,6 +177,20 @@ class SwitchingConfig:
 
 
 @dataclass
+class ActuatorConfig:
+    """Per-axis actuator limits in pursuer_body: |f_i| <= max_force_N[i] [N], |tau_i| <= max_torque_Nm[i] [N m].
+
+    The defaults never bind in the paper scenario (its peaks are below 90 N and 4 N m); the
+    wrench applied is the clipped one, in the in-process loop and in the controller node alike.
+    """
+    max_force_N: list = _vec([1000.0, 1000.0, 1000.0], 3, positive=True)
+    max_torque_Nm: list = _vec([100.0, 100.0, 100.0], 3, positive=True)
+
+    def limits(self) -> np.ndarray:
+        return np.array(self.max_force_N + self.max_torque_Nm, dtype=float)
+
+
+@dataclass
 class TimingConfig:
     """Control period and plant step [s] (NOTES item 19); duration of a run [s]."""
     control_period_s: float = _num(0.1, positive=True)
@@ -201,6 +215,7 @@ class ScenarioConfig:
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     network: NetworkConfig = field(default_factory=NetworkConfig)
     switching: SwitchingConfig = field(default_factory=SwitchingConfig)
+    actuator: ActuatorConfig = field(default_factory=ActuatorConfig)
     timing: TimingConfig = field(default_factory=TimingConfig)
 
     # --- dict / YAML ---------------------------------------------------------

@@ -2,12 +2,11 @@
 
 :class:`StateGuard` decides whether a measured relative state may be used: it must be finite,
 in the expected frames, fresh and within physical range. :func:`saturate` clips a wrench to
-per-axis actuator limits. Both are ROS-free; the controller node and the in-process loop use them.
+the per-axis actuator limits of ``scenario.actuator``. Both are ROS-free; the controller node and the in-process loop use them.
 """
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -22,16 +21,6 @@ class GuardConfig:
     quaternion_norm_tol: float = 1.0e-3  # |q| must be 1 within this
     expected_frame_id: str = "target_lvlh"
     expected_child_frame_id: str = "pursuer_body"
-
-
-@dataclass
-class ActuatorLimits:
-    """Per-axis limits of the force [N] and torque [N m] in pursuer_body (None: unlimited)."""
-    max_force_N: list = field(default_factory=lambda: [math.inf] * 3)
-    max_torque_Nm: list = field(default_factory=lambda: [math.inf] * 3)
-
-    def as_array(self) -> np.ndarray:
-        return np.concatenate([self.max_force_N, self.max_torque_Nm]).astype(float)
 
 
 class StateGuard:

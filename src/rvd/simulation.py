@@ -11,6 +11,7 @@ from .backstepping import DIAG_FIELDS, Controller, d_star, make_controller
 from .config import ScenarioConfig
 from .orbit import KeplerOrbit, TargetState
 from .plant import Plant
+from .safety import saturate
 
 
 @dataclass
@@ -55,7 +56,10 @@ class RunSeries:
 
 def run_closed_loop(cfg: ScenarioConfig, controller: Controller | None = None, label: str = "",
                     progress: bool = False) -> RunSeries:
-    """Run the scenario of ``cfg`` for cfg.timing.duration_s; returns the sampled run."""
+    """Run the scenario of ``cfg`` for cfg.timing.duration_s; returns the sampled run.
+
+    u is the applied wrench: the controller's, clipped to ``cfg.actuator`` limits.
+    """
     plant = Plant(cfg)
     ctrl = controller if controller is not None else make_controller(cfg)
     ctrl.reset()
@@ -67,12 +71,13 @@ def run_closed_loop(cfg: ScenarioConfig, controller: Controller | None = None, l
     diag = np.zeros((K, len(DIAG_FIELDS)))
     has_diag = hasattr(ctrl, "diag")
     nominal = getattr(ctrl, "variant", "") == "nominal"
+    limits = cfg.actuator.limits()
     wall0 = time.perf_counter()
     next_report = 0.1
     for k in range(K):
         t[k] = plant.t
         x[k] = plant.x
-        u[k] = ctrl.compute(plant.t, plant.x, plant.target_state())
+        u[k], _ = saturate(ctrl.compute(plant.t, plant.x, plant.target_state()), limits)
         if has_diag:
             diag[k] = ctrl.diag
         plant.step(u[k], T)

@@ -90,6 +90,15 @@
         literal_ab:
         - 5.0
         - 28.0
+      actuator:
+        max_force_N:
+        - 1000.0
+        - 1000.0
+        - 1000.0
+        max_torque_Nm:
+        - 100.0
+        - 100.0
+        - 100.0
       timing:
         control_period_s: 0.1
         plant_step_s: 0.01
