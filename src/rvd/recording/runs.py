@@ -38,7 +38,6 @@ from mcap.reader import make_reader
 from mcap.records import Schema
 from mcap_ros2.decoder import DecoderFactory
 
-from rvd.attitude import mrp_to_dcm, mrp_to_quat, quat_to_mrp
 from rvd.backstepping import DIAG_FIELDS
 from rvd.config import ConfigError, ScenarioConfig, scenario_section
 from rvd.orbit import TargetState
@@ -47,6 +46,8 @@ from rvd.recording.repair import is_finalized, mcap_files, read_bag_messages, re
     recover_records
 from rvd.recording.schemas import message_schema
 from rvd.simulation import RunSeries
+from rvd.wire import (NS_PER_S, ns_to_seconds, relative_state_fields, relative_state_from_fields,  # noqa: F401
+                      seconds_to_ns, target_from_fields)
 
 TOPIC_CLOCK = "/clock"
 TOPIC_TARGET = "/rvd/target/odom"
@@ -65,22 +66,12 @@ WRENCH_AXES = ("fx", "fy", "fz", "tx", "ty", "tz")
 
 def stamp_to_ns(stamp: Any) -> int:
     """builtin_interfaces/Time (``sec``, ``nanosec``) -> integer nanoseconds."""
-    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+    return int(stamp.sec) * NS_PER_S + int(stamp.nanosec)
 
 
 def ns_to_stamp(t_ns: int) -> tuple[int, int]:
     """Integer nanoseconds -> (sec, nanosec) of a builtin_interfaces/Time."""
-    return divmod(int(t_ns), 1_000_000_000)
-
-
-def seconds_to_ns(t_s: float) -> int:
-    """Seconds -> the nearest integer nanosecond (how a node stamps t_k = k T)."""
-    return int(round(float(t_s) * 1e9))
-
-
-def ns_to_seconds(t_ns: int) -> float:
-    """Integer nanoseconds -> seconds, correctly rounded (t = stamp seconds)."""
-    return int(t_ns) / 1e9
+    return divmod(int(t_ns), NS_PER_S)
 
 
 def _xyz(v: Any) -> list[float]:
@@ -94,16 +85,8 @@ def odometry_to_state(msg: Any) -> np.ndarray:
     """
     pose, twist = msg.pose.pose, msg.twist.twist
     o = pose.orientation
-    q = np.array([float(o.x), float(o.y), float(o.z), float(o.w)])
-    if not np.all(np.isfinite(q)) or q @ q <= 0.0:
-        raise ValueError(f"orientation {q.tolist()} is not a rotation")
-    sigma = quat_to_mrp(q)
-    x = np.empty(12)
-    x[0:3] = mrp_to_dcm(sigma) @ np.array(_xyz(pose.position))
-    x[3:6] = sigma
-    x[6:9] = _xyz(twist.linear)
-    x[9:12] = _xyz(twist.angular)
-    return x
+    return relative_state_from_fields(_xyz(pose.position), [float(o.x), float(o.y), float(o.z), float(o.w)],
+                                      _xyz(twist.linear), _xyz(twist.angular))
 
 
 @dataclass(frozen=True)
@@ -118,18 +101,14 @@ class RelativeOdometry:
 
 def state_to_odometry(x) -> RelativeOdometry:
     """Inverse of :func:`odometry_to_state`: the pose/twist fields that encode state x (12,)."""
-    x = np.asarray(x, dtype=float)
-    sigma = np.ascontiguousarray(x[3:6])
-    return RelativeOdometry(position=mrp_to_dcm(sigma).T @ x[0:3], orientation=mrp_to_quat(sigma),
-                            linear=x[6:9].copy(), angular=x[9:12].copy())
+    p, q, v, w = relative_state_fields(x)
+    return RelativeOdometry(position=p, orientation=q, linear=np.array(v), angular=np.array(w))
 
 
 def odometry_to_target(msg: Any, mu: float) -> TargetState:
     """The controller's :class:`TargetState` from a ``/rvd/target/odom`` Odometry."""
-    p = np.array(_xyz(msg.pose.pose.position))
     tw = msg.twist.twist
-    return TargetState.from_lvlh_rates(float(np.linalg.norm(p)), float(tw.linear.x),
-                                       float(tw.angular.z), float(mu))
+    return target_from_fields(_xyz(msg.pose.pose.position), _xyz(tw.linear), _xyz(tw.angular), float(mu))
 
 
 def wrench_to_array(msg: Any) -> np.ndarray:

@@ -25,13 +25,11 @@ from geometry_msgs.msg import WrenchStamped
 from nav_msgs.msg import Odometry
 from rclpy.serialization import deserialize_message
 
-from rvd.attitude import dcm_to_mrp, mrp_to_dcm, mrp_to_quat, quat_to_mrp
-from rvd.orbit import TargetState, lvlh_dcm, lvlh_rates_from_eci
+from rvd.wire import (NS_PER_S, ns_to_seconds, relative_state_fields, relative_state_from_fields,  # noqa: F401
+                      seconds_to_ns, target_fields, target_from_fields)
 
 from . import cdr
 from .interfaces import BODY_FRAME, ECI_FRAME, LVLH_FRAME
-
-NS_PER_S = 1_000_000_000
 
 
 class FrameError(ValueError):
@@ -39,16 +37,6 @@ class FrameError(ValueError):
 
 
 # --- time ------------------------------------------------------------------------
-
-def seconds_to_ns(t: float) -> int:
-    """Seconds -> integer nanoseconds (rounded)."""
-    return int(round(float(t) * NS_PER_S))
-
-
-def ns_to_seconds(ns: int) -> float:
-    """Integer nanoseconds -> seconds (float)."""
-    return int(ns) / NS_PER_S
-
 
 def stamp_to_ns(stamp) -> int:
     """builtin_interfaces/Time -> integer nanoseconds."""
@@ -60,47 +48,7 @@ def set_stamp(stamp, ns: int) -> None:
     stamp.sec, stamp.nanosec = divmod(int(ns), NS_PER_S)
 
 
-# --- numbers <-> Odometry fields ---------------------------------------------------
-
-def relative_state_fields(x):
-    """x (12,) -> (position in tb (3,), quaternion [x, y, z, w] (4,), v in pb (3,), omega in pb (3,))."""
-    x = np.asarray(x, dtype=float)
-    sigma = np.ascontiguousarray(x[3:6])
-    return mrp_to_dcm(sigma).T @ x[0:3], mrp_to_quat(sigma), x[6:9], x[9:12]
-
-
-def relative_state_from_fields(position, orientation, linear, angular) -> np.ndarray:
-    """Inverse of :func:`relative_state_fields` (sigma with |sigma| <= 1)."""
-    sigma = quat_to_mrp(np.array(orientation, dtype=float))
-    x = np.empty(12)
-    x[0:3] = mrp_to_dcm(sigma) @ np.array(position, dtype=float)
-    x[3:6] = sigma
-    x[6:9] = linear
-    x[9:12] = angular
-    return x
-
-
-def target_fields(r_eci, v_eci):
-    """Target ECI state -> (position (3,), quaternion tb wrt eci (4,), twist.linear (3,), twist.angular (3,)).
-
-    Uses :func:`rvd.orbit.lvlh_rates_from_eci`, so the receiver rebuilds the same
-    TargetState as ``TargetState.from_eci``.
-    """
-    r_eci = np.asarray(r_eci, dtype=float)
-    v_eci = np.asarray(v_eci, dtype=float)
-    r_t, r_dot, nu_dot = lvlh_rates_from_eci(r_eci, v_eci)
-    q = mrp_to_quat(dcm_to_mrp(lvlh_dcm(r_eci, v_eci)))
-    return r_eci, q, (r_dot, r_t * nu_dot, 0.0), (0.0, 0.0, nu_dot)
-
-
-def target_from_fields(position, linear, angular, mu: float) -> TargetState:
-    """TargetState.from_lvlh_rates(|position|, linear.x, angular.z, mu)."""
-    r = np.array(position, dtype=float)
-    r_t = float(np.sqrt(r @ r))             # the expression of lvlh_rates_from_eci
-    return TargetState.from_lvlh_rates(r_t, float(linear[0]), float(angular[2]), mu)
-
-
-# --- message objects -----------------------------------------------------------------
+# --- message objects (the numbers <-> fields part is rvd.wire) ------------------------ -----------------------------------------------------------------
 
 def _fill_odometry(msg: Odometry, stamp_ns, frame, child, position, orientation, linear, angular) -> Odometry:
     set_stamp(msg.header.stamp, stamp_ns)
