@@ -25,12 +25,11 @@ x-ros: &ros
     FASTDDS_BUILTIN_TRANSPORTS: UDPv4
 
 services:
-  plant_sim:
+  plant_sim:                   # the clock source: runs on wall time, publishes /clock
     <<: *ros
     command: >-
       ros2 run rvd_ros plant_sim --ros-args
       --params-file /ws/ros2_ws/install/rvd_ros/share/rvd_ros/config/scenario.yaml
-      -p use_sim_time:=true
     depends_on: [state_estimator, bag_recorder]
 
   state_estimator:

@@ -204,7 +204,10 @@ def test_service_params_file_exists_where_the_image_has_it(service):
     params = yaml.safe_load(repo_file.read_text())
     assert isinstance(params, dict) and any("ros__parameters" in (v or {}) for v in params.values()), repo_file
     pairs = [ros_args[i + 1] for i, a in enumerate(ros_args[:-1]) if a == "-p"]
-    assert "use_sim_time:=true" in pairs, f"{service}: needs -p use_sim_time:=true"
+    if service == "plant_sim":      # the clock source runs on wall time and publishes /clock
+        assert "use_sim_time:=true" not in pairs, "plant_sim must not follow its own /clock"
+    else:
+        assert "use_sim_time:=true" in pairs, f"{service}: needs -p use_sim_time:=true"
 
 
 def test_one_domain_and_a_discovery_range_that_reaches_the_other_containers():
