@@ -174,7 +174,12 @@ def test_shipped_parameter_file_is_the_dataclass_defaults():
     doc = yaml.safe_load(text)
     assert doc["/**"] == yaml.safe_load(ScenarioConfig().to_yaml())["/**"]
     assert load_scenario(PKG / "config" / "scenario.yaml") == ScenarioConfig()
+    def flat(d, prefix=""):         # dotted names are written nested (guard: {max_age_s: ...})
+        out = {}
+        for k, v in d.items():
+            out.update(flat(v, f"{prefix}{k}.") if isinstance(v, dict) else {f"{prefix}{k}": v})
+        return out
     for node, spec in NODE_PARAMETERS.items():
-        params = doc[node]["ros__parameters"]
+        params = flat(doc[node]["ros__parameters"])
         assert {k: v for k, v in params.items() if k != "use_sim_time"} == {k: p.default for k, p in spec.items()}
         assert params.get("use_sim_time", False) == (node != "plant_sim")

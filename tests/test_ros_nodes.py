@@ -154,7 +154,9 @@ def test_realtime_at_speed_factor_10_converges(workspace, tmp_path):
     assert r_end < 0.02 * r0, f"|r| {r0:.1f} m -> {r_end:.3f} m (in-process: {ref_end:.3f} m)"
     assert r["loop_wall_s"] >= 0.95 * 60.0 / 10.0                    # paced by the wall clock
     late = r["command_state"] == 2
-    assert r["late_commands"] == late.sum() and np.all(r["command_state"][~late] == 1)
+    zeroed = r["command_state"] == 4          # the watchdog: 5 periods without a command (a loaded machine)
+    assert r["late_commands"] == late.sum() and r["watchdog_steps"] == zeroed.sum()
+    assert np.all(r["command_state"][~late & ~zeroed] == 1)
     assert np.isfinite(r["u"]).all()
 
 
@@ -321,7 +323,9 @@ def test_sigint_to_launcher_stops_everything_cleanly(workspace, tmp_path):
         in output, output
     assert not [n for n, p in pids.items() if _alive(p)], "orphaned node processes"
     in_use = _all_mapped_shm()               # other live processes on this host may share port files
-    left = {f for f in shm if Path(f).exists()} - in_use
+    # files that existed before the run are not the nodes' (Fast DDS reuses orphaned port files of
+    # earlier processes on this host, e.g. fastrtps_port7003, and does not remove them)
+    left = {f for f in shm if Path(f).exists()} - in_use - before
     assert not left, f"shared memory of the nodes left behind: {sorted(left)}"
     new = _shm_listing() - before - in_use
     assert not new, f"new Fast DDS files in /dev/shm after the run: {sorted(new)}"

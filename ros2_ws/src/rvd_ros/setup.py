@@ -1,4 +1,4 @@
-"""ament_python package rvd_ros: the executables plant_sim, state_estimator, adaptive_controller."""
+"""ament_python package rvd_ros: plant_sim, state_estimator, adaptive_controller, bag_recorder, bag_player."""
 import os
 from glob import glob
 
@@ -34,6 +34,8 @@ setup(
             'plant_sim = rvd_ros.plant_sim:main',
             'state_estimator = rvd_ros.state_estimator:main',
             'adaptive_controller = rvd_ros.adaptive_controller:main',
+            'bag_recorder = rvd_ros.bag_recorder:main',
+            'bag_player = rvd_ros.bag_player:main',
         ],
     },
 )

@@ -111,10 +111,70 @@ plant_sim:
     speed_factor: 1.0
     startup_timeout_s: 60.0
     results_path: ''
+    wait_for_subscribers: 0
+    watchdog_periods: 5
+    command_lag_s: 0.0
+    status_period_s: 0.5
 state_estimator:
   ros__parameters:
     use_sim_time: true
+    estimator:
+      position_noise_m: 0.0
+      attitude_noise_rad: 0.0
+      velocity_noise_mps: 0.0
+      rate_noise_radps: 0.0
+      position_bias_m:
+      - 0.0
+      - 0.0
+      - 0.0
+      attitude_bias_rad:
+      - 0.0
+      - 0.0
+      - 0.0
+      velocity_bias_mps:
+      - 0.0
+      - 0.0
+      - 0.0
+      rate_bias_radps:
+      - 0.0
+      - 0.0
+      - 0.0
+      delay_s: 0.0
+      dropout_probability: 0.0
+      seed: 1
 adaptive_controller:
   ros__parameters:
     use_sim_time: true
     publish_status: true
+    auto_activate: true
+    guard:
+      max_age_s: 0.5
+      max_position_m: 10000.0
+      max_velocity_mps: 100.0
+      max_rate_radps: 5.0
+      quaternion_norm_tol: 0.001
+      expected_frame_id: target_lvlh
+      expected_child_frame_id: pursuer_body
+bag_recorder:
+  ros__parameters:
+    use_sim_time: true
+    topics:
+    - /clock
+    - /rvd/target/odom
+    - /rvd/relative/truth
+    - /rvd/relative/estimate
+    - /rvd/wrench_cmd
+    - /rvd/controller/status
+    topic_regex: ^/rvd/
+    output_dir: runs
+    bag_name: ''
+    compression: zstd
+    max_chunk_interval_s: 1.0
+    queue_depth: 1000
+    discovery_period_s: 0.1
+    batch_period_s: 0.005
+    last_topics:
+    - /rvd/relative/truth
+    last_topics_timeout_s: 10.0
+    launch_command: ''
+    nice: 0

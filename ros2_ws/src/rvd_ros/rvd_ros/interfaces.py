@@ -8,6 +8,7 @@ TRUTH_TOPIC = '/rvd/relative/truth'           # nav_msgs/Odometry, plant -> esti
 ESTIMATE_TOPIC = '/rvd/relative/estimate'     # nav_msgs/Odometry, estimator -> controller
 WRENCH_TOPIC = '/rvd/wrench_cmd'              # geometry_msgs/WrenchStamped, controller -> plant
 STATUS_TOPIC = '/rvd/controller/status'       # diagnostic_msgs/DiagnosticArray, controller -> all
+PLANT_STATUS_TOPIC = '/rvd/plant/status'       # diagnostic_msgs/DiagnosticArray, plant -> all
 
 # --- frames ------------------------------------------------------------------
 ECI_FRAME = 'eci'                  # Earth-centred inertial

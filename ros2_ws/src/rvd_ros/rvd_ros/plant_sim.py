@@ -12,6 +12,15 @@ For each control step k (t_k = k T, integer nanoseconds) it publishes ``/clock``
   latest wrench received (zero-order hold, a late one included); a step whose own
   wrench had not arrived by its end counts as late.
 
+Both modes: ``command_lag_s`` (the estimator's transport delay) lets the wrench stamped
+anywhere in [t_k - lag, t_k] (the newest not yet applied) serve step k; the first
+lag / T steps run with the zero wrench at once (no answer can exist yet). The watchdog
+(:class:`rvd.safety.CommandWatchdog`) applies the zero wrench from the
+``watchdog_periods``-th consecutive step without a fresh valid command on, until one
+arrives (in lockstep the first N - 1 timeouts follow ``timeout_policy``). Every applied
+wrench is clipped to ``scenario.actuator`` (the actuators' limits). Loop statistics and
+the watchdog go out on ``/rvd/plant/status`` every ``status_period_s`` (rvd_ros.plant_monitor).
+
 Start-up: once its endpoints are matched, the plant publishes step 0 every 0.5 s
 until the wrench of stamp 0 arrives (so no message of the first step is lost to
 discovery), then runs. After step K = duration / T it publishes the final state,
@@ -34,19 +43,24 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 
+from rvd.config import ConfigError
 from rvd.plant import Plant
+from rvd.safety import CommandWatchdog, lag_steps, saturate
 
 from . import cdr
 from .conversions import (FrameError, RelativeStateEncoder, TargetEncoder, ns_to_seconds, seconds_to_ns,
                           wrench_from_cdr)
 from .interfaces import CLOCK_QOS, CLOCK_TOPIC, LOOP_QOS, STATUS_TOPIC, TARGET_TOPIC, TRUTH_TOPIC, WRENCH_TOPIC
+from .interfaces import PLANT_STATUS_TOPIC
 from .params import PLANT_PARAMETERS, read_parameters
+from .plant_monitor import OK, WARN, LoopStats, status_message
 from .runtime import log, run
 
 HANDSHAKE_PERIOD_S = 0.5
 STATUS_WAIT_S = 1.0
 # command_state values per step
 NONE, ON_TIME, LATE = 0, 1, 2
+LAG_FILL, WATCHDOG = 3, 4      # zero wrench: no answer can exist yet (command_lag_s) / the watchdog
 
 
 class PlantSim(Node):
@@ -62,12 +76,20 @@ class PlantSim(Node):
         self.speed_factor = p['speed_factor']
         self.startup_timeout_s = p['startup_timeout_s']
         self.results_path = p['results_path']
+        self.extra_subscribers = p['wait_for_subscribers']     # recorders: see _matched
+        self.watchdog = CommandWatchdog(p['watchdog_periods'])
+        self.status_period_s = p['status_period_s']
         cfg = self.cfg
         self.plant = Plant(cfg)
         self.T = cfg.timing.control_period_s
         self.plant.substeps(self.T)
         self.T_ns = seconds_to_ns(self.T)
         self.K = K = int(round(cfg.timing.duration_s / self.T))
+        self.lag = lag_steps(p['command_lag_s'], self.T)      # D: wrenches stamped t_k - D T .. t_k serve step k
+        if self.lag >= K:
+            raise ConfigError(f'command_lag_s: {p["command_lag_s"]} s is {self.lag} control periods, '
+                              f'not fewer than the {K} steps of the run')
+        self.limits = cfg.actuator.limits()
         self.plant.step(np.zeros(6), self.T)      # compile / load the numba kernels now
         self.plant.reset()
 
@@ -77,12 +99,15 @@ class PlantSim(Node):
         self.u_log = np.full((K, 6), np.nan)
         self.cycle_ns = np.full(K, -1, dtype=np.int64)
         self.command_state = np.zeros(K, dtype=np.int8)
+        self.command_received = np.zeros(K, dtype=np.int8)   # 1: a fresh valid command arrived during the step
+        self.period_s = np.full(K, np.nan)                    # realtime: wall interval of the tick ending the step
+        self._stamp_used = np.zeros(K + 1, dtype=bool)        # stamps whose wrench was taken
+        self._latest_index = -1                               # stamp index of the newest wrench taken
         self.counters = dict(timeouts=0, late_commands=0, stale_commands=0, duplicate_commands=0,
-                             rejected_commands=0, handshake_publishes=0)
+                             rejected_commands=0, handshake_publishes=0, clipped_commands=0)
         self._status_raw: list[bytes] = []
         self._u_last = np.zeros(6)                 # wrench applied over the previous step
         self._u_latest = np.zeros(6)               # realtime: latest wrench received
-        self._latest_stamp = -1
         self._sent_ns = 0
         self._phase = 'discovery'
         self._t_start = time.monotonic()
@@ -95,6 +120,10 @@ class PlantSim(Node):
         self._pub_clock = self.create_publisher(ClockMsg, CLOCK_TOPIC, CLOCK_QOS)
         self._pub_target = self.create_publisher(Odometry, TARGET_TOPIC, LOOP_QOS)
         self._pub_truth = self.create_publisher(Odometry, TRUTH_TOPIC, LOOP_QOS)
+        self._pub_status = self.create_publisher(DiagnosticArray, PLANT_STATUS_TOPIC, LOOP_QOS)
+        self.stats = LoopStats(self.T / self.speed_factor)
+        self._t_status = 0.0
+        self._watchdog_reported = False
         self._sub_wrench = self.create_subscription(WrenchStamped, WRENCH_TOPIC, self._on_wrench, LOOP_QOS,
                                                     raw=True)
         self.create_subscription(DiagnosticArray, STATUS_TOPIC, self._status_raw.append, LOOP_QOS, raw=True)
@@ -119,9 +148,15 @@ class PlantSim(Node):
         """Own endpoints matched with every peer the graph shows (and at least one each way)."""
         truth_subs = self._pub_truth.get_subscription_count()
         wrench_pubs = self._sub_wrench.get_publisher_count()
-        return (truth_subs >= 1 and wrench_pubs >= 1
+        # wait_for_subscribers = n: n more subscribers (recorders) on each of the three topics. A
+        # bag_recorder subscribes to truth last, once it hears every other loop topic: so truth
+        # matched with 1 + n readers means the recorders miss nothing of step 0.
+        n = self.extra_subscribers
+        return (truth_subs >= 1 + n and wrench_pubs >= 1
                 and truth_subs >= self.count_subscribers(TRUTH_TOPIC)
-                and self._pub_target.get_subscription_count() >= self.count_subscribers(TARGET_TOPIC)
+                and self._pub_target.get_subscription_count() >= max(n, self.count_subscribers(TARGET_TOPIC))
+                and (n == 0 or self._pub_clock.get_subscription_count()
+                     >= max(n, self.count_subscribers(CLOCK_TOPIC)))
                 and wrench_pubs >= self.count_publishers(WRENCH_TOPIC))
 
     def _on_startup_tick(self) -> None:
@@ -130,6 +165,8 @@ class PlantSim(Node):
             if self._matched():
                 self._phase = 'handshake'
                 self.get_logger().info(f'endpoints matched after {now - self._t_start:.2f} s')
+                if self.lag:
+                    self._fast_forward()
         if self._phase == 'handshake' and now - self._t_handshake >= HANDSHAKE_PERIOD_S:
             self._t_handshake = now
             self.counters['handshake_publishes'] += 1
@@ -142,6 +179,15 @@ class PlantSim(Node):
                                           or not self._status_raw):
             self._stop(0)
 
+    def _fast_forward(self) -> None:
+        """command_lag_s: no answer can exist for the first D steps; they run with the zero wrench at once."""
+        self._publish_step()
+        for _ in range(self.lag):
+            self.command_state[self.k] = LAG_FILL
+            self._advance(np.zeros(6))
+        self.get_logger().info(f'command lag {self.lag} steps: steps 0..{self.lag - 1} zero wrench; '
+                               f'waiting for the answer to t = 0 at step {self.k}')
+
     def _start_running(self) -> None:
         self._phase = 'running'
         self._t_run = time.monotonic()
@@ -153,6 +199,7 @@ class PlantSim(Node):
                                                 clock=self._steady)
         else:
             self._run_timer = self.create_timer(self.T / self.speed_factor, self._on_tick, clock=self._steady)
+            self.stats.start(time.perf_counter_ns())
 
     # --- the loop ---------------------------------------------------------------
     def _on_wrench(self, data: bytes) -> None:
@@ -172,60 +219,108 @@ class PlantSim(Node):
                                     throttle_duration_sec=5.0)
             return
         k = self.k
-        if stamp != k * self.T_ns or self.command_state[k] != NONE:
-            i, rem = divmod(stamp, self.T_ns)
-            if rem == 0 and 0 <= i <= k and i < self.K and self.command_state[i] == ON_TIME:
-                self.counters['duplicate_commands'] += 1      # e.g. answers to the repeated step 0
-                return
-            self.counters['stale_commands'] += 1              # its step was over, or a stamp of no step
-            if self.mode == 'realtime' and self._latest_stamp < stamp < k * self.T_ns:
-                self._u_latest = u                            # still the latest command: held from now on
-                self._latest_stamp = stamp
+        i, rem = divmod(stamp, self.T_ns)
+        if rem != 0 or not 0 <= i <= k:
+            self.counters['stale_commands'] += 1              # a stamp of no step (or of a future one)
             return
+        if self._stamp_used[i]:
+            self.counters['duplicate_commands'] += 1          # e.g. answers to the repeated step 0
+            return
+        own = i >= k - self.lag and self.command_state[k] == NONE   # newest not yet applied, in the window
+        if i <= self._latest_index or (self.mode == 'lockstep' and not own):
+            self.counters['stale_commands'] += 1              # its step was over, or older than one taken
+            return
+        self._stamp_used[i] = True
+        self._latest_index = i
+        self.watchdog.command()                               # a fresh valid command
+        self.command_received[k] = 1
+        if self.mode == 'realtime':
+            self._u_latest = u                                # the newest command: held from now on
+            if i < k - self.lag:
+                self.counters['stale_commands'] += 1          # its step was over
+                return
+            if not own:
+                return                                        # a newer one for this step: replaces it
         self.cycle_ns[k] = t_recv - self._sent_ns
         self.command_state[k] = ON_TIME
         if phase == 'handshake':
             self._start_running()
         if self.mode == 'lockstep':
+            self.watchdog.end_step()
             self._advance(u)
-        else:
-            self._u_latest = u
-            self._latest_stamp = stamp
 
     def _on_watchdog(self) -> None:
         """lockstep: apply the timeout policy when the wrench of step k is overdue."""
         if self._phase != 'running' or time.perf_counter_ns() - self._sent_ns < self.timeout_ns:
             return
         self.counters['timeouts'] += 1
-        self.command_state[self.k] = LATE
-        self.get_logger().warning(f'no wrench for t = {self.k * self.T:.3f} s within '
-                                  f'{self.timeout_ns / 1e9} s: {self.policy}', throttle_duration_sec=5.0)
-        self._advance(self._u_last if self.policy == 'hold_last' else np.zeros(6))
+        zero = self.watchdog.end_step()
+        self.command_state[self.k] = WATCHDOG if zero else LATE
+        self.get_logger().warning(f'no wrench for t = {self.k * self.T:.3f} s within {self.timeout_ns / 1e9} s: '
+                                  f'{"watchdog, zero wrench" if zero else self.policy}', throttle_duration_sec=5.0)
+        self._advance(self._u_last if self.policy == 'hold_last' and not zero else np.zeros(6))
 
     def _on_tick(self) -> None:
         """realtime: end of step k on the wall clock; the latest wrench is held over it."""
         if self._phase != 'running':
             return
+        now = time.perf_counter_ns()
         k = self.k
-        if self.command_state[k] == NONE:
+        self.period_s[k] = self.stats.tick(now)
+        zero = self.watchdog.end_step()
+        if zero:
+            self.command_state[k] = WATCHDOG
+        elif self.command_state[k] == NONE:
             self.command_state[k] = LATE
             self.counters['late_commands'] += 1
-        self._advance(self._u_latest)
+        self._advance(np.zeros(6) if zero else self._u_latest)
+        self.stats.done((time.perf_counter_ns() - now) / 1e9)
 
     def _advance(self, u: np.ndarray) -> None:
         """Integrate [t_k, t_k+1) holding u, then publish step k+1 (the last one: state only)."""
         k = self.k
+        u, clipped = saturate(u, self.limits)                 # the actuators' limits (scenario.actuator)
+        if clipped.any():
+            self.counters['clipped_commands'] += 1
         self.u_log[k] = u
         self._u_last = u
         self.plant.step(u, self.T)
         self.k = k + 1
         self.x_log[k + 1] = self.plant.x
         self._publish_step()
+        self._publish_status(force=self.k >= self.K)
         if self.k >= self.K:
             self._t_end = time.monotonic()
             self._phase = 'draining'
             self._run_timer.cancel()
             self._startup_timer = self.create_timer(0.02, self._on_startup_tick, clock=self._steady)
+
+    # --- status -------------------------------------------------------------------
+    def _publish_status(self, force: bool = False) -> None:
+        """/rvd/plant/status every status_period_s of wall time, and at once on a watchdog change."""
+        now = time.monotonic()
+        wd = self.watchdog
+        if not (force or wd.active != self._watchdog_reported or now - self._t_status >= self.status_period_s):
+            return
+        self._t_status = now
+        self._watchdog_reported = wd.active
+        self._pub_status.publish(self.status())
+
+    def status(self):
+        """The DiagnosticArray of /rvd/plant/status (stamp t_k, keys in docs/interfaces.md)."""
+        wd = self.watchdog
+        values = {'mode': self.mode, 'step': self.k, 't_s': self.k * self.T_ns / 1e9,
+                  'watchdog_active': wd.active, 'watchdog_periods': wd.periods,
+                  'steps_without_command': wd.streak, 'watchdog_trips': wd.trips, 'watchdog_steps': wd.zero_steps,
+                  'watchdog_releases': wd.releases, 'command_lag_steps': self.lag}
+        values.update(self.counters)
+        if self.mode == 'realtime':
+            values.update(self.stats.values(time.perf_counter_ns()))
+        if wd.active:
+            level, text = WARN, f'watchdog: zero wrench (no command for {wd.streak} periods)'
+        else:
+            level, text = OK, f'{self.mode}: step {self.k} of {self.K}'
+        return status_message(self.k * self.T_ns, level, text, values)
 
     # --- end ----------------------------------------------------------------------
     def _stop(self, code: int) -> None:
@@ -245,7 +340,8 @@ class PlantSim(Node):
             f'done: {self.K} steps ({self.K * self.T:.1f} s) in {wall:.2f} s wall '
             f'({self.K * self.T / wall:.1f}x real time); cycle median {np.median(cyc):.2f} ms; '
             f'timeouts {c["timeouts"]}, late {c["late_commands"]}, stale {c["stale_commands"]}, '
-            f'rejected {c["rejected_commands"]}')
+            f'rejected {c["rejected_commands"]}; watchdog {self.watchdog.trips} trips, '
+            f'{self.watchdog.zero_steps} zero steps; overruns {self.stats.overruns}')
 
     def results(self) -> dict:
         """The run so far: t (n+1,), x (n+1, 12), u (n, 6), h (n,) for n completed steps, and counters."""
@@ -258,13 +354,18 @@ class PlantSim(Node):
             except (cdr.CdrError, ValueError):
                 continue
             i, rem = divmod(stamp, self.T_ns)
-            if rem == 0 and 0 <= i < n:
+            if rem == 0 and 0 <= i < n and 'h' in values:    # (a status without h: refusals only)
                 h[i] = float(values.get('h', 'nan'))
                 compute[i] = float(values.get('compute_time_s', 'nan'))
         wall = (self._t_end or time.monotonic()) - self._t_run if self._t_run else float('nan')
         out = dict(t=np.arange(n + 1) * self.T_ns / 1e9, x=self.x_log[:n + 1], u=self.u_log[:n], h=h,
                    compute_time_s=compute, cycle_s=self.cycle_ns[:n] / 1e9,
                    command_state=self.command_state[:n], steps=n, complete=n == self.K,
+                   command_received=self.command_received[:n], period_s=self.period_s[:n],
+                   watchdog_periods=self.watchdog.periods, watchdog_trips=self.watchdog.trips,
+                   watchdog_steps=self.watchdog.zero_steps, command_lag_steps=self.lag,
+                   overruns=self.stats.overruns, jitter_rms_s=self.stats.jitter_rms_s,
+                   jitter_max_s=self.stats.jitter_max_s, tick_compute_max_s=self.stats.compute_max_s,
                    mode=self.mode, timeout_policy=self.policy, speed_factor=self.speed_factor,
                    lockstep_timeout_s=self.timeout_ns / 1e9, control_period_s=self.T, loop_wall_s=wall,
                    statuses_received=len(self._status_raw), scenario_yaml=self.cfg.to_yaml())

@@ -1,0 +1,521 @@
+"""Faults with real processes over real DDS: what the loop does when parts of it misbehave.
+
+What is validated and why:
+
+* SIGKILL of the controller mid-run (realtime, speed factor 5): the plant's watchdog applies the
+  zero wrench from exactly the ``watchdog_periods``-th step without a command (per-step record of
+  the plant, and ``/rvd/plant/status`` flags it), no other process fails, the recorder (if the
+  workspace has ``bag_recorder``) keeps recording through the outage, and after the controller
+  is started again the watchdog releases and the pursuer converges (|r| < 0.5 m, |sigma| < 0.05);
+* garbage on the estimate topic from a test publisher (NaN, ±inf, wrong frames, bad quaternions,
+  out-of-range, stale and future stamps, undecodable bytes, and absurd but in-range states):
+  every wrench on ``/rvd/wrench_cmd`` is finite and within the per-axis actuator limits, the
+  refusals are counted per reason on ``/rvd/controller/status`` (exactly the injected numbers),
+  and the absurd in-range states are answered saturated;
+* an invalid parameter file stops each node (plant, estimator, controller, recorder if built, example PD)
+  with a non-zero exit and a message naming the field;
+* 20 % estimator dropout with best-effort QoS on the estimate topic (realtime): the loop
+  converges, about a fifth of the steps go without a fresh command, the topic really is best effort;
+* lockstep with estimator noise, biases and a 0.3 s transport delay equals, to 1e-9, the
+  in-process loop :func:`rvd.estimation.run_closed_loop_estimated` (same seeded errors, the
+  plant taking the wrench of t_k - 0.3 s): the estimator model, the delay rule and the
+  command_lag_s rule of the plant are the documented ones;
+* lockstep watchdog coherent with the timeout policy: a responder that stops answering for 8
+  steps gets ``hold_last`` for the first N - 1 timeouts, then the zero wrench, flagged, then
+  normal operation when it answers again.
+
+Every test uses a ROS_DOMAIN_ID of its own and stops every process it starts (also on failure);
+no timing assertions beyond generous timeouts.
+"""
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "scripts"))
+sys.path.insert(0, str(ROOT / "ros2_ws" / "src" / "rvd_ros"))
+
+import rvd_system  # noqa: E402
+from test_ros_nodes import Responder, fresh_domain  # noqa: E402
+
+from rvd.config import ScenarioConfig  # noqa: E402
+from rvd.estimation import EstimatorConfig, run_closed_loop_estimated  # noqa: E402
+from rvd_ros.params import params_file_text  # noqa: E402
+
+pytestmark = pytest.mark.ros
+FASTDDS = Path(sys.executable).with_name("fastdds")
+LATE, LAG_FILL, WATCHDOG = 2, 3, 4
+
+
+@pytest.fixture(scope="module")
+def workspace(tmp_path_factory):
+    """rvd_ros and rvd_example_pd built with colcon into a temporary build/install."""
+    ws = rvd_system.Workspace.under(tmp_path_factory.mktemp("ros_ws"))
+    ws.build()
+    return ws
+
+
+def has_recorder(ws) -> bool:
+    return ws.executable(rvd_system.RECORDER).exists()
+
+
+def shm_clean():
+    """After a SIGKILL: remove the Fast DDS shared-memory files nobody holds any more."""
+    subprocess.run([str(FASTDDS), "shm", "clean"], capture_output=True, timeout=30)
+
+
+def converged(x) -> tuple[bool, float, float]:
+    """The example PD's offline criteria: final |r| < 0.5 m and |sigma| < 0.05."""
+    r, s = float(np.linalg.norm(x[-1, 0:3])), float(np.linalg.norm(x[-1, 3:6]))
+    return r < 0.5 and s < 0.05, r, s
+
+
+def wait_for(cond, timeout, what, procs=None, step=0.05):
+    deadline = time.monotonic() + timeout
+    while not cond():
+        if procs:
+            dead = {n: p.returncode for n, p in procs.items() if p.poll() is not None}
+            assert not dead, f"while waiting for {what}: exited {dead}"
+        assert time.monotonic() < deadline, f"timed out after {timeout} s waiting for {what}"
+        time.sleep(step)
+
+
+def bag_messages(bag_dir: Path) -> dict:
+    """{topic: [log_time ns, ...]} of the bag's .mcap (an independent reader: the mcap package)."""
+    from mcap.reader import make_reader
+    out = {}
+    for f in sorted(Path(bag_dir).glob("*.mcap")):
+        with open(f, "rb") as fh:
+            for _, channel, message in make_reader(fh).iter_messages():
+                out.setdefault(channel.topic, []).append(message.log_time)
+    return out
+
+
+# --- a test-side participant ---------------------------------------------------------------------
+
+def _values(msg) -> dict:
+    return {kv.key: kv.value for kv in msg.status[0].values} if msg.status else {}
+
+
+class Listener:
+    """An rclpy node in this process (own context, own thread): records /clock, the statuses and the
+    wrenches, and offers publishers and service clients to the test."""
+
+    def __init__(self, domain: int, wrenches=False, controller_status=False, truth=False, publishers=(),
+                 clients=()):
+        import rclpy
+        from diagnostic_msgs.msg import DiagnosticArray
+        from geometry_msgs.msg import WrenchStamped
+        from nav_msgs.msg import Odometry
+        from rclpy.context import Context
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.signals import SignalHandlerOptions
+        from rosgraph_msgs.msg import Clock
+
+        from rvd_ros import conversions as cv
+        from rvd_ros.interfaces import LOOP_QOS, PLANT_STATUS_TOPIC, STATUS_TOPIC, TRUTH_TOPIC, WRENCH_TOPIC
+
+        self.cv = cv
+        self.lock = threading.Lock()
+        self.sim_ns = 0
+        self.plant_status, self.controller_status, self.wrenches = [], [], []
+        self.ctx = Context()
+        rclpy.init(context=self.ctx, domain_id=domain, signal_handler_options=SignalHandlerOptions.NO)
+        self.node = rclpy.create_node("test_listener", context=self.ctx)
+        self.node.create_subscription(Clock, "/clock", self._on_clock, 10)
+        self.node.create_subscription(DiagnosticArray, PLANT_STATUS_TOPIC, self._on_plant_status, LOOP_QOS)
+        if controller_status:
+            self.node.create_subscription(DiagnosticArray, STATUS_TOPIC, self._on_controller_status, LOOP_QOS)
+        self.subs = {}
+        if wrenches:
+            self.subs[WRENCH_TOPIC] = self.node.create_subscription(WrenchStamped, WRENCH_TOPIC, self._on_wrench,
+                                                                    LOOP_QOS)
+        if truth:      # the plant then waits for this participant too: it hears the plant from step 0 on
+            self.node.create_subscription(Odometry, TRUTH_TOPIC, lambda m: None, LOOP_QOS, raw=True)
+        self.pubs = {name: self.node.create_publisher(t, topic, qos)
+                     for name, (t, topic, qos) in dict(publishers).items()}
+        self.clients = {name: self.node.create_client(t, srv) for name, (t, srv) in dict(clients).items()}
+        self.executor = SingleThreadedExecutor(context=self.ctx)
+        self.executor.add_node(self.node)
+        self._stop = threading.Event()
+        self.thread = threading.Thread(target=self._spin, daemon=True)
+        self.thread.start()
+
+    def _on_clock(self, m):
+        self.sim_ns = self.cv.stamp_to_ns(m.clock)
+
+    def _on_plant_status(self, m):
+        with self.lock:
+            self.plant_status.append((m.status[0].level, _values(m)))
+
+    def _on_controller_status(self, m):
+        with self.lock:
+            self.controller_status.append((m.status[0].name, self.cv.stamp_to_ns(m.header.stamp), _values(m)))
+
+    def _on_wrench(self, m):
+        w = m.wrench
+        with self.lock:
+            self.wrenches.append((self.cv.stamp_to_ns(m.header.stamp), m.header.frame_id,
+                                  np.array([w.force.x, w.force.y, w.force.z, w.torque.x, w.torque.y, w.torque.z])))
+
+    def _spin(self):
+        while not self._stop.is_set():
+            self.executor.spin_once(timeout_sec=0.02)
+
+    @property
+    def sim_s(self) -> float:
+        return self.sim_ns / 1e9
+
+    def call(self, name, request, timeout=20.0):
+        client = self.clients[name]
+        assert client.wait_for_service(timeout_sec=timeout), f"service of {name} not available"
+        future = client.call_async(request)
+        deadline = time.monotonic() + timeout
+        while not future.done():
+            assert time.monotonic() < deadline, f"{name}: no response within {timeout} s"
+            time.sleep(0.01)
+        return future.result()
+
+    def close(self):
+        import rclpy
+        self._stop.set()
+        self.thread.join(timeout=5)
+        self.node.destroy_node()
+        rclpy.shutdown(context=self.ctx)
+
+
+# --- SIGKILL of the controller ------------------------------------------------------------------
+
+def test_sigkill_controller_watchdog_engages_then_loop_recovers(workspace, tmp_path):
+    # killed at t = 25 s (|r| about 3 m, still closing). The restart takes 2-6 s of wall time here
+    # (imports, numba cache, discovery), 10-30 s simulated at speed factor 5, over which the
+    # uncontrolled pursuer drifts and the disturbance torque spins it up by about 0.05 rad/s per
+    # second. (At speed factor 10 an outage of 45-60 s simulated can take |omega| past
+    # guard.max_rate_radps = 5 rad/s: the restarted controller then refuses every estimate.)
+    N, speed, t_kill = 5, 5.0, 25.0
+    cfg = ScenarioConfig().with_overrides(timing={"duration_s": 100.0})
+    K = 1000
+    record = has_recorder(workspace)
+    results = tmp_path / "plant.npz"
+    plant = {"mode": "realtime", "speed_factor": speed, "watchdog_periods": N, "results_path": str(results),
+             "status_period_s": 0.1, "wait_for_subscribers": 1 if record else 0}
+    params = tmp_path / "params.yaml"
+    params.write_text(params_file_text(cfg, {"plant_sim": plant, "bag_recorder": {
+        "output_dir": str(tmp_path), "bag_name": "bag"}}))
+    domain = fresh_domain()
+    env = workspace.environment(domain)
+    logs = tmp_path / "logs"
+    listener = Listener(domain)
+    procs = {}
+    try:
+        if record:
+            procs["bag_recorder"] = rvd_system.start_node(workspace, "bag_recorder", params, env, logs)
+        for node in ("state_estimator", "adaptive_controller", "plant_sim"):
+            procs[node] = rvd_system.start_node(workspace, node, params, env, logs)
+        wait_for(lambda: listener.sim_s >= t_kill, 90, f"sim time {t_kill} s", procs)
+        victim = procs.pop("adaptive_controller")
+        victim.send_signal(signal.SIGKILL)
+        assert victim.wait(timeout=10) == -signal.SIGKILL
+        shm_clean()
+
+        def engaged():
+            with listener.lock:
+                return any(v.get("watchdog_active") == "true" for _, v in listener.plant_status)
+        wait_for(engaged, 30, "the watchdog on /rvd/plant/status", procs)
+        procs["adaptive_controller_2"] = rvd_system.start_node(workspace, "adaptive_controller", params, env, logs,
+                                                               log_name="adaptive_controller_2")
+        assert procs["plant_sim"].wait(timeout=180) == 0, (logs / "plant_sim.log").read_text()
+    finally:
+        codes = rvd_system.stop_processes(procs)
+        listener.close()
+        shm_clean()                  # what the killed process left, now that nobody else of the run maps it
+    assert all(c == 0 for c in codes.values()), codes               # no other process failed
+    r = rvd_system.load_results(results)
+    assert r["complete"] and r["steps"] == K and np.isfinite(r["u"]).all()
+    state, got = r["command_state"], r["command_received"].astype(bool)
+    k_w = int(np.argmax(state == WATCHDOG))                          # first step of the zero wrench
+    assert state[k_w] == WATCHDOG and k_w >= t_kill * 10
+    k_c = int(np.nonzero(got[:k_w])[0][-1])                          # last step a command arrived in
+    assert k_w - k_c == N, f"watchdog at step {k_w}, last command in step {k_c}: not after exactly {N} periods"
+    assert np.all(state[k_c + 1:k_w] == LATE)                        # the N - 1 steps before: latest held
+    k_back = k_w + int(np.argmax(got[k_w:]))                         # the restarted controller's first command
+    assert k_back > k_w and np.all(state[k_w:k_back] == WATCHDOG)
+    assert np.all(r["u"][k_w:k_back] == 0.0)                         # zero wrench over the outage
+    assert r["watchdog_trips"] >= 1 and r["watchdog_steps"] >= k_back - k_w
+    after = state[k_back:]
+    assert np.mean(after == 1) > 0.9, f"commands back: {np.bincount(after)}"
+    levels = [(lvl, v["watchdog_active"]) for lvl, v in listener.plant_status]
+    assert (b"\x01", "true") in levels and levels[-1][1] == "false"   # WARN while engaged, released at the end
+    assert {"jitter_rms_s", "overruns", "late_commands", "watchdog_trips"} <= set(listener.plant_status[-1][1])
+    ok, rn, sn = converged(r["x"])
+    assert ok, f"after the restart (t = {k_back / 10:.1f} s) the pursuer ends at |r| = {rn:.3f} m, |sigma| = {sn:.4f}"
+    if record:                                                       # the recorder kept recording
+        topics = bag_messages(tmp_path / "bag")
+        assert len(topics["/rvd/relative/truth"]) >= K + 1
+        w = np.array(topics["/rvd/wrench_cmd"]) / 1e9                 # log time = sim time of receipt
+        assert w.min() < k_c / 10 and w.max() > (k_back + 100) / 10
+        assert len(topics["/rvd/plant/status"]) >= 3
+
+
+# --- garbage on the estimate topic -----------------------------------------------------------
+
+def test_injected_garbage_never_yields_a_bad_wrench(workspace, tmp_path):
+    from nav_msgs.msg import Odometry
+
+    from rvd_ros.conversions import relative_state_msg, set_stamp, target_msg
+    from rvd_ros.interfaces import ESTIMATE_TOPIC, LOOP_QOS, TARGET_TOPIC
+
+    limits = np.array([40.0, 40.0, 40.0, 5.0, 5.0, 5.0])
+    cfg = ScenarioConfig().with_overrides(timing={"duration_s": 40.0},
+                                          actuator={"max_force_N": [40.0] * 3, "max_torque_Nm": [5.0] * 3})
+    results = tmp_path / "plant.npz"
+    params = tmp_path / "params.yaml"
+    params.write_text(params_file_text(cfg, {"plant_sim": {"mode": "realtime", "speed_factor": 5.0,
+                                                           "results_path": str(results)}}))
+    domain = fresh_domain()
+    env = workspace.environment(domain)
+    listener = Listener(domain, wrenches=True, controller_status=True, truth=True,
+                        publishers={"est": (Odometry, ESTIMATE_TOPIC, LOOP_QOS),
+                                    "tgt": (Odometry, TARGET_TOPIC, LOOP_QOS)})
+    procs = {}
+    T_ns = 100_000_000
+
+    def est(stamp, pos=(1.0, 2.0, 3.0), q=(0.0, 0.0, 0.0, 1.0), v=(0.1, 0.0, 0.0), w=(0.0, 0.01, 0.0),
+            frame="target_lvlh", child="pursuer_body"):
+        m = relative_state_msg(stamp, np.zeros(12))
+        m.header.frame_id, m.child_frame_id = frame, child
+        p, o, lin, ang = m.pose.pose.position, m.pose.pose.orientation, m.twist.twist.linear, m.twist.twist.angular
+        p.x, p.y, p.z = pos
+        o.x, o.y, o.z, o.w = q
+        lin.x, lin.y, lin.z = v
+        ang.x, ang.y, ang.z = w
+        return m
+
+    nan, inf = float("nan"), float("inf")
+    cases = [("non_finite", dict(pos=(nan, 0.0, 0.0))), ("non_finite", dict(w=(inf, 0.0, 0.0))),
+             ("non_finite", dict(v=(0.0, -inf, 0.0))), ("non_finite", dict(q=(0.0, 0.0, nan, 1.0))),
+             ("wrong_frame", dict(frame="map")), ("wrong_frame", dict(child="base_link")),
+             ("bad_quaternion", dict(q=(0.0, 0.0, 0.0, 2.0))), ("bad_quaternion", dict(q=(0.0, 0.0, 0.0, 0.0))),
+             ("out_of_range", dict(pos=(1e6, 0.0, 0.0))), ("out_of_range", dict(v=(0.0, 1e3, 0.0))),
+             ("out_of_range", dict(w=(0.0, 0.0, 100.0))), ("future", "future"), ("stale", "stale"),
+             ("malformed", "malformed")]
+    injected = {}
+    absurd = 0
+    try:
+        for node in ("state_estimator", "adaptive_controller"):
+            procs[node] = rvd_system.start_node(workspace, node, params, env, tmp_path / "logs")
+        wrench_sub = listener.subs["/rvd/wrench_cmd"]          # hear every wrench from the first on
+        wait_for(lambda: wrench_sub.get_publisher_count() >= 1, 60, "the controller's wrench publisher", procs)
+        procs["plant_sim"] = rvd_system.start_node(workspace, "plant_sim", params, env, tmp_path / "logs")
+        wait_for(lambda: listener.sim_s >= 5.0, 90, "sim time 5 s", procs)
+        for _ in range(3):
+            for reason, kw in cases:
+                now = listener.sim_ns
+                if kw == "future":
+                    msg = est(now + 100 * 10 ** 9)
+                elif kw == "stale":
+                    msg = est(0)
+                elif kw == "malformed":
+                    msg = b"\x00\x01\x00\x00" + b"\xff" * 9                 # truncated CDR
+                else:
+                    msg = est(now, **kw)
+                listener.pubs["est"].publish(msg)
+                injected[reason] = injected.get(reason, 0) + 1
+                time.sleep(0.02)
+            # absurd but within the guard's range: accepted, answered, saturated; a half-step stamp the
+            # plant does not apply, with a target odometry of that stamp
+            s = (listener.sim_ns // T_ns) * T_ns + T_ns // 2
+            tgt = target_msg(0, np.array([6.778e6, 0.0, 0.0]), np.array([0.0, 8.8e3, 0.0]))
+            set_stamp(tgt.header.stamp, s)
+            listener.pubs["tgt"].publish(tgt)
+            time.sleep(0.005)
+            listener.pubs["est"].publish(est(s, pos=(9000.0, 0.0, 0.0), v=(90.0, 0.0, 0.0), w=(4.9, 0.0, 0.0)))
+            absurd += 1
+            time.sleep(0.05)
+        assert procs["plant_sim"].wait(timeout=120) == 0, (tmp_path / "logs" / "plant_sim.log").read_text()
+    finally:
+        codes = rvd_system.stop_processes(procs)
+        listener.close()
+    assert all(c == 0 for c in codes.values()), codes
+    assert len(listener.wrenches) >= 400
+    for stamp, frame, u in listener.wrenches:                         # every wrench the controller sent
+        assert frame == "pursuer_body" and np.isfinite(u).all(), (stamp, u)
+        assert np.all(np.abs(u) <= limits), (stamp, u)
+    half = [u for stamp, _, u in listener.wrenches if stamp % T_ns]
+    assert len(half) == absurd and all(np.isclose(np.abs(u), limits).any() for u in half)
+    last = max((v for name, _, v in listener.controller_status if "answered" in v), key=lambda v: int(v["answered"]))
+    for reason, n in injected.items():
+        got = int(last[f"refused_{reason}"])
+        assert got >= n if reason == "stale" else got == n, f"refused_{reason}: {got}, injected {n}"
+    assert int(last["saturated_steps"]) >= absurd and float(last["saturated_fraction"]) > 0
+    r = rvd_system.load_results(results)
+    assert r["complete"] and np.isfinite(r["u"]).all() and np.all(np.abs(r["u"]) <= limits)
+    assert r["stale_commands"] >= absurd                              # the half-step answers: not applied
+
+
+# --- invalid parameter files -----------------------------------------------------------------
+
+def _params_doc(**node_sections):
+    doc = yaml.safe_load(params_file_text())
+    for node, values in node_sections.items():
+        sec = doc.setdefault(node, {"ros__parameters": {}})["ros__parameters"]
+        for name, v in values.items():
+            cur = sec
+            *head, last = name.split(".")
+            for part in head:
+                cur = cur.setdefault(part, {})
+            cur[last] = v
+    return doc
+
+
+def test_invalid_parameter_files_stop_each_node_naming_the_field(workspace, tmp_path):
+    bad_mass = _params_doc()
+    bad_mass["/**"]["ros__parameters"]["scenario"]["actuator"]["max_force_N"] = [40.0, -1.0, 40.0]
+    cases = [(node, bad_mass, "scenario.actuator.max_force_N") for node in rvd_system.NODES]
+    cases += [("plant_sim", _params_doc(plant_sim={"watchdog_periods": 0}), "watchdog_periods"),
+              ("plant_sim", _params_doc(plant_sim={"command_lag_s": -0.1}), "command_lag_s"),
+              ("plant_sim", _params_doc(plant_sim={"command_lag_s": 500.0}), "command_lag_s"),
+              ("state_estimator", _params_doc(state_estimator={"estimator.dropout_probability": 1.5}),
+               "estimator.dropout_probability"),
+              ("state_estimator", _params_doc(state_estimator={"estimator.position_bias_m": [0.1, 0.0]}),
+               "estimator.position_bias_m"),
+              ("state_estimator", _params_doc(state_estimator={"estimator.velocity_noise_mps": -0.01}),
+               "estimator.velocity_noise_mps"),
+              ("adaptive_controller", _params_doc(adaptive_controller={"guard.max_age_s": -1.0}), "guard.max_age_s"),
+              ("adaptive_controller", _params_doc(adaptive_controller={"auto_activate": "yes"}), "auto_activate"),
+              ("adaptive_controller", _params_doc(adaptive_controller={"guard.max_speed": 3.0}), "guard.max_speed")]
+    if has_recorder(workspace):
+        cases += [(rvd_system.RECORDER, bad_mass, "scenario.actuator.max_force_N")]
+    pd_yaml = workspace.install / "rvd_example_pd" / "share" / "rvd_example_pd" / "config" / "pd.yaml"
+    pd_bad = yaml.safe_load(pd_yaml.read_text())
+    pd_bad["pd_controller"]["ros__parameters"]["kd_r"] = -45.0
+    env = workspace.environment(fresh_domain())
+    procs, outputs = {}, {}
+    try:
+        for i, (node, doc, _) in enumerate(cases + [("pd_controller", pd_bad, "kd_r")]):
+            f = tmp_path / f"bad{i}.yaml"
+            f.write_text(yaml.safe_dump(doc, sort_keys=False))
+            procs[i] = subprocess.Popen(rvd_system.node_command(workspace, node, f), env=env, text=True,
+                                        stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        outputs = {i: p.communicate(timeout=90) for i, p in procs.items()}
+    finally:
+        rvd_system.stop_processes({str(i): p for i, p in procs.items()})
+    for i, (node, _, field) in enumerate(cases):
+        out, err = outputs[i]
+        assert procs[i].returncode == 2, f"{node}: exit {procs[i].returncode}\n{out}\n{err}"
+        assert f"invalid parameter: {field}:" in err, f"{node} should name {field}:\n{err}"
+    out, err = outputs[len(cases)]
+    assert procs[len(cases)].returncode != 0 and "kd_r" in out + err, f"pd_controller:\n{out}\n{err}"
+
+
+# --- dropout with best-effort QoS ---------------------------------------------------------------
+
+def test_twenty_percent_dropout_best_effort_still_converges(workspace, tmp_path):
+    cfg = ScenarioConfig().with_overrides(timing={"duration_s": 60.0})
+    qos = "qos_overrides./rvd/relative/estimate.{}.reliability"
+    domain = fresh_domain()
+    seen = {}
+
+    def look(procs):                        # the estimate topic as DDS sees it, once the loop runs
+        import rclpy
+        from rclpy.context import Context
+        from rclpy.signals import SignalHandlerOptions
+        ctx = Context()
+        rclpy.init(context=ctx, domain_id=domain, signal_handler_options=SignalHandlerOptions.NO)
+        try:
+            node = rclpy.create_node("qos_probe", context=ctx)
+            deadline = time.monotonic() + 30
+            while time.monotonic() < deadline and not (seen.get("pub") and seen.get("sub")):
+                seen["pub"] = node.get_publishers_info_by_topic("/rvd/relative/estimate")
+                seen["sub"] = node.get_subscriptions_info_by_topic("/rvd/relative/estimate")
+                time.sleep(0.2)
+            node.destroy_node()
+        finally:
+            rclpy.shutdown(context=ctx)
+
+    out = rvd_system.run_system(
+        cfg, mode="realtime", speed_factor=10.0, out_dir=tmp_path, domain_id=domain, ws=workspace, timeout_s=150,
+        log=lambda s: None, on_started=look,
+        estimator_params={"dropout_probability": 0.2, "seed": 7, qos.format("publisher"): "best_effort"},
+        controller_params={qos.format("subscription"): "best_effort"})
+    from rclpy.qos import ReliabilityPolicy
+    assert seen["pub"] and seen["sub"]
+    assert all(i.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT for i in seen["pub"] + seen["sub"])
+    r = out.results
+    assert r["complete"] and all(c == 0 for c in out.exit_codes.values()), out.exit_codes
+    got = r["command_received"].astype(bool)
+    missed = 1.0 - got.mean()
+    assert 0.12 < missed < 0.3, f"{missed:.1%} of the steps without a fresh command (dropout 20 %)"
+    ok, rn, sn = converged(r["x"])
+    assert ok, f"|r| = {rn:.3f} m, |sigma| = {sn:.4f} at the end"
+    log = (tmp_path / "logs" / "state_estimator.log").read_text()
+    assert "dropped" in log
+
+
+# --- lockstep with noise and delay equals the in-process loop ------------------------------------
+
+def test_lockstep_with_estimator_noise_and_delay_equals_the_in_process_loop(workspace, tmp_path):
+    est = dict(position_noise_m=0.02, attitude_noise_rad=0.002, velocity_noise_mps=0.002, rate_noise_radps=2e-4,
+               position_bias_m=[0.05, -0.02, 0.0], rate_bias_radps=[0.0, 1e-4, 0.0], delay_s=0.3, seed=11)
+    cfg = ScenarioConfig().with_overrides(timing={"duration_s": 30.0})
+    ref = run_closed_loop_estimated(cfg, EstimatorConfig(**est))
+    out = rvd_system.run_system(cfg, mode="lockstep", out_dir=tmp_path, domain_id=fresh_domain(), ws=workspace,
+                                timeout_s=120, plant_params={"lockstep_timeout_s": 30.0}, log=lambda s: None,
+                                estimator_params=est)
+    r = out.results
+    assert r["complete"] and r["timeouts"] == 0 and r["command_lag_steps"] == 3
+    assert np.array_equal(r["command_state"], ref.meta["command_state"])      # 3 zero steps, then answers
+    assert list(r["command_state"][:4]) == [LAG_FILL] * 3 + [1]
+    err = np.abs(r["x"] - ref.x).max() / np.abs(ref.x).max()
+    assert err < 1e-9, f"lockstep differs from run_closed_loop_estimated by {err:.2e} (relative)"
+    np.testing.assert_allclose(r["u"], ref.u, rtol=0, atol=1e-9 * np.abs(ref.u).max())
+    both = np.isfinite(r["h"]) & np.isfinite(ref.h)
+    assert both.sum() >= len(ref.h) - 3
+    np.testing.assert_allclose(r["h"][both], ref.h[both], rtol=0, atol=1e-9)
+    assert all(c == 0 for c in out.exit_codes.values())
+
+
+# --- lockstep: watchdog after N timeouts -------------------------------------------------------
+
+def test_lockstep_watchdog_follows_the_timeout_policy_then_zeroes(workspace, tmp_path):
+    T, K, N, silent = 0.1, 20, 3, set(range(5, 13))
+    cfg = ScenarioConfig().with_overrides(timing={"duration_s": K * T})
+    params = tmp_path / "params.yaml"
+    results = tmp_path / "plant.npz"
+    params.write_text(params_file_text(cfg, {"plant_sim": {"lockstep_timeout_s": 0.3, "timeout_policy": "hold_last",
+                                                            "watchdog_periods": N, "results_path": str(results)}}))
+    domain = fresh_domain()
+    responder = Responder(domain, T, silent)
+    listener = Listener(domain, truth=True)
+    procs = {}
+    try:
+        procs["plant_sim"] = rvd_system.start_node(workspace, "plant_sim", params, workspace.environment(domain),
+                                                   tmp_path / "logs")
+        assert procs["plant_sim"].wait(timeout=90) == 0, (tmp_path / "logs" / "plant_sim.log").read_text()
+    finally:
+        rvd_system.stop_processes(procs)
+        responder.close()
+        listener.close()
+    r = rvd_system.load_results(results)
+    assert r["complete"] and r["timeouts"] == len(silent) and r["watchdog_trips"] == 1
+    assert r["watchdog_steps"] == len(silent) - (N - 1)
+    expect_state = [1] * 5 + [LATE] * (N - 1) + [WATCHDOG] * (len(silent) - N + 1) + [1] * (K - 13)
+    assert list(r["command_state"]) == expect_state
+    for k in range(K):
+        if k in (5, 6):
+            expected = Responder.wrench(4)                     # hold_last for the first N - 1 timeouts
+        elif k in silent:
+            expected = np.zeros(6)                             # then the watchdog's zero wrench
+        else:
+            expected = Responder.wrench(k)                     # and the responder's again
+        np.testing.assert_array_equal(r["u"][k], expected, err_msg=f"step {k}")
+    active = [v["watchdog_active"] for _, v in listener.plant_status]
+    assert "true" in active and active[-1] == "false"

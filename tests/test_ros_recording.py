@@ -1,0 +1,371 @@
+"""bag_recorder and bag_player of rvd_ros as real processes over real DDS (Fast DDS, localhost only).
+
+What is validated and why:
+
+* a lockstep run of the paper scenario (60 s simulated) through the launcher's command line,
+  which records by default, is read back with the independent ``rosbags`` package, both as the
+  bare .mcap file and as the rosbag2 directory: per topic the bag holds exactly as many messages
+  as the nodes published (the plant's counters: step 0 goes out once per start-up handshake
+  publish, then once per step; the controller's own count of answers and repeated answers, from
+  its exit log), and the values are the published ones (truth = the plant's state x, wrench =
+  the applied u, status h = the plant's h, every estimate = the truth of its stamp, /clock and
+  target carry t_k): a recorder that misses the start of the run or drops messages fails here;
+* the bag describes itself as rosbag2 does: metadata.yaml version 9, storage mcap, QoS that
+  parses as YAML (the publishers' reliable/volatile), RIHS01 type hashes equal to the installed
+  ones, ``ros2msg`` schemas equal to the installed .msg texts with their dependencies; and it
+  reproduces the run: its ``scenario`` record is the run's ScenarioConfig, the parameter file
+  and the command line are in it;
+* offline, ``rvd-replay BAG --rerun-controller`` gives the recorded wrench to 1e-9, and
+  ``rvd-report`` gives the launcher's metrics (rtol 1e-9);
+* ``bag_player`` drives a fresh adaptive_controller process from the logged /clock, target and
+  estimate streams; the wrench it answers (recorded by a second recorder) is the recorded one
+  (to 1e-9) for every step;
+* SIGKILL of the recorder mid-run (lockstep): the plant and the others carry on to a complete run,
+  the unfinished file reads up to its last finished chunk (a gap-free prefix of the run, at most
+  max_chunk_interval_s plus a second of slack lost before the kill), and ``rvd-bag repair``
+  finalizes it so that rosbags reads it;
+* invalid recorder parameters stop it at start-up with exit code 2 naming the parameter.
+
+Each test runs on a ROS_DOMAIN_ID of its own (100..199, skipping domains in use on this host) and
+stops every process it starts, also on failure. No assertion depends on the machine's speed
+except the SIGKILL bound, which has a second of slack over the 1 s chunk interval.
+"""
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from rosbags.highlevel import AnyReader
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "scripts"))
+sys.path.insert(0, str(ROOT / "ros2_ws" / "src" / "rvd_ros"))
+
+import rvd_system  # noqa: E402
+
+from rvd.config import ScenarioConfig  # noqa: E402
+from rvd.recording import message_schema  # noqa: E402
+from rvd.recording.repair import is_finalized, recover_records  # noqa: E402
+from rvd.recording.runs import odometry_to_state, scenario_from_yaml, wrench_to_array  # noqa: E402
+from rvd_ros.params import params_file_text  # noqa: E402
+
+pytestmark = pytest.mark.ros
+PY = sys.executable
+BIN = Path(sys.executable).parent
+_DOMAINS_TAKEN = {int(os.environ.get("ROS_DOMAIN_ID", "0"))}
+
+CLOCK, TARGET, TRUTH, ESTIMATE, WRENCH, STATUS = (
+    "/clock", "/rvd/target/odom", "/rvd/relative/truth", "/rvd/relative/estimate", "/rvd/wrench_cmd",
+    "/rvd/controller/status")
+TYPES = {CLOCK: "rosgraph_msgs/msg/Clock", TARGET: "nav_msgs/msg/Odometry", TRUTH: "nav_msgs/msg/Odometry",
+         ESTIMATE: "nav_msgs/msg/Odometry", WRENCH: "geometry_msgs/msg/WrenchStamped",
+         STATUS: "diagnostic_msgs/msg/DiagnosticArray"}
+DURATION_S = 60.0
+
+
+def fresh_domain() -> int:
+    """A ROS_DOMAIN_ID in 100..199 of this test alone (pid-derived, skipping domains in use here)."""
+    for i in range(100):
+        d = 100 + (os.getpid() * 13 + 37 * len(_DOMAINS_TAKEN) + 50 + i) % 100
+        if d in _DOMAINS_TAKEN or Path(f"/dev/shm/fastrtps_port{7411 + 250 * d}").exists():
+            continue
+        _DOMAINS_TAKEN.add(d)
+        return d
+    raise RuntimeError("no free ROS_DOMAIN_ID in 100..199")
+
+
+def ns(stamp) -> int:
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def controller_counts(log_text: str) -> tuple[int, int]:
+    """(answered, repeated) from adaptive_controller's exit line."""
+    m = re.search(r"answered (\d+) estimates \((\d+) repeated", log_text)
+    assert m, f"no answer count in the controller log:\n{log_text[-2000:]}"
+    return int(m.group(1)), int(m.group(2))
+
+
+def read_with_rosbags(path: Path) -> tuple[dict, dict]:
+    """({topic: connection}, {topic: [(log_time, msg)]}) read with rosbags."""
+    with AnyReader([path]) as reader:
+        conns = {c.topic: c for c in reader.connections}
+        msgs = {t: [] for t in conns}
+        for c, timestamp, raw in reader.messages():
+            msgs[c.topic].append((timestamp, reader.deserialize(raw, c.msgtype)))
+    return conns, msgs
+
+
+@pytest.fixture(scope="module")
+def workspace(tmp_path_factory):
+    """rvd_ros built with colcon into a temporary build/install."""
+    ws = rvd_system.Workspace.under(tmp_path_factory.mktemp("ros_ws_rec"))
+    ws.build()
+    return ws
+
+
+@pytest.fixture(scope="module")
+def recorded(workspace, tmp_path_factory):
+    """A lockstep run through the launcher's command line (records by default) and what it left."""
+    out = tmp_path_factory.mktemp("rec") / "demo_run"
+    cmd = [PY, str(ROOT / "scripts" / "run_system.py"), "--duration", str(DURATION_S), "--out", str(out),
+           "--domain-id", str(fresh_domain()), "--workspace-base", str(workspace.install.parent),
+           "--lockstep-timeout", "30", "--timeout", "150"]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=200)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    results = rvd_system.load_results(out / "plant_results.npz")
+    answered, repeated = controller_counts((out / "logs" / "adaptive_controller.log").read_text())
+    cfg = ScenarioConfig().with_overrides(timing={"duration_s": DURATION_S})
+    return {"dir": out, "mcap": out / f"{out.name}_0.mcap", "results": results, "answered": answered,
+            "repeated": repeated, "cfg": cfg, "stderr": proc.stderr}
+
+
+# --- the recorded run -----------------------------------------------------------------------------
+
+@pytest.mark.parametrize("as_file", [True, False], ids=["bare_mcap", "bag_directory"])
+def test_rosbags_reads_what_the_nodes_published(recorded, as_file):
+    r = recorded["results"]
+    K = int(round(DURATION_S / 0.1))
+    assert r["complete"] and r["steps"] == K and r["timeouts"] == 0
+    assert is_finalized(recorded["mcap"]) and (recorded["dir"] / "metadata.yaml").exists()
+    conns, msgs = read_with_rosbags(recorded["mcap"] if as_file else recorded["dir"])
+    assert set(TYPES) <= set(conns), sorted(conns)
+    step_msgs = int(r["handshake_publishes"]) + K          # step 0 once per handshake publish, then one per step
+    expected = {CLOCK: step_msgs, TARGET: step_msgs, TRUTH: step_msgs, ESTIMATE: step_msgs,
+                WRENCH: recorded["answered"] + recorded["repeated"], STATUS: recorded["answered"]}
+    assert recorded["answered"] == K + 1                   # every stamp, the final state's included
+    for topic, n in expected.items():
+        assert conns[topic].msgtype == TYPES[topic]
+        assert conns[topic].msgcount == n, topic
+        assert len(msgs[topic]) == n, topic
+    T_ns = 100_000_000
+    x, u, h = r["x"], r["u"], r["h"]
+    truth = {}
+    for _, m in msgs[TRUTH]:
+        k, rem = divmod(ns(m.header.stamp), T_ns)
+        assert rem == 0 and m.header.frame_id == "target_lvlh" and m.child_frame_id == "pursuer_body"
+        state = odometry_to_state(m)
+        np.testing.assert_allclose(state, x[k], rtol=0, atol=1e-12 * (1 + np.abs(x[k]).max()), err_msg=f"k={k}")
+        truth[k] = state
+    assert sorted(truth) == list(range(K + 1))
+    for _, m in msgs[ESTIMATE]:                            # the estimator passes truth through
+        k = ns(m.header.stamp) // T_ns
+        np.testing.assert_allclose(odometry_to_state(m), truth[k], rtol=0, atol=1e-12 * (1 + np.abs(x[k]).max()))
+    for _, m in msgs[WRENCH]:
+        k = ns(m.header.stamp) // T_ns
+        if k < K:                                          # the answer to the final state is not applied
+            np.testing.assert_array_equal(wrench_to_array(m), u[k], err_msg=f"wrench k={k}")
+    status_h = {}
+    for _, m in msgs[STATUS]:
+        values = {kv.key: kv.value for kv in m.status[0].values}
+        status_h[ns(m.header.stamp) // T_ns] = float(values["h"])
+    np.testing.assert_array_equal([status_h[k] for k in range(K)], h)
+    stamps = sorted(ns(m.clock) for _, m in msgs[CLOCK])
+    assert stamps == [0] * int(r["handshake_publishes"]) + [k * T_ns for k in range(1, K + 1)]
+    assert sorted(ns(m.header.stamp) for _, m in msgs[TARGET]) == stamps
+    # log time is the recorder's receive time on its simulated clock (it follows /clock)
+    assert all(0 <= log_ns <= K * T_ns for v in msgs.values() for log_ns, _ in v)
+    assert max(log_ns for log_ns, _ in msgs[TRUTH]) >= (K - 1) * T_ns
+
+
+def test_bag_carries_rosbag2_metadata_schemas_and_the_run(recorded):
+    from mcap.reader import make_reader
+
+    info = yaml.safe_load((recorded["dir"] / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert info["version"] == 9 and info["storage_identifier"] == "mcap" and info["ros_distro"] == "jazzy"
+    assert info["relative_file_paths"] == [recorded["mcap"].name]
+    topics = {t["topic_metadata"]["name"]: t for t in info["topics_with_message_count"]}
+    with open(recorded["mcap"], "rb") as f:
+        reader = make_reader(f)
+        header = reader.get_header()
+        summary = reader.get_summary()
+        records = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
+    assert header.profile == "ros2"
+    channels = {c.topic: c for c in summary.channels.values()}
+    for topic, type_name in TYPES.items():
+        schema = message_schema(type_name)
+        meta = topics[topic]["topic_metadata"]
+        assert meta["type"] == type_name and meta["serialization_format"] == "cdr"
+        assert re.fullmatch(r"RIHS01_[0-9a-f]{64}", meta["type_description_hash"])
+        assert meta["type_description_hash"] == schema.type_hash
+        ch = channels[topic]
+        assert ch.message_encoding == "cdr" and ch.metadata["topic_type_hash"] == schema.type_hash
+        offered = yaml.safe_load(ch.metadata["offered_qos_profiles"])
+        assert offered == meta["offered_qos_profiles"] and len(offered) == 1
+        assert offered[0]["reliability"] == "reliable" and offered[0]["durability"] == "volatile"
+        s = summary.schemas[ch.schema_id]
+        assert s.name == type_name and s.encoding == "ros2msg" and s.data.decode() == schema.text
+    assert "\nMSG: std_msgs/Header\n" in summary.schemas[channels[TRUTH].schema_id].data.decode()
+    # reproducible from the bag alone
+    assert {"scenario", "software", "command_line", "recorder", "params_file_0", "rosbag2"} <= set(records)
+    assert scenario_from_yaml(records["scenario"]["yaml"]) == recorded["cfg"]
+    assert records["scenario"]["yaml"] == recorded["results"]["scenario_yaml"]
+    assert records["params_file_0"]["yaml"] == (recorded["dir"] / "params.yaml").read_text()
+    assert "run_system.py" in records["command_line"]["launch_command"]
+    assert "--duration" in records["command_line"]["launch_command"]
+    sw = records["software"]
+    head = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "HEAD"], capture_output=True, text=True)
+    assert sw["version"] and sw["git_commit"] in (head.stdout.strip(), "unknown")
+    assert json.loads(records["recorder"]["compression"]) == "zstd"
+    assert {ci.compression for ci in summary.chunk_indexes} == {"zstd"}
+
+
+def test_offline_replay_and_report_reproduce_the_live_run(recorded, tmp_path):
+    bag = str(recorded["dir"])
+    out = subprocess.run([str(BIN / "rvd-replay"), bag, "--rerun-controller", "--tolerance", "1e-9", "--json",
+                          str(tmp_path / "replay.json")], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stdout + out.stderr
+    res = json.loads((tmp_path / "replay.json").read_text())
+    assert res["steps"] == recorded["answered"] and res["max"] <= 1e-9
+    rep = subprocess.run([str(BIN / "rvd-report"), bag, "--out", str(tmp_path / "report")], capture_output=True,
+                         text=True, timeout=180)
+    assert rep.returncode == 0, rep.stdout + rep.stderr
+    live = json.loads((recorded["dir"] / "metrics.json").read_text())
+    from_bag = json.loads((tmp_path / "report" / "metrics.json").read_text())
+    assert live.keys() == from_bag.keys()
+    for k in live:
+        if live[k] is None or isinstance(live[k], dict):
+            assert live[k] == from_bag[k], k
+        else:
+            np.testing.assert_allclose(from_bag[k], live[k], rtol=1e-9, atol=0, err_msg=k)
+
+
+# --- bag_player ---------------------------------------------------------------------------------------
+
+def _wait_for_line(path: Path, text: str, proc, timeout_s: float = 60.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if path.exists() and text in path.read_text(errors="replace"):
+            return
+        assert proc.poll() is None, path.read_text(errors="replace") if path.exists() else "no log"
+        time.sleep(0.05)
+    raise AssertionError(f"{text!r} not in {path} within {timeout_s} s")
+
+
+def test_bag_player_drives_a_fresh_controller(recorded, workspace, tmp_path):
+    """/clock, target and estimate of the bag into a new adaptive_controller: the same wrenches."""
+    cfg = scenario_from_yaml(recorded["results"]["scenario_yaml"])
+    params = tmp_path / "params.yaml"
+    params.write_text(params_file_text(cfg, {"bag_recorder": {
+        "topics": [WRENCH], "topic_regex": "", "last_topics": [], "output_dir": str(tmp_path), "bag_name": "answers"}}))
+    env = workspace.environment(fresh_domain())
+    logs = tmp_path / "logs"
+    procs = {}
+    try:
+        procs["adaptive_controller"] = rvd_system.start_node(workspace, "adaptive_controller", params, env, logs)
+        procs["bag_recorder"] = rvd_system.start_node(workspace, "bag_recorder", params, env, logs)
+        _wait_for_line(logs / "bag_recorder.log", "topics of `topics` subscribed and matched", procs["bag_recorder"])
+        time.sleep(0.5)          # let the controller's writer see the recorder's reader as well
+        player = subprocess.run(
+            [str(workspace.executable("bag_player")), str(recorded["dir"]), "--topics", CLOCK, TARGET, ESTIMATE,
+             "--rate", "10", "--wait-for-subscribers"], env=env, capture_output=True, text=True, timeout=120)
+        assert player.returncode == 0, player.stdout + player.stderr
+        n = int(recorded["results"]["handshake_publishes"]) + int(recorded["results"]["steps"])
+        assert f"played {3 * n} messages" in player.stderr, player.stderr
+        codes = rvd_system.stop_processes({"adaptive_controller": procs.pop("adaptive_controller")})
+        codes.update(rvd_system.stop_processes({"bag_recorder": procs.pop("bag_recorder")}))
+    finally:
+        rvd_system.stop_processes(procs)
+    assert codes == {"adaptive_controller": 0, "bag_recorder": 0}
+    _, new = read_with_rosbags(tmp_path / "answers")
+    _, old = read_with_rosbags(recorded["mcap"])
+    recorded_u = {ns(m.header.stamp): wrench_to_array(m) for _, m in old[WRENCH]}
+    answered = {ns(m.header.stamp): wrench_to_array(m) for _, m in new[WRENCH]}
+    assert answered, "the fresh controller answered nothing"
+    assert set(answered) == set(recorded_u)        # it answered every step
+    for stamp, u in answered.items():
+        np.testing.assert_allclose(u, recorded_u[stamp], rtol=0, atol=1e-9, err_msg=f"t = {stamp / 1e9} s")
+
+
+# --- SIGKILL --------------------------------------------------------------------------------------------
+
+def test_sigkill_of_the_recorder_mid_run(workspace, tmp_path):
+    interval_s, slack_s = 1.0, 1.0
+    cfg = ScenarioConfig().with_overrides(timing={"duration_s": 300.0})
+    out = tmp_path / "killed"
+    killed = {}
+
+    def kill_later(procs):
+        def worker():
+            plant_log = out / "logs" / "plant_sim.log"
+            deadline = time.monotonic() + 60
+            while time.monotonic() < deadline and procs["plant_sim"].poll() is None:
+                if plant_log.exists() and "loop closed" in plant_log.read_text():
+                    break
+                time.sleep(0.02)
+            time.sleep(1.5)
+            killed["t_ns"] = time.time_ns()
+            procs[rvd_system.RECORDER].send_signal(signal.SIGKILL)
+        threading.Thread(target=worker, daemon=True).start()
+
+    try:
+        outcome = rvd_system.run_system(cfg, mode="lockstep", out_dir=out, domain_id=fresh_domain(), ws=workspace,
+                                        timeout_s=150, plant_params={"lockstep_timeout_s": 30.0}, log=lambda s: None,
+                                        record=True, recorder_params={"use_sim_time": False,
+                                                                      "max_chunk_interval_s": interval_s},
+                                        on_started=kill_later)
+    finally:
+        subprocess.run([str(BIN / "fastdds"), "shm", "clean"], capture_output=True, timeout=60)
+    r = outcome.results
+    assert "t_ns" in killed and outcome.exit_codes[rvd_system.RECORDER] == -signal.SIGKILL
+    assert r["complete"] and r["timeouts"] == 0, "the loop must carry on without the recorder"
+    assert all(c == 0 for n, c in outcome.exit_codes.items() if n != rvd_system.RECORDER)
+    mcap = out / "killed_0.mcap"
+    assert not is_finalized(mcap) and not (out / "metadata.yaml").exists()
+    rec = recover_records(mcap)
+    topic_of = {cid: c.topic for cid, c in rec.channels.items()}
+    truth_id = next(cid for cid, t in topic_of.items() if t == TRUTH)
+    last_log = max(m.log_time for m in rec.messages)
+    assert last_log >= killed["t_ns"] - (interval_s + slack_s) * 1e9, \
+        f"{(killed['t_ns'] - last_log) / 1e9:.2f} s lost before the kill"
+    assert last_log <= killed["t_ns"]
+    # a gap-free prefix of the run: truth stamps 0 (handshake) then 1..n, each the plant's state
+    from mcap_ros2.decoder import DecoderFactory
+    decode = DecoderFactory().decoder_for("cdr", rec.schemas[rec.channels[truth_id].schema_id])
+    truths = [decode(m.data) for m in rec.messages if m.channel_id == truth_id]
+    ks = [ns(t.header.stamp) // 100_000_000 for t in truths]
+    hs = int(r["handshake_publishes"])
+    assert len(ks) > hs and ks == [0] * hs + list(range(1, len(ks) - hs + 1))
+    assert len(ks) - hs < r["steps"], "the kill came after the run: nothing tested"
+    for k, t in zip(ks, truths):
+        np.testing.assert_allclose(odometry_to_state(t), r["x"][k], rtol=0, atol=1e-12 * (1 + np.abs(r["x"][k]).max()))
+    repair = subprocess.run([str(BIN / "rvd-bag"), "repair", str(out)], capture_output=True, text=True, timeout=120)
+    assert repair.returncode == 0, repair.stdout + repair.stderr
+    assert is_finalized(mcap) and (out / "metadata.yaml").exists()
+    conns, msgs = read_with_rosbags(out)
+    assert sum(len(v) for v in msgs.values()) == len(rec.messages)
+    assert [ns(m.header.stamp) // 100_000_000 for _, m in msgs[TRUTH]] == ks
+    with AnyReader([mcap]) as reader:
+        assert sum(c.msgcount for c in reader.connections) == len(rec.messages)
+
+
+# --- parameters --------------------------------------------------------------------------------------
+
+def test_invalid_recorder_parameters_stop_it_naming_the_field(workspace, tmp_path):
+    (tmp_path / "taken").mkdir()
+    (tmp_path / "taken" / "metadata.yaml").write_text("rosbag2_bagfile_information: {}\n")
+    cases = [({"compression": "brotli"}, "compression"), ({"topic_regex": "(["}, "topic_regex"),
+             ({"queue_depth": 0}, "queue_depth"), ({"output_dir": str(tmp_path), "bag_name": "taken"}, "bag_name")]
+    env = workspace.environment(fresh_domain())
+    procs = {}
+    try:
+        for i, (values, _) in enumerate(cases):
+            f = tmp_path / f"bad{i}.yaml"
+            f.write_text(params_file_text(None, {"bag_recorder": {"output_dir": str(tmp_path / "bags"), **values}}))
+            procs[i] = subprocess.Popen(rvd_system.node_command(workspace, "bag_recorder", f), env=env, text=True,
+                                        stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        outputs = {i: p.communicate(timeout=60) for i, p in procs.items()}
+    finally:
+        rvd_system.stop_processes({str(i): p for i, p in procs.items()})
+    for i, (_, name) in enumerate(cases):
+        out, err = outputs[i]
+        assert procs[i].returncode == 2, f"{name}: exit {procs[i].returncode}\n{out}\n{err}"
+        assert f"invalid parameter: {name}:" in err, err
+    assert not (tmp_path / "bags").exists() or not any((tmp_path / "bags").rglob("*.mcap"))

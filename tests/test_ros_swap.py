@@ -1,0 +1,161 @@
+"""Controller swap and handover with real processes: the plant and the estimator never change.
+
+What is validated and why:
+
+* ``--controller pd`` (``run_system(controller='pd')``): plant_sim, state_estimator (and
+  bag_recorder, when the workspace has it) run exactly as with the adaptive controller, with the
+  third-party ``rvd_example_pd`` controller as a separate process; lockstep completes without a
+  timeout and the pursuer converges by the criteria of the PD's offline tuning
+  (tests/test_example_pd.py: final |r| < 0.5 m, |sigma| < 0.05), and ends where the offline
+  closed loop of the same law ends (the PD's target matching makes it differ at round-off);
+* ``--controller external``: the launcher starts everything but a controller, waits, and a
+  controller started by hand afterwards (the PD executable) closes the loop;
+* handover between two managed controllers without stopping the plant (realtime): a second
+  ``adaptive_controller`` (renamed, ``auto_activate: false``) is configured while the first one
+  runs, publishes nothing while inactive, and takes over when the first is disabled through
+  ``~/enable`` and the second activated through the lifecycle ``~/change_state``: the stamps they
+  answered are disjoint and ordered, the run completes and converges.
+"""
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "scripts"))
+sys.path.insert(0, str(ROOT / "ros2_ws" / "src" / "rvd_ros"))
+
+import rvd_system  # noqa: E402
+from test_example_pd import closed_loop, shipped_params  # noqa: E402
+from test_ros_faults import Listener, bag_messages, converged, has_recorder, wait_for  # noqa: E402
+from test_ros_nodes import fresh_domain  # noqa: E402
+
+from rvd.config import ScenarioConfig  # noqa: E402
+from rvd_ros.params import params_file_text  # noqa: E402
+
+pytestmark = pytest.mark.ros
+PY = sys.executable
+
+
+@pytest.fixture(scope="module")
+def workspace(tmp_path_factory):
+    ws = rvd_system.Workspace.under(tmp_path_factory.mktemp("ros_ws"))
+    ws.build()
+    return ws
+
+
+def test_pd_controller_swapped_in_with_one_option(workspace, tmp_path):
+    duration = 60.0
+    cfg = ScenarioConfig().with_overrides(timing={"duration_s": duration})
+    record = has_recorder(workspace)
+    out = rvd_system.run_system(cfg, mode="lockstep", controller="pd", out_dir=tmp_path / "run",
+                                domain_id=fresh_domain(), ws=workspace, timeout_s=150, log=lambda s: None,
+                                plant_params={"lockstep_timeout_s": 30.0}, record=record)
+    r = out.results
+    K = int(duration * 10)
+    expected = {"state_estimator", "pd_controller", "plant_sim"} | ({rvd_system.RECORDER} if record else set())
+    assert set(out.exit_codes) == expected and all(c == 0 for c in out.exit_codes.values()), out.exit_codes
+    assert r["complete"] and r["steps"] == K and r["timeouts"] == 0 and np.all(r["command_state"] == 1)
+    assert r["statuses_received"] == 0 and np.isnan(r["h"]).all()     # the PD publishes no status
+    ok, rn, sn = converged(r["x"])
+    assert ok, f"PD over DDS: |r| = {rn:.3f} m, |sigma| = {sn:.4f} at t = {duration} s"
+    _, x_off, u_off = closed_loop(shipped_params(), duration=duration)
+    dev = np.abs(r["x"] - x_off).max() / np.abs(x_off).max()
+    assert dev < 1e-6, f"PD over DDS differs from the offline loop by {dev:.1e} (relative)"
+    assert np.all(np.linalg.norm(r["u"][:, 0:3], axis=1) <= shipped_params().max_force_N + 1e-9)
+    if record:
+        topics = bag_messages(out.bag)
+        assert len(topics["/rvd/wrench_cmd"]) >= K and len(topics["/rvd/relative/estimate"]) >= K + 1
+        assert "/rvd/controller/status" not in topics
+
+
+def test_external_controller_started_by_hand(workspace, tmp_path):
+    out, domain = tmp_path / "run", fresh_domain()
+    cmd = [PY, str(ROOT / "scripts" / "run_system.py"), "--controller", "external", "--duration", "30",
+           "--out", str(out), "--domain-id", str(domain), "--workspace-base", str(workspace.install.parent),
+           "--timeout", "150", "--no-record"]
+    launcher = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    pd = None
+    try:
+        plant_log = out / "logs" / "plant_sim.log"
+        wait_for(lambda: plant_log.exists() and "waiting for the controller" in plant_log.read_text(), 60,
+                 "the plant waiting", {"launcher": launcher})
+        time.sleep(1.0)
+        assert launcher.poll() is None
+        pd_yaml = workspace.install / "rvd_example_pd" / "share" / "rvd_example_pd" / "config" / "pd.yaml"
+        pd = rvd_system.start_node(workspace, "pd_controller", pd_yaml, workspace.environment(domain), tmp_path)
+        output, _ = launcher.communicate(timeout=150)
+    finally:
+        if launcher.poll() is None:
+            launcher.kill()
+            launcher.wait()
+        codes = rvd_system.stop_processes({"pd": pd} if pd else {})
+    assert launcher.returncode == 0, output
+    assert "no controller started" in output and "external controller" in output, output
+    assert codes.get("pd") == 0
+    r = rvd_system.load_results(out / "plant_results.npz")
+    assert r["complete"] and r["timeouts"] == 0
+    ok, rn, sn = converged(r["x"])
+    assert ok, f"|r| = {rn:.3f} m, |sigma| = {sn:.4f}"
+
+
+def test_handover_between_managed_controllers_without_stopping_the_plant(workspace, tmp_path):
+    from lifecycle_msgs.srv import ChangeState, GetState
+    from std_srvs.srv import SetBool
+
+    cfg = ScenarioConfig().with_overrides(timing={"duration_s": 60.0})
+    results = tmp_path / "plant.npz"
+    params = tmp_path / "params.yaml"
+    params.write_text(params_file_text(cfg, {"plant_sim": {"mode": "realtime", "speed_factor": 10.0,
+                                                           "results_path": str(results)}}))
+    domain = fresh_domain()
+    env = workspace.environment(domain)
+    logs = tmp_path / "logs"
+    listener = Listener(domain, controller_status=True, clients={
+        "a_enable": (SetBool, "/adaptive_controller/enable"),
+        "a_state": (GetState, "/adaptive_controller/get_state"),
+        "b_change": (ChangeState, "/adaptive_controller_b/change_state"),
+        "b_state": (GetState, "/adaptive_controller_b/get_state")})
+    procs = {}
+
+    def change(label):
+        req = ChangeState.Request()
+        req.transition.label = label
+        return listener.call("b_change", req).success
+
+    try:
+        for node in ("state_estimator", "adaptive_controller"):
+            procs[node] = rvd_system.start_node(workspace, node, params, env, logs)
+        procs["b"] = rvd_system.start_node(workspace, "adaptive_controller", params, env, logs,
+                                           extra=["-r", "__node:=adaptive_controller_b", "-p", "auto_activate:=false"],
+                                           log_name="adaptive_controller_b")
+        assert listener.call("b_state", GetState.Request()).current_state.label == "unconfigured"
+        assert change("configure")
+        assert listener.call("b_state", GetState.Request()).current_state.label == "inactive"
+        procs["plant_sim"] = rvd_system.start_node(workspace, "plant_sim", params, env, logs)
+        wait_for(lambda: listener.sim_s >= 15.0, 90, "sim time 15 s", procs)
+        resp = listener.call("a_enable", SetBool.Request(data=False))
+        assert resp.success and resp.message == "inactive"
+        handover_ns = listener.sim_ns
+        assert change("activate")
+        assert listener.call("a_state", GetState.Request()).current_state.label == "inactive"
+        assert listener.call("b_state", GetState.Request()).current_state.label == "active"
+        assert procs["plant_sim"].wait(timeout=120) == 0, (logs / "plant_sim.log").read_text()
+    finally:
+        codes = rvd_system.stop_processes(procs)
+        listener.close()
+    assert all(c == 0 for c in codes.values()), codes
+    a = sorted({s for name, s, v in listener.controller_status if name == "adaptive_controller" and "h" in v})
+    b = sorted({s for name, s, v in listener.controller_status if name == "adaptive_controller_b" and "h" in v})
+    assert a and b and a[-1] < b[0], "both controllers answered after the handover"
+    assert b[0] >= handover_ns - 10 ** 9, "the inactive controller published before its activation"
+    r = rvd_system.load_results(results)
+    assert r["complete"]
+    k_b = int(b[0] // 100_000_000)
+    assert np.mean(r["command_state"][k_b:] == 1) > 0.9        # the new controller answers the plant
+    ok, rn, sn = converged(r["x"])
+    assert ok, f"after the handover at t = {k_b / 10:.1f} s: |r| = {rn:.3f} m, |sigma| = {sn:.4f}"
+    assert "active: answering estimates" in (logs / "adaptive_controller_b.log").read_text()
