@@ -30,6 +30,7 @@ services:
     command: >-
       ros2 run rvd_ros plant_sim --ros-args
       --params-file /ws/ros2_ws/install/rvd_ros/share/rvd_ros/config/scenario.yaml
+      -p plant_sim:wait_for_subscribers:=1
     depends_on: [state_estimator, bag_recorder]
 
   state_estimator:
