@@ -253,8 +253,12 @@ def test_bag_player_drives_a_fresh_controller(recorded, workspace, tmp_path):
     """/clock, target and estimate of the bag into a new adaptive_controller: the same wrenches."""
     cfg = scenario_from_yaml(recorded["results"]["scenario_yaml"])
     params = tmp_path / "params.yaml"
-    params.write_text(params_file_text(cfg, {"bag_recorder": {
-        "topics": [WRENCH], "topic_regex": "", "last_topics": [], "output_dir": str(tmp_path), "bag_name": "answers"}}))
+    # the player paces /clock on the wall clock: a stalled test machine must not make estimates
+    # look stale to the controller's guard (0.5 s by default), so the guard's age limit is lifted
+    params.write_text(params_file_text(cfg, {
+        "bag_recorder": {"topics": [WRENCH], "topic_regex": "", "last_topics": [], "output_dir": str(tmp_path),
+                         "bag_name": "answers"},
+        "adaptive_controller": {"guard.max_age_s": 1e6}}))
     env = workspace.environment(fresh_domain())
     logs = tmp_path / "logs"
     procs = {}
