@@ -324,7 +324,8 @@ def run_system(cfg, *, mode: str = 'lockstep', speed_factor: float = 1.0, out_di
         if on_started:
             on_started(procs)
         while procs['plant_sim'].poll() is None:
-            dead = [n for n, p in procs.items() if p.poll() is not None and n != RECORDER]
+            # the plant itself may end between the loop test and here: that is the normal end
+            dead = [n for n, p in procs.items() if p.poll() is not None and n not in (RECORDER, 'plant_sim')]
             if record and procs[RECORDER].poll() is not None and not recorder_died:
                 recorder_died = True
                 log(f'[run_system] {RECORDER} exited with code {procs[RECORDER].returncode}; the run goes on '
