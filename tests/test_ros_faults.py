@@ -27,7 +27,6 @@ What is validated and why:
 Every test uses a ROS_DOMAIN_ID of its own and stops every process it starts (also on failure);
 no timing assertions beyond generous timeouts.
 """
-import os
 import signal
 import subprocess
 import sys
@@ -44,7 +43,7 @@ sys.path.insert(0, str(ROOT / "scripts"))
 sys.path.insert(0, str(ROOT / "ros2_ws" / "src" / "rvd_ros"))
 
 import rvd_system  # noqa: E402
-from test_ros_nodes import Responder, fresh_domain  # noqa: E402
+from test_ros_nodes import Responder, assert_nodes_reject, fresh_domain, start_with_param_files  # noqa: E402,E501
 
 from rvd.config import ScenarioConfig  # noqa: E402
 from rvd.estimation import EstimatorConfig, run_closed_loop_estimated  # noqa: E402
@@ -399,23 +398,9 @@ def test_invalid_parameter_files_stop_each_node_naming_the_field(workspace, tmp_
     pd_yaml = workspace.install / "rvd_example_pd" / "share" / "rvd_example_pd" / "config" / "pd.yaml"
     pd_bad = yaml.safe_load(pd_yaml.read_text())
     pd_bad["pd_controller"]["ros__parameters"]["kd_r"] = -45.0
-    env = workspace.environment(fresh_domain())
-    procs, outputs = {}, {}
-    try:
-        for i, (node, doc, _) in enumerate(cases + [("pd_controller", pd_bad, "kd_r")]):
-            f = tmp_path / f"bad{i}.yaml"
-            f.write_text(yaml.safe_dump(doc, sort_keys=False))
-            procs[i] = subprocess.Popen(rvd_system.node_command(workspace, node, f), env=env, text=True,
-                                        stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-        outputs = {i: p.communicate(timeout=90) for i, p in procs.items()}
-    finally:
-        rvd_system.stop_processes({str(i): p for i, p in procs.items()})
-    for i, (node, _, field) in enumerate(cases):
-        out, err = outputs[i]
-        assert procs[i].returncode == 2, f"{node}: exit {procs[i].returncode}\n{out}\n{err}"
-        assert f"invalid parameter: {field}:" in err, f"{node} should name {field}:\n{err}"
-    out, err = outputs[len(cases)]
-    assert procs[len(cases)].returncode != 0 and "kd_r" in out + err, f"pd_controller:\n{out}\n{err}"
+    assert_nodes_reject(workspace, tmp_path, cases)
+    ((code, out, err),) = start_with_param_files(workspace, tmp_path, [("pd_controller", pd_bad)])
+    assert code != 0 and "kd_r" in out + err, f"pd_controller:\n{out}\n{err}"
 
 
 # --- dropout with best-effort QoS ---------------------------------------------------------------

@@ -341,6 +341,30 @@ def _params_doc(**node_sections):
     return doc
 
 
+
+def start_with_param_files(workspace, tmp_path, cases, timeout_s=90):
+    """Start each (node, params document) as its own process; return [(returncode, stdout, stderr)]."""
+    env = workspace.environment(fresh_domain())
+    procs, outputs = {}, {}
+    try:
+        for i, (node, doc) in enumerate(cases):
+            f = tmp_path / f"bad{i}.yaml"
+            f.write_text(yaml.safe_dump(doc, sort_keys=False))
+            procs[i] = subprocess.Popen(rvd_system.node_command(workspace, node, f), env=env, text=True,
+                                        stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        outputs = {i: p.communicate(timeout=timeout_s) for i, p in procs.items()}
+    finally:
+        rvd_system.stop_processes({str(i): p for i, p in procs.items()})
+    return [(procs[i].returncode, *outputs[i]) for i in range(len(cases))]
+
+
+def assert_nodes_reject(workspace, tmp_path, cases):
+    """Every (node, params document, field) case exits 2 with a message naming the field."""
+    results = start_with_param_files(workspace, tmp_path, [(n, d) for n, d, _ in cases])
+    for (node, _, field), (code, out, err) in zip(cases, results):
+        assert code == 2, f"{node}: exit {code}\n{out}\n{err}"
+        assert f"invalid parameter: {field}:" in err, f"{node} should name {field}:\n{err}"
+
 def test_invalid_parameters_stop_each_node_naming_the_field(workspace, tmp_path):
     bad_mass = _params_doc()
     bad_mass["/**"]["ros__parameters"]["scenario"]["spacecraft"]["mass_kg"] = -60.0
@@ -351,18 +375,4 @@ def test_invalid_parameters_stop_each_node_naming_the_field(workspace, tmp_path)
               ("plant_sim", _params_doc(plant_sim={"mode": "warp"}), "mode"),
               ("plant_sim", _params_doc(plant_sim={"lockstep_timeout_s": -1.0}), "lockstep_timeout_s"),
               ("state_estimator", _params_doc(state_estimator={"gain": 2.0}), "gain")]
-    env = workspace.environment(fresh_domain())
-    procs = {}
-    try:
-        for i, (node, doc, _) in enumerate(cases):
-            f = tmp_path / f"bad{i}.yaml"
-            f.write_text(yaml.safe_dump(doc, sort_keys=False))
-            procs[i] = subprocess.Popen(rvd_system.node_command(workspace, node, f), env=env, text=True,
-                                        stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-        outputs = {i: p.communicate(timeout=60) for i, p in procs.items()}
-    finally:
-        rvd_system.stop_processes({str(i): p for i, p in procs.items()})
-    for i, (node, _, field) in enumerate(cases):
-        out, err = outputs[i]
-        assert procs[i].returncode == 2, f"{node}: exit {procs[i].returncode}\n{out}\n{err}"
-        assert f"invalid parameter: {field}:" in err, f"{node} should name {field}:\n{err}"
+    assert_nodes_reject(workspace, tmp_path, cases)
