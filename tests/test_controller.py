@@ -36,7 +36,6 @@ def test_alpha_dot_matches_finite_difference_along_the_plant_flow(setup, gains):
     for x in state_samples():
         t, h = 300.0, 1e-4
         tg = target_at(plant, t)
-        alpha = lambda xx: -K1 * (backstepping_terms(xx, target_at(plant, t).as_array(), 1.0, np.eye(3), K1)[2] @ xx[0:6])  # noqa: E731,E501
 
         def flow(dt):
             plant.x, plant.k, plant.t = x.copy(), 0, t
@@ -45,7 +44,6 @@ def test_alpha_dot_matches_finite_difference_along_the_plant_flow(setup, gains):
         fd = (-K1 * (_CT(xp, plant, t + h, K1) @ xp[0:6]) + K1 * (_CT(xm, plant, t - h, K1) @ xm[0:6])) / (2 * h)
         an = alpha_dot(x, tg.as_array(), K1)
         assert np.allclose(an, fd, rtol=1e-6, atol=1e-9), (an, fd)
-        del alpha
 
 
 def _CT(x, plant, t, K1):

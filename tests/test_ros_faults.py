@@ -43,7 +43,8 @@ sys.path.insert(0, str(ROOT / "scripts"))
 sys.path.insert(0, str(ROOT / "ros2_ws" / "src" / "rvd_ros"))
 
 import rvd_system  # noqa: E402
-from test_ros_nodes import Responder, assert_nodes_reject, fresh_domain, start_with_param_files  # noqa: E402,E501
+from test_ros_nodes import (Responder, assert_nodes_reject, fresh_domain, run_plant_alone,  # noqa: E402
+                            start_with_param_files)
 
 from rvd.config import ScenarioConfig  # noqa: E402
 from rvd.estimation import EstimatorConfig, run_closed_loop_estimated  # noqa: E402
@@ -482,15 +483,7 @@ def test_lockstep_watchdog_follows_the_timeout_policy_then_zeroes(workspace, tmp
     domain = fresh_domain()
     responder = Responder(domain, T, silent)
     listener = Listener(domain, truth=True)
-    procs = {}
-    try:
-        procs["plant_sim"] = rvd_system.start_node(workspace, "plant_sim", params, workspace.environment(domain),
-                                                   tmp_path / "logs")
-        assert procs["plant_sim"].wait(timeout=90) == 0, (tmp_path / "logs" / "plant_sim.log").read_text()
-    finally:
-        rvd_system.stop_processes(procs)
-        responder.close()
-        listener.close()
+    run_plant_alone(workspace, tmp_path, params, domain, responder, listener)
     r = rvd_system.load_results(results)
     assert r["complete"] and r["timeouts"] == len(silent) and r["watchdog_trips"] == 1
     assert r["watchdog_steps"] == len(silent) - (N - 1)

@@ -218,6 +218,19 @@ class Responder:
         rclpy.shutdown(context=self.ctx)
 
 
+def run_plant_alone(workspace, tmp_path, params, domain, *helpers):
+    """Run plant_sim to its end against in-test stand-ins (closed afterwards); it must exit 0."""
+    procs = {}
+    try:
+        procs["plant_sim"] = rvd_system.start_node(workspace, "plant_sim", params, workspace.environment(domain),
+                                                   tmp_path / "logs")
+        assert procs["plant_sim"].wait(timeout=90) == 0, (tmp_path / "logs" / "plant_sim.log").read_text()
+    finally:
+        rvd_system.stop_processes(procs)
+        for h in helpers:
+            h.close()
+
+
 @pytest.mark.parametrize("policy", ["hold_last", "zero"])
 def test_lockstep_timeout_policy(workspace, tmp_path, policy):
     T, K, skip = 0.1, 15, {3, 4, 9}
@@ -228,14 +241,7 @@ def test_lockstep_timeout_policy(workspace, tmp_path, policy):
                                                             "results_path": str(results)}}))
     domain = fresh_domain()
     responder = Responder(domain, T, skip)
-    procs = {}
-    try:
-        procs["plant_sim"] = rvd_system.start_node(workspace, "plant_sim", params, workspace.environment(domain),
-                                                   tmp_path / "logs")
-        assert procs["plant_sim"].wait(timeout=90) == 0, (tmp_path / "logs" / "plant_sim.log").read_text()
-    finally:
-        rvd_system.stop_processes(procs)
-        responder.close()
+    run_plant_alone(workspace, tmp_path, params, domain, responder)
     r = rvd_system.load_results(results)
     assert r["complete"] and r["timeouts"] == len(skip) and r["stale_commands"] == 0
     assert [k for k in range(K) if r["command_state"][k] == 2] == sorted(skip)

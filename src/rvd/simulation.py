@@ -11,6 +11,7 @@ from .backstepping import DIAG_FIELDS, Controller, d_star, make_controller
 from .config import ScenarioConfig
 from .orbit import KeplerOrbit, TargetState
 from .plant import Plant
+from .relative_dynamics import disturbance
 from .safety import saturate
 
 
@@ -44,13 +45,15 @@ class RunSeries:
         if self.diag is None:
             raise ValueError("this run has no controller diagnostics")
         orbit = KeplerOrbit.from_config(cfg.orbit)
-        plant = Plant(cfg)
+        amp = np.concatenate([cfg.disturbance.force_amplitude_N, cfg.disturbance.torque_amplitude_Nm])
+        n_dist = orbit.mean_motion * cfg.disturbance.frequency_scale
         i0 = DIAG_FIELDS.index("robust_0")
         out = np.empty((len(self.u), 6))
         for k in range(len(self.u)):
             r, v = orbit.eci_state(self.t[k])
             tgt = TargetState.from_eci(r, v, orbit.mu)
-            out[k] = d_star(self.x[k], tgt, cfg, plant.disturbance(self.t[k])) + self.diag[k, i0:i0 + 6]
+            d_true = disturbance(float(self.t[k]), n_dist, amp)
+            out[k] = d_star(self.x[k], tgt, cfg, d_true) + self.diag[k, i0:i0 + 6]
         return out
 
 
