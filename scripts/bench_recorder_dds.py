@@ -16,10 +16,14 @@ Prints one JSON object:
   the target at the top). ``recorder_levels`` lists every rate: target, achieved, sent, recorded.
 * ``recording_overhead_pct``: 100 (1 - RTF_recorded / RTF_plain), RTF = simulated / wall time
   of the 10 Hz lockstep loop (the plant's loop_wall_s) of the paper scenario (``--duration`` s),
-  run by rvd_system.run_system without and with the recorder, in ``--repeats`` back-to-back
-  pairs (alternately plain first and recorded first): the median over the pairs (pairing cancels
-  most of the drift of a shared machine's load); ``rtf_plain`` and ``rtf_recorded`` are the
-  medians of each kind, ``recording_overhead_pct_of_medians`` = 100 (1 - their ratio).
+  run by rvd_system.run_system without and with the recorder in its default placement
+  (composed into the plant's process), in ``--repeats`` back-to-back groups (plain, composed,
+  standalone, then the reverse order, alternately): the median over the groups of the
+  per-group figure (grouping cancels most of the drift of a shared machine's load);
+  ``rtf_plain`` and ``rtf_recorded`` are the medians of each kind,
+  ``recording_overhead_pct_of_medians`` = 100 (1 - their ratio).
+  ``recording_overhead_pct_standalone`` (and ``rtf_recorded_standalone``): the same with
+  bag_recorder as a process of its own (``--recorder standalone``).
 
 Targets: >= 5,000 messages/s with no loss, <= 10 % overhead.
 """
@@ -132,14 +136,19 @@ def throughput(ws, domain: int, rates: list[int], level_s: float) -> dict:
             'recorder_msg_bytes': ready['size'], 'recorder_levels': levels}
 
 
-def loop_rtf(ws, domain: int, duration: float, record: bool) -> float:
+KINDS = ('plain', 'composed', 'standalone')     # no recorder; bag_recorder in the plant's process; in its own
+
+
+def loop_rtf(ws, domain: int, duration: float, kind: str) -> float:
     cfg = ScenarioConfig().with_overrides(timing={'duration_s': duration})
     with tempfile.TemporaryDirectory(prefix='rvd_bench_ovh_') as tmp:
         out = rvd_system.run_system(cfg, mode='lockstep', out_dir=Path(tmp) / 'run', domain_id=domain, ws=ws,
-                                    timeout_s=600, log=lambda s: None, record=record)
+                                    timeout_s=600, log=lambda s: None, record=kind != 'plain',
+                                    recorder_placement='standalone' if kind == 'standalone' else 'composed')
+        complete = kind == 'plain' or (Path(tmp) / 'run' / 'metadata.yaml').exists()
     r = out.results
-    if r is None or not r['complete'] or any(c != 0 for c in out.exit_codes.values()):
-        raise SystemExit(f'bench_recorder_dds: run (record={record}) failed: {out.exit_codes}')
+    if r is None or not r['complete'] or not complete or any(c != 0 for c in out.exit_codes.values()):
+        raise SystemExit(f'bench_recorder_dds: run ({kind}) failed: {out.exit_codes}')
     return r['steps'] * r['control_period_s'] / r['loop_wall_s']
 
 
@@ -147,8 +156,9 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument('--rates', type=int, nargs='+', default=[1000, 2000, 5000, 10000, 15000, 20000, 30000])
     p.add_argument('--level-s', type=float, default=2.0, help='seconds of publishing per rate')
-    p.add_argument('--duration', type=float, default=200.0, help='simulated time of the overhead runs [s]')
-    p.add_argument('--repeats', type=int, default=7, help='pairs of overhead runs (without, with the recorder)')
+    p.add_argument('--duration', type=float, default=500.0, help='simulated time of the overhead runs [s]')
+    p.add_argument('--repeats', type=int, default=7,
+                   help='groups of overhead runs (without recorder, composed, standalone)')
     p.add_argument('--domain-id', type=int, help='ROS_DOMAIN_ID (default: $ROS_DOMAIN_ID, else 100 + pid %% 100)')
     p.add_argument('--workspace-base', type=Path, help='colcon build/install/log below this directory')
     args = p.parse_args(argv)
@@ -156,20 +166,21 @@ def main(argv=None) -> int:
     ws.ensure_built(lambda s: print(s, file=sys.stderr))
     domain = rvd_system.default_domain_id() if args.domain_id is None else args.domain_id
     out = throughput(ws, domain, sorted(args.rates), args.level_s)
-    plain, recorded = [], []
-    for i in range(args.repeats):          # pairs in the order AB, BA, AB, ...: a drift of the load cancels
-        order = (False, True) if i % 2 == 0 else (True, False)
-        rtf = {rec: loop_rtf(ws, domain, args.duration, record=rec) for rec in order}
-        plain.append(rtf[False])
-        recorded.append(rtf[True])
-    rtf_plain, rtf_rec = float(np.median(plain)), float(np.median(recorded))
-    pairs = [100.0 * (1.0 - b / a) for a, b in zip(plain, recorded)]
-    out.update({'recording_overhead_pct': round(float(np.median(pairs)), 1),
-                'recording_overhead_pct_pairs': [round(x, 1) for x in pairs],
-                'recording_overhead_pct_of_medians': round(100.0 * (1.0 - rtf_rec / rtf_plain), 1),
-                'rtf_plain': round(rtf_plain, 1), 'rtf_recorded': round(rtf_rec, 1),
+    rtf = {k: [] for k in KINDS}
+    for i in range(args.repeats):          # groups in the order ABC, CBA, ABC, ...: a drift of the load cancels
+        for kind in (KINDS if i % 2 == 0 else KINDS[::-1]):
+            rtf[kind].append(loop_rtf(ws, domain, args.duration, kind))
+    med = {k: float(np.median(v)) for k, v in rtf.items()}
+    pct = {k: [100.0 * (1.0 - b / a) for a, b in zip(rtf['plain'], rtf[k])] for k in KINDS[1:]}
+    out.update({'recording_overhead_pct': round(float(np.median(pct['composed'])), 1),
+                'recording_overhead_pct_groups': [round(x, 1) for x in pct['composed']],
+                'recording_overhead_pct_of_medians': round(100.0 * (1.0 - med['composed'] / med['plain']), 1),
+                'recording_overhead_pct_standalone': round(float(np.median(pct['standalone'])), 1),
+                'recording_overhead_pct_standalone_groups': [round(x, 1) for x in pct['standalone']],
+                'rtf_plain': round(med['plain'], 1), 'rtf_recorded': round(med['composed'], 1),
+                'rtf_recorded_standalone': round(med['standalone'], 1),
                 'recording_overhead_runs': args.repeats, 'recording_overhead_duration_s': args.duration,
-                'recorder_compression': 'zstd', 'cpu_count': os.cpu_count()})
+                'recorder_placement': 'composed', 'recorder_compression': 'zstd', 'cpu_count': os.cpu_count()})
     print(json.dumps(out))
     return 0
 

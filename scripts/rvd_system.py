@@ -9,7 +9,10 @@ ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST. The plant ends the run; the others are
 then stopped with SIGINT (SIGTERM, SIGKILL if they do not exit). Metrics come
 from the plant's results file with :mod:`rvd.metrics`, as in ``rvd-sim``.
 With recording (the command line's default; ``--no-record`` skips it) ``bag_recorder`` runs
-too, started first and stopped last, and the output directory is also the rosbag2 bag.
+too, and the output directory is also the rosbag2 bag: by default composed into the plant's
+process (``compose plant_sim bag_recorder``, see rvd_ros/compose.py: the cheaper placement on
+this machine), or as a process of its own (``--recorder standalone``), started first and
+stopped last.
 
 Used by ``scripts/run_system.py`` (``scripts/demo.sh``), ``scripts/bench_dds.py``
 and ``tests/test_ros_nodes.py``.
@@ -36,7 +39,9 @@ PACKAGE = 'rvd_ros'
 NODES = ('state_estimator', 'adaptive_controller', 'plant_sim')   # start order; the plant last
 SIM_TIME_NODES = ('state_estimator', 'adaptive_controller')
 RECORDER = 'bag_recorder'        # started first when recording; stopped after the loop nodes
-EXECUTABLES = NODES + (RECORDER, 'bag_player')
+COMPOSE = 'compose'              # several nodes in one process (rvd_ros/compose.py)
+EXECUTABLES = NODES + (RECORDER, 'bag_player', COMPOSE)
+RECORDER_PLACEMENTS = ('composed', 'standalone')   # bag_recorder in the plant's process, or in its own
 RECORDER_TOPICS = ('/clock', '/rvd/target/odom', '/rvd/relative/truth', '/rvd/relative/estimate', '/rvd/wrench_cmd',
                    '/rvd/controller/status')     # bag_recorder's default `topics` (rvd_ros.params.RECORDED_TOPICS)
 STOP_GRACE_S = (5.0, 2.0)        # wait after SIGINT, then after SIGTERM, before SIGKILL
@@ -152,20 +157,20 @@ def _die_with_parent() -> None:
         pass
 
 
-def node_command(ws: Workspace, node: str, params_file: Path, extra=()) -> list[str]:
-    """The command line of one node, as ``ros2 run <package> <node> --ros-args ...`` (+ ``extra`` ROS args)."""
-    cmd = [str(ws.executable(node)), '--ros-args', '--params-file', str(params_file)]
+def node_command(ws: Workspace, node: str, params_file: Path, extra=(), args=()) -> list[str]:
+    """The command line of one node, as ``ros2 run <package> <node> [args] --ros-args ...`` (+ ``extra`` ROS args)."""
+    cmd = [str(ws.executable(node)), *args, '--ros-args', '--params-file', str(params_file)]
     if node in SIM_TIME_NODES or node == PD_NODE:
         cmd += ['-p', 'use_sim_time:=true']
     return cmd + list(extra)
 
 
 def start_node(ws: Workspace, node: str, params_file: Path, env: dict, log_dir: Path, extra=(),
-               log_name: str | None = None) -> subprocess.Popen:
+               log_name: str | None = None, args=()) -> subprocess.Popen:
     """Start one node in its own session (Ctrl-C on the terminal reaches only the launcher)."""
     log_dir.mkdir(parents=True, exist_ok=True)
     with open(log_dir / f'{log_name or node}.log', 'wb') as out:
-        return subprocess.Popen(node_command(ws, node, params_file, extra), env=env, stdin=subprocess.DEVNULL,
+        return subprocess.Popen(node_command(ws, node, params_file, extra, args), env=env, stdin=subprocess.DEVNULL,
                                 stdout=out, stderr=subprocess.STDOUT, start_new_session=True,
                                 preexec_fn=_die_with_parent)
 
@@ -253,7 +258,7 @@ def run_system(cfg, *, mode: str = 'lockstep', speed_factor: float = 1.0, out_di
                plant_params: dict | None = None, log=print, on_started=None, record: bool = False,
                recorder_params: dict | None = None, launch_command: str = '', controller: str = 'adaptive',
                estimator_params: dict | None = None, controller_params: dict | None = None,
-               pd_params_file: Path | None = None) -> RunOutcome:
+               pd_params_file: Path | None = None, recorder_placement: str = 'composed') -> RunOutcome:
     """Run the scenario ``cfg`` (rvd.config.ScenarioConfig) over DDS to its end; returns the outcome.
 
     ``controller``: ``adaptive`` (adaptive_controller, variant ``cfg.controller.variant``), ``pd``
@@ -263,16 +268,23 @@ def run_system(cfg, *, mode: str = 'lockstep', speed_factor: float = 1.0, out_di
     ``qos_overrides...``) go to state_estimator, ``controller_params`` (``guard.max_age_s``, ...) to
     adaptive_controller (see :func:`controller_setup`).
 
-    ``record``: also run ``bag_recorder`` (started first, stopped last), writing the bag into
-    ``out_dir`` itself (``<out_dir>/<name>_0.mcap`` and ``metadata.yaml`` beside the run's files),
-    with the plant waiting for it (``wait_for_subscribers: 1``) so the bag holds the whole run.
-    A recorder that dies does not stop the run (its bag then needs ``rvd-bag repair``).
+    ``record``: also run ``bag_recorder``, writing the bag into ``out_dir`` itself
+    (``<out_dir>/<name>_0.mcap`` and ``metadata.yaml`` beside the run's files), with the plant
+    waiting for it (``wait_for_subscribers: 1``) so the bag holds the whole run.
+    ``recorder_placement``: ``composed`` (default) runs it in the plant's process
+    (``compose plant_sim bag_recorder``; it closes the bag when the plant ends; its log lines
+    are in plant_sim.log; ``exit_codes`` has no entry of its own), ``standalone`` as a process
+    of its own, started first and stopped last; a standalone recorder that dies does not stop
+    the run (its bag then needs ``rvd-bag repair``).
     ``on_started(procs)`` is called once all processes are started. KeyboardInterrupt
     (Ctrl-C, or SIGTERM mapped to it by :func:`main`) stops the nodes cleanly and
     returns with ``interrupted=True``. Raises RunError if a node fails.
     """
     from rvd.metrics import compute_metrics
 
+    if recorder_placement not in RECORDER_PLACEMENTS:
+        raise RunError(f'recorder placement {recorder_placement!r}: composed or standalone')
+    composed = record and recorder_placement == 'composed'
     ws = ws or Workspace()
     ws.ensure_built(log)
     out_dir = Path(out_dir or ROOT / 'runs' / datetime.now().strftime('%Y%m%d-%H%M%S'))
@@ -302,16 +314,20 @@ def run_system(cfg, *, mode: str = 'lockstep', speed_factor: float = 1.0, out_di
     label = {'pd': 'rvd_example_pd PD', 'external': 'external controller'}.get(
         controller, f'{cfg.controller.variant}, gains ({cfg.controller.gains})')
     log(f'[run_system] {label}, {mode}, {cfg.timing.duration_s:g} s on ROS_DOMAIN_ID={domain_id}; '
-        f'output in {out_dir}{" (recorded)" if record else ""}')
+        f'output in {out_dir}{f" (recorded, recorder {recorder_placement})" if record else ""}')
     procs: dict[str, subprocess.Popen] = {}
     interrupted = False
     failure = None
     recorder_died = False
     t0 = time.monotonic()
     try:
-        if record:
+        if record and not composed:
             procs[RECORDER] = start_node(ws, RECORDER, params, env, out_dir / 'logs')
         for node in loop_nodes:
+            if node == 'plant_sim' and composed:
+                procs[node] = start_node(ws, COMPOSE, params, env, out_dir / 'logs', args=('plant_sim', RECORDER),
+                                         log_name=node)
+                continue
             procs[node] = start_node(ws, node, pd_params if node == PD_NODE else params, env, out_dir / 'logs')
         if controller == 'external':
             log(f'[run_system] no controller started: the plant waits up to {plant["startup_timeout_s"]:g} s for '
@@ -326,7 +342,7 @@ def run_system(cfg, *, mode: str = 'lockstep', speed_factor: float = 1.0, out_di
         while procs['plant_sim'].poll() is None:
             # the plant itself may end between the loop test and here: that is the normal end
             dead = [n for n, p in procs.items() if p.poll() is not None and n not in (RECORDER, 'plant_sim')]
-            if record and procs[RECORDER].poll() is not None and not recorder_died:
+            if RECORDER in procs and procs[RECORDER].poll() is not None and not recorder_died:
                 recorder_died = True
                 log(f'[run_system] {RECORDER} exited with code {procs[RECORDER].returncode}; the run goes on '
                     f'(finalize the bag with: rvd-bag repair {out_dir})')
@@ -417,6 +433,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--domain-id', type=int, help='ROS_DOMAIN_ID (default: $ROS_DOMAIN_ID, else 100 + pid %% 100)')
     p.add_argument('--out', type=Path, help='output directory, also the bag (default runs/<timestamp>)')
     p.add_argument('--no-record', action='store_true', help='do not run bag_recorder')
+    p.add_argument('--recorder', choices=RECORDER_PLACEMENTS, default='composed',
+                   help='bag_recorder in the plant\'s process (composed, the default: cheaper for the loop) '
+                        'or in a process of its own (standalone)')
     p.add_argument('--bag-name', help='name of the run and its bag: the run goes to <--out or runs>/NAME/')
     p.add_argument('--timeout', type=float, help='give up after this many wall-clock seconds')
     p.add_argument('--workspace-base', type=Path,
@@ -494,7 +513,7 @@ def main(argv=None) -> int:
                              domain_id=args.domain_id, ws=ws, timeout_s=args.timeout, plant_params=plant,
                              log=log, record=not args.no_record, launch_command=command, controller=controller,
                              estimator_params=estimator, controller_params=controller_params,
-                             pd_params_file=args.pd_params)
+                             pd_params_file=args.pd_params, recorder_placement=args.recorder)
     except KeyboardInterrupt:      # during the build
         return 0
     except RunError as exc:
@@ -504,8 +523,8 @@ def main(argv=None) -> int:
         r = outcome.results
         done = f" at t = {r['steps'] * r['control_period_s']:g} s" if r else ''
         loop = {n: c for n, c in outcome.exit_codes.items() if n != RECORDER}
-        rec = (f'; {RECORDER} exit code {outcome.exit_codes.get(RECORDER)}, bag {outcome.bag}'
-               if outcome.bag else '')
+        rec = (f'; {RECORDER} exit code {outcome.exit_codes.get(RECORDER, "(composed with plant_sim)")}, '
+               f'bag {outcome.bag}' if outcome.bag else '')
         log(f'[run_system] interrupted{done}; all nodes stopped (exit codes {loop}){rec}')
         return 0
     if outcome.metrics is None:

@@ -3,8 +3,9 @@
 What is validated and why:
 
 * a lockstep run of the paper scenario (60 s simulated) through the launcher's command line,
-  which records by default, is read back with the independent ``rosbags`` package, both as the
-  bare .mcap file and as the rosbag2 directory: per topic the bag holds exactly as many messages
+  which records by default (bag_recorder composed into the plant's process), is read back with
+  the independent ``rosbags`` package, both as the bare .mcap file and as the rosbag2
+  directory: per topic the bag holds exactly as many messages
   as the nodes published (the plant's counters: step 0 goes out once per start-up handshake
   publish, then once per step; the controller's own count of answers and repeated answers, from
   its exit log), and the values are the published ones (truth = the plant's state x, wrench =
@@ -20,11 +21,13 @@ What is validated and why:
 * ``bag_player`` drives a fresh adaptive_controller process from the logged /clock, target and
   estimate streams; the wrench it answers (recorded by a second recorder) is the recorded one
   (to 1e-9) for every step;
-* SIGKILL of the recorder mid-run (lockstep): the plant and the others carry on to a complete run,
-  the unfinished file reads up to its last finished chunk (a gap-free prefix of the run, at most
+* SIGKILL of a standalone recorder process mid-run (lockstep): the plant and the others carry
+  on to a complete run, the unfinished file reads up to its last finished chunk (a gap-free prefix of the run, at most
   max_chunk_interval_s plus a second of slack lost before the kill), and ``rvd-bag repair``
   finalizes it so that rosbags reads it;
-* invalid recorder parameters stop it at start-up with exit code 2 naming the parameter.
+* invalid recorder parameters stop it at start-up with exit code 2 naming the parameter, also
+  when it is composed with the plant (the whole process stops); ``compose`` refuses an unknown
+  node name.
 
 Each test runs on a ROS_DOMAIN_ID of its own (100..199, skipping domains in use on this host) and
 stops every process it starts, also on failure. No assertion depends on the machine's speed
@@ -210,6 +213,8 @@ def test_bag_carries_rosbag2_metadata_schemas_and_the_run(recorded):
     assert records["params_file_0"]["yaml"] == (recorded["dir"] / "params.yaml").read_text()
     assert "run_system.py" in records["command_line"]["launch_command"]
     assert "--duration" in records["command_line"]["launch_command"]
+    argv = json.loads(records["command_line"]["argv"])      # recorded from inside the plant's process
+    assert Path(argv[0]).name == rvd_system.COMPOSE and argv[1:3] == ["plant_sim", "bag_recorder"], argv
     sw = records["software"]
     head = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "HEAD"], capture_output=True, text=True)
     assert sw["version"] and sw["git_commit"] in (head.stdout.strip(), "unknown")
@@ -312,8 +317,8 @@ def test_sigkill_of_the_recorder_mid_run(workspace, tmp_path):
     try:
         outcome = rvd_system.run_system(cfg, mode="lockstep", out_dir=out, domain_id=fresh_domain(), ws=workspace,
                                         timeout_s=150, plant_params={"lockstep_timeout_s": 30.0}, log=lambda s: None,
-                                        record=True, recorder_params={"use_sim_time": False,
-                                                                      "max_chunk_interval_s": interval_s},
+                                        record=True, recorder_placement="standalone",
+                                        recorder_params={"use_sim_time": False, "max_chunk_interval_s": interval_s},
                                         on_started=kill_later)
     finally:
         subprocess.run([str(BIN / "fastdds"), "shm", "clean"], capture_output=True, timeout=60)
@@ -353,6 +358,7 @@ def test_sigkill_of_the_recorder_mid_run(workspace, tmp_path):
 # --- parameters --------------------------------------------------------------------------------------
 
 def test_invalid_recorder_parameters_stop_it_naming_the_field(workspace, tmp_path):
+    """Standalone and composed with the plant (``compose plant_sim bag_recorder``): exit 2, the field named."""
     (tmp_path / "taken").mkdir()
     (tmp_path / "taken" / "metadata.yaml").write_text("rosbag2_bagfile_information: {}\n")
     cases = [({"compression": "brotli"}, "compression"), ({"topic_regex": "(["}, "topic_regex"),
@@ -363,13 +369,21 @@ def test_invalid_recorder_parameters_stop_it_naming_the_field(workspace, tmp_pat
         for i, (values, _) in enumerate(cases):
             f = tmp_path / f"bad{i}.yaml"
             f.write_text(params_file_text(None, {"bag_recorder": {"output_dir": str(tmp_path / "bags"), **values}}))
-            procs[i] = subprocess.Popen(rvd_system.node_command(workspace, "bag_recorder", f), env=env, text=True,
-                                        stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-        outputs = {i: p.communicate(timeout=60) for i, p in procs.items()}
+            for placement, cmd in (("standalone", rvd_system.node_command(workspace, "bag_recorder", f)),
+                                   ("composed", rvd_system.node_command(workspace, rvd_system.COMPOSE, f,
+                                                                        args=("plant_sim", "bag_recorder")))):
+                procs[i, placement] = subprocess.Popen(cmd, env=env, text=True, stdout=subprocess.PIPE,
+                                                       stderr=subprocess.PIPE)
+        procs["unknown"] = subprocess.Popen([str(workspace.executable(rvd_system.COMPOSE)), "plant_sim", "bag_rekorder",
+                                             "--ros-args"], env=env, text=True, stdout=subprocess.PIPE,
+                                            stderr=subprocess.PIPE)
+        outputs = {key: p.communicate(timeout=60) for key, p in procs.items()}
     finally:
-        rvd_system.stop_processes({str(i): p for i, p in procs.items()})
-    for i, (_, name) in enumerate(cases):
-        out, err = outputs[i]
-        assert procs[i].returncode == 2, f"{name}: exit {procs[i].returncode}\n{out}\n{err}"
-        assert f"invalid parameter: {name}:" in err, err
+        rvd_system.stop_processes({str(key): p for key, p in procs.items()})
+    for (i, placement), (out, err) in ((k, v) for k, v in outputs.items() if k != "unknown"):
+        name = cases[i][1]
+        code = procs[i, placement].returncode
+        assert code == 2, f"{placement} {name}: exit {code}\n{out}\n{err}"
+        assert f"invalid parameter: {name}:" in err, f"{placement}: {err}"
+    assert procs["unknown"].returncode == 2 and "bag_rekorder" in outputs["unknown"][1], outputs["unknown"]
     assert not (tmp_path / "bags").exists() or not any((tmp_path / "bags").rglob("*.mcap"))

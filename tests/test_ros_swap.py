@@ -3,7 +3,7 @@
 What is validated and why:
 
 * ``--controller pd`` (``run_system(controller='pd')``): plant_sim, state_estimator (and
-  bag_recorder, when the workspace has it) run exactly as with the adaptive controller, with the
+  bag_recorder in the plant's process, when the workspace has it) run exactly as with the adaptive controller, with the
   third-party ``rvd_example_pd`` controller as a separate process; lockstep completes without a
   timeout and the pursuer converges by the criteria of the PD's offline tuning
   (tests/test_example_pd.py: final |r| < 0.5 m, |sigma| < 0.05), and ends where the offline
@@ -57,8 +57,9 @@ def test_pd_controller_swapped_in_with_one_option(workspace, tmp_path):
                                 plant_params={"lockstep_timeout_s": 30.0}, record=record)
     r = out.results
     K = int(duration * 10)
-    expected = {"state_estimator", "pd_controller", "plant_sim"} | ({rvd_system.RECORDER} if record else set())
+    expected = {"state_estimator", "pd_controller", "plant_sim"}     # a recorder runs inside plant_sim's process
     assert set(out.exit_codes) == expected and all(c == 0 for c in out.exit_codes.values()), out.exit_codes
+    assert not record or (out.out_dir / "metadata.yaml").exists(), "the recorder did not close its bag"
     assert r["complete"] and r["steps"] == K and r["timeouts"] == 0 and np.all(r["command_state"] == 1)
     assert r["statuses_received"] == 0 and np.isnan(r["h"]).all()     # the PD publishes no status
     ok, rn, sn = converged(r["x"])

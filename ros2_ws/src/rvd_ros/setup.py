@@ -1,4 +1,4 @@
-"""ament_python package rvd_ros: plant_sim, state_estimator, adaptive_controller, bag_recorder, bag_player."""
+"""ament_python package rvd_ros: plant_sim, state_estimator, adaptive_controller, bag_recorder, bag_player, compose."""
 import os
 from glob import glob
 
@@ -36,6 +36,7 @@ setup(
             'adaptive_controller = rvd_ros.adaptive_controller:main',
             'bag_recorder = rvd_ros.bag_recorder:main',
             'bag_player = rvd_ros.bag_player:main',
+            'compose = rvd_ros.compose:main',
         ],
     },
 )

@@ -14,7 +14,10 @@ unconfigured (lifecycle) until told. With an estimator delay (``estimator.delay_
 params file) pass the same value as ``command_lag_s`` (lockstep needs it). ``record`` (default
 true) also runs bag_recorder into ``<output_dir>/<bag_name>/`` (default ``runs/rvd_<UTC time>/``
 below the working directory) and makes the plant wait for it before step 0, so that the bag
-holds the whole run; ``record:=false`` skips it.
+holds the whole run; ``record:=false`` skips it. ``recorder:=composed`` (default) runs it in
+the plant's process (``compose plant_sim bag_recorder``: Fast DDS hands it the plant's topics
+without a transport, the cheaper placement for the loop), ``recorder:=standalone`` in a
+process of its own (e.g. to record a hardware-in-the-loop run from another machine).
 The plant exits at the end of the scenario, which ends the launch. Without launch
 (this repository's venv): scripts/demo.sh does the same and prints the metrics.
 """
@@ -23,7 +26,7 @@ import os
 from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, EmitEvent, RegisterEventHandler
-from launch.conditions import IfCondition
+from launch.conditions import IfCondition, UnlessCondition
 from launch.event_handlers import OnProcessExit
 from launch.events import Shutdown
 from launch.substitutions import LaunchConfiguration, PythonExpression
@@ -48,18 +51,38 @@ def generate_launch_description():
     record = LaunchConfiguration('record')
     # recording: the plant waits for one more subscriber (the recorder) on /clock, target and truth
     recording = ParameterValue(PythonExpression(["1 if '", record, "' == 'true' else 0"]), value_type=int)
+    standalone = PythonExpression(["'", record, "' == 'true' and '", LaunchConfiguration('recorder'),
+                                   "' == 'standalone'"])
+    composed = PythonExpression(["'", record, "' == 'true' and '", LaunchConfiguration('recorder'),
+                                 "' == 'composed'"])
     # name and namespace given: launch_ros then writes the dicts under the node's own name, which
     # beats both '/**' and the node sections of params_file (rcl: node section > '/**', later > earlier)
     plant = Node(package='rvd_ros', executable='plant_sim', name='plant_sim', namespace='/', output='screen',
+                 condition=UnlessCondition(composed),
                  parameters=[params_file, scenario, {'mode': LaunchConfiguration('mode'),
                                                      'command_lag_s': LaunchConfiguration('command_lag_s'),
                                                      'startup_timeout_s': startup,
                                                      'wait_for_subscribers': recording}])
     recorder = Node(package='rvd_ros', executable='bag_recorder', name='bag_recorder', namespace='/',
-                    output='screen', condition=IfCondition(record),
+                    output='screen', condition=IfCondition(standalone),
                     parameters=[params_file, scenario, {'use_sim_time': True,
                                                         'output_dir': LaunchConfiguration('output_dir'),
                                                         'bag_name': LaunchConfiguration('bag_name')}])
+    # plant_sim and bag_recorder in one process: no name and no parameter dicts (both would reach
+    # both nodes); node-scoped '-p node:name:=value' instead, which beat params_file's node sections
+    scoped = {'plant_sim': {'mode': LaunchConfiguration('mode'), 'command_lag_s': LaunchConfiguration('command_lag_s'),
+                            'startup_timeout_s': startup, 'wait_for_subscribers': '1'},
+              'bag_recorder': {'use_sim_time': 'true', 'output_dir': LaunchConfiguration('output_dir'),
+                               'bag_name': ["'", LaunchConfiguration('bag_name'), "'"]}}
+    ros_args = []
+    for name, value in scenario.items():
+        ros_args += ['-p', [f'{name}:=', value]]
+    for node, values in scoped.items():
+        for name, value in values.items():
+            ros_args += ['-p', [f'{node}:{name}:=', *(value if isinstance(value, list) else [value])]]
+    plant_and_recorder = Node(package='rvd_ros', executable='compose', namespace='/', output='screen',
+                              arguments=['plant_sim', 'bag_recorder'], condition=IfCondition(composed),
+                              parameters=[params_file], ros_arguments=ros_args)
     estimator = Node(package='rvd_ros', executable='state_estimator', name='state_estimator', namespace='/',
                      output='screen', parameters=[params_file, scenario, {'use_sim_time': True}])
     controller = Node(package='rvd_ros', executable='adaptive_controller', name='adaptive_controller',
@@ -89,8 +112,11 @@ def generate_launch_description():
                               description='plant time discipline'),
         DeclareLaunchArgument('record', default_value='true', choices=['true', 'false'],
                               description='record the run with bag_recorder (rosbag2 MCAP bag)'),
+        DeclareLaunchArgument('recorder', default_value='composed', choices=['composed', 'standalone'],
+                              description="bag_recorder in the plant's process (composed) or in its own"),
         DeclareLaunchArgument('output_dir', default_value='runs', description='bag_recorder: directory of the bags'),
         DeclareLaunchArgument('bag_name', default_value='', description='bag_recorder: bag name (empty: rvd_<time>)'),
-        recorder, estimator, controller, pd, plant,
+        recorder, estimator, controller, pd, plant, plant_and_recorder,
         RegisterEventHandler(OnProcessExit(target_action=plant, on_exit=[EmitEvent(event=Shutdown())])),
+        RegisterEventHandler(OnProcessExit(target_action=plant_and_recorder, on_exit=[EmitEvent(event=Shutdown())])),
     ])

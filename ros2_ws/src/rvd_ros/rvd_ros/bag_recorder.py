@@ -209,9 +209,12 @@ class BagRecorder(Node):
     of this node takes what they hold every ``batch_period_s`` (no wake-up per message). Each
     message keeps its DDS reception time and publication sequence number; in simulated time its
     log time is the ``/clock`` value last received before it.
+
+    ``shared_process``: the node runs beside others in one process (``compose``); ``nice``,
+    which would lower the priority of the whole process, is then ignored.
     """
 
-    def __init__(self):
+    def __init__(self, shared_process: bool = False):
         super().__init__('bag_recorder')
         scenario_given = any(n.startswith('scenario.') for n in getattr(self, '_parameter_overrides', {}))
         self.cfg, p = read_parameters(self, RECORDER_PARAMETERS)
@@ -239,7 +242,9 @@ class BagRecorder(Node):
         self._ready_looks = 0
         self._ready_logged = False
         self._gate_since = None
-        if p['nice']:
+        if p['nice'] and shared_process:
+            self.get_logger().warning('nice ignored: this process runs other nodes too (compose)')
+        elif p['nice']:
             renice_process(p['nice'])
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.writer = open_bag(self.bag_dir, name, compression=p['compression'],

@@ -12,6 +12,7 @@ ExternalShutdownException).
 from __future__ import annotations
 
 import sys
+import time
 
 import rclpy
 from rclpy.executors import ExternalShutdownException
@@ -30,31 +31,52 @@ def log(node, text: str) -> None:
 
 def run(make_node, name: str, args=None) -> int:
     """Create the node with ``make_node()`` and spin it until it sets ``exit_code`` or is signalled."""
+    return run_nodes([make_node], name, args)
+
+
+def run_nodes(makers, name: str, args=None, linger_s: float = 0.0) -> int:
+    """Nodes from ``makers`` in one process and one executor (the first one is the primary).
+
+    Spins until the primary sets ``exit_code`` or the process is signalled; after a normal end
+    the others are spun ``linger_s`` longer (wall time: a recorder takes the peers' last
+    messages). Each node's ``close(interrupted)`` is called in creation order, so a recorder
+    created after the node it records closes after it. Returns the primary's exit code.
+    """
     try:
         rclpy.init(args=args)
     except Exception as exc:  # noqa: BLE001 - rcl rejects the arguments or the parameter file
         print(f'{name}: cannot start: {exc}', file=sys.stderr)
         return 2
-    node = None
+    nodes = []
     interrupted = False
     code = 0
     try:
-        node = make_node()
         executor = EventsExecutor()
-        executor.add_node(node)
-        while node.exit_code is None and rclpy.ok():
+        for make_node in makers:
+            nodes.append(make_node())
+            executor.add_node(nodes[-1])
+        primary = nodes[0]
+        while primary.exit_code is None and rclpy.ok():
             executor.spin_once(timeout_sec=0.25)
-        code = node.exit_code if node.exit_code is not None else 0
+        code = primary.exit_code if primary.exit_code is not None else 0
+        end = time.monotonic() + linger_s
+        while len(nodes) > 1 and rclpy.ok() and time.monotonic() < end:
+            executor.spin_once(timeout_sec=max(0.0, min(0.05, end - time.monotonic())))
     except ConfigError as exc:
         print(f'{name}: invalid parameter: {exc}', file=sys.stderr)
         code = 2
     except (KeyboardInterrupt, ExternalShutdownException):
         interrupted = True
     finally:
-        if node is not None:
+        errors = []
+        for node in nodes:                  # every node is closed, whatever another one raises
             try:
                 node.close(interrupted)
+            except Exception as exc:  # noqa: BLE001 - re-raised below, once all are closed
+                errors.append(exc)
             finally:
                 node.destroy_node()
         rclpy.try_shutdown()
+        if errors:
+            raise errors[0]
     return code
