@@ -5,10 +5,12 @@
                     [--config F.yaml] [--json PATH] [--mode lockstep|realtime] [--speed-factor X]
                     [--estimator NAME=VALUE ...] [--estimate-qos reliable|best_effort] [--watchdog-periods N]
                     [--domain-id N] [--out DIR] [--no-record] [--bag-name NAME]
+                    [--recorder composed|standalone]
 
 The run is recorded by bag_recorder unless ``--no-record``: the output directory (``--out``, default
 ``runs/<timestamp>``; ``--bag-name NAME`` puts it at ``<--out or runs>/NAME``) is also a rosbag2
-bag (``<name>_0.mcap`` and ``metadata.yaml``) for rvd-bag, rvd-report and rvd-replay.
+bag (``<name>_0.mcap`` and ``metadata.yaml``) for rvd-bag, rvd-report and rvd-replay. The
+recorder runs in the plant's process (``--recorder composed``, the default) or in its own.
 
 ``--controller pd`` runs the example third-party controller (rvd_example_pd) instead of
 adaptive_controller; ``--controller external`` starts no controller and waits for any node

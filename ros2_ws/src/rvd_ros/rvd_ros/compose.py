@@ -12,10 +12,11 @@ peers' answers to the last step, and closed after it.
 What it is for: ``plant_sim bag_recorder``, the launcher's default way of recording. Fast DDS
 hands a message to a reader in the writer's own process without its transport (intra-process
 delivery), so the recorder costs the plant's topics no extra delivery to another process.
-On this 2-core machine that is what a separate recorder process costs the lockstep loop; see
-the README ("Recording") for the measured overheads of both placements. The price: the
-recorder shares the plant's process (a plant crash ends the recording too, and the bag then
-needs ``rvd-bag repair``) and its thread (taking and writing the messages, about 10 µs each).
+On a 2-core machine those deliveries and wake-ups are what a separate recorder process costs
+the lockstep loop; the README ("Recording and replay", "Benchmarks") gives the measured
+overheads of both placements. The price: the recorder shares the plant's process (a plant
+crash ends the recording too, and the bag then needs ``rvd-bag repair``) and its thread (the
+messages are taken and written between steps).
 """
 from __future__ import annotations
 

@@ -40,7 +40,8 @@ def run_nodes(makers, name: str, args=None, linger_s: float = 0.0) -> int:
     Spins until the primary sets ``exit_code`` or the process is signalled; after a normal end
     the others are spun ``linger_s`` longer (wall time: a recorder takes the peers' last
     messages). Each node's ``close(interrupted)`` is called in creation order, so a recorder
-    created after the node it records closes after it. Returns the primary's exit code.
+    created after the node it records closes after it; an exception from any node's callback
+    closes them all as interrupted, then propagates. Returns the primary's exit code.
     """
     try:
         rclpy.init(args=args)
@@ -67,6 +68,9 @@ def run_nodes(makers, name: str, args=None, linger_s: float = 0.0) -> int:
         code = 2
     except (KeyboardInterrupt, ExternalShutdownException):
         interrupted = True
+    except Exception:
+        interrupted = True      # a node failed: the others close as if stopped (the plant saves its run so far)
+        raise
     finally:
         errors = []
         for node in nodes:                  # every node is closed, whatever another one raises
