@@ -22,9 +22,11 @@ What is validated and why:
   estimate streams; the wrench it answers (recorded by a second recorder) is the recorded one
   (to 1e-9) for every step;
 * SIGKILL of a standalone recorder process mid-run (lockstep): the plant and the others carry
-  on to a complete run, the unfinished file reads up to its last finished chunk (a gap-free prefix of the run, at most
-  max_chunk_interval_s plus a second of slack lost before the kill), and ``rvd-bag repair``
-  finalizes it so that rosbags reads it;
+  on to a complete run; SIGKILL of the plant's process with the recorder composed into it: the
+  run ends there. Either way the unfinished file reads up to its last finished chunk (a
+  gap-free prefix of the run, each truth the plant's state or, the plant being dead, the
+  in-process loop's; at most max_chunk_interval_s plus a second of slack lost before the kill),
+  and ``rvd-bag repair`` finalizes it so that rosbags reads it;
 * invalid recorder parameters stop it at start-up with exit code 2 naming the parameter, also
   when it is composed with the plant (the whole process stops); ``compose`` refuses an unknown
   node name.
@@ -55,6 +57,7 @@ sys.path.insert(0, str(ROOT / "ros2_ws" / "src" / "rvd_ros"))
 import rvd_system  # noqa: E402
 
 from rvd.config import ScenarioConfig  # noqa: E402
+from rvd.simulation import run_closed_loop  # noqa: E402
 from rvd.recording import message_schema  # noqa: E402
 from rvd.recording.repair import is_finalized, recover_records  # noqa: E402
 from rvd.recording.runs import odometry_to_state, scenario_from_yaml, wrench_to_array  # noqa: E402
@@ -295,11 +298,15 @@ def test_bag_player_drives_a_fresh_controller(recorded, workspace, tmp_path):
 
 # --- SIGKILL --------------------------------------------------------------------------------------------
 
-def test_sigkill_of_the_recorder_mid_run(workspace, tmp_path):
+@pytest.mark.parametrize("placement", ["standalone", "composed"])
+def test_sigkill_of_the_recorder_mid_run(workspace, tmp_path, placement):
+    """standalone: kill -9 the recorder, the loop carries on; composed: kill -9 the plant's process (and so
+    the recorder in it). Either way the file reads up to its last finished chunk and is repaired."""
     interval_s, slack_s = 1.0, 1.0
     cfg = ScenarioConfig().with_overrides(timing={"duration_s": 300.0})
     out = tmp_path / "killed"
     killed = {}
+    victim = rvd_system.RECORDER if placement == "standalone" else "plant_sim"
 
     def kill_later(procs):
         def worker():
@@ -311,21 +318,30 @@ def test_sigkill_of_the_recorder_mid_run(workspace, tmp_path):
                 time.sleep(0.02)
             time.sleep(1.5)
             killed["t_ns"] = time.time_ns()
-            procs[rvd_system.RECORDER].send_signal(signal.SIGKILL)
+            procs[victim].send_signal(signal.SIGKILL)
         threading.Thread(target=worker, daemon=True).start()
 
+    outcome = None
     try:
         outcome = rvd_system.run_system(cfg, mode="lockstep", out_dir=out, domain_id=fresh_domain(), ws=workspace,
                                         timeout_s=150, plant_params={"lockstep_timeout_s": 30.0}, log=lambda s: None,
-                                        record=True, recorder_placement="standalone",
+                                        record=True, recorder_placement=placement,
                                         recorder_params={"use_sim_time": False, "max_chunk_interval_s": interval_s},
                                         on_started=kill_later)
+    except rvd_system.RunError as exc:
+        assert placement == "composed" and "plant_sim exited with code -9" in str(exc), exc
     finally:
         subprocess.run([str(BIN / "fastdds"), "shm", "clean"], capture_output=True, timeout=60)
-    r = outcome.results
-    assert "t_ns" in killed and outcome.exit_codes[rvd_system.RECORDER] == -signal.SIGKILL
-    assert r["complete"] and r["timeouts"] == 0, "the loop must carry on without the recorder"
-    assert all(c == 0 for n, c in outcome.exit_codes.items() if n != rvd_system.RECORDER)
+    assert "t_ns" in killed
+    if placement == "standalone":
+        r = outcome.results
+        assert outcome.exit_codes[rvd_system.RECORDER] == -signal.SIGKILL
+        assert r["complete"] and r["timeouts"] == 0, "the loop must carry on without the recorder"
+        assert all(c == 0 for n, c in outcome.exit_codes.items() if n != rvd_system.RECORDER)
+        x_ref, steps = r["x"], r["steps"]
+    else:                                     # the plant died with it: its states are the in-process run's
+        assert outcome is None and not (out / "plant_results.npz").exists()
+        x_ref, steps = run_closed_loop(cfg).x, int(round(300.0 / 0.1))
     mcap = out / "killed_0.mcap"
     assert not is_finalized(mcap) and not (out / "metadata.yaml").exists()
     rec = recover_records(mcap)
@@ -335,16 +351,19 @@ def test_sigkill_of_the_recorder_mid_run(workspace, tmp_path):
     assert last_log >= killed["t_ns"] - (interval_s + slack_s) * 1e9, \
         f"{(killed['t_ns'] - last_log) / 1e9:.2f} s lost before the kill"
     assert last_log <= killed["t_ns"]
-    # a gap-free prefix of the run: truth stamps 0 (handshake) then 1..n, each the plant's state
+    # a gap-free prefix of the run: truth stamps 0 (handshake, h times) then 1..n, each the plant's state
     from mcap_ros2.decoder import DecoderFactory
     decode = DecoderFactory().decoder_for("cdr", rec.schemas[rec.channels[truth_id].schema_id])
     truths = [decode(m.data) for m in rec.messages if m.channel_id == truth_id]
     ks = [ns(t.header.stamp) // 100_000_000 for t in truths]
-    hs = int(r["handshake_publishes"])
-    assert len(ks) > hs and ks == [0] * hs + list(range(1, len(ks) - hs + 1))
-    assert len(ks) - hs < r["steps"], "the kill came after the run: nothing tested"
+    hs = ks.index(1) if 1 in ks else len(ks)
+    assert 0 < hs < len(ks) and ks == [0] * hs + list(range(1, len(ks) - hs + 1)), ks[:10]
+    if placement == "standalone":
+        assert hs == int(r["handshake_publishes"])
+    assert len(ks) - hs < steps, "the kill came after the run: nothing tested"
     for k, t in zip(ks, truths):
-        np.testing.assert_allclose(odometry_to_state(t), r["x"][k], rtol=0, atol=1e-12 * (1 + np.abs(r["x"][k]).max()))
+        np.testing.assert_allclose(odometry_to_state(t), x_ref[k], rtol=0,
+                                   atol=1e-12 * (1 + np.abs(x_ref[k]).max()), err_msg=f"k={k}")
     repair = subprocess.run([str(BIN / "rvd-bag"), "repair", str(out)], capture_output=True, text=True, timeout=120)
     assert repair.returncode == 0, repair.stdout + repair.stderr
     assert is_finalized(mcap) and (out / "metadata.yaml").exists()
