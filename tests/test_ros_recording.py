@@ -27,6 +27,10 @@ What is validated and why:
   gap-free prefix of the run, each truth the plant's state or, the plant being dead, the
   in-process loop's; at most max_chunk_interval_s plus a second of slack lost before the kill),
   and ``rvd-bag repair`` finalizes it so that rosbags reads it;
+* the launch file's ``recorder:=composed`` branch, evaluated against stubs of launch's API (not
+  installable here), describes a ``compose plant_sim bag_recorder`` command that, run for real,
+  takes the launch arguments over the shipped parameter file (mode, timeout, gains, variant,
+  output directory);
 * invalid recorder parameters stop it at start-up with exit code 2 naming the parameter, also
   when it is composed with the plant (the whole process stops); ``compose`` refuses an unknown
   node name.
@@ -372,6 +376,82 @@ def test_sigkill_of_the_recorder_mid_run(workspace, tmp_path, placement):
     assert [ns(m.header.stamp) // 100_000_000 for _, m in msgs[TRUTH]] == ks
     with AnyReader([mcap]) as reader:
         assert sum(c.msgcount for c in reader.connections) == len(rec.messages)
+
+
+# --- the launch file's composed recorder -----------------------------------------------------------
+
+LAUNCH_STUBS = {      # just enough of launch / launch_ros to evaluate rendezvous.launch.py (not installable here)
+    "launch/__init__.py": "class LaunchDescription(list):\n    pass\n",
+    "launch/actions.py": "class _A:\n    def __init__(self, *a, **k):\n        self.a, self.k = a, k\n"
+                         "DeclareLaunchArgument = EmitEvent = OpaqueFunction = RegisterEventHandler = _A\n",
+    "launch/conditions.py": ("class IfCondition:\n    def __init__(self, *a):\n        pass\n"
+                             "UnlessCondition = IfCondition\n"),
+    "launch/event_handlers.py": "class OnProcessExit:\n    def __init__(self, **k):\n        pass\n",
+    "launch/events.py": "class Shutdown:\n    def __init__(self, **k):\n        pass\n",
+    "launch/substitutions.py": (
+        "import json, os\nVALUES = json.loads(os.environ['LAUNCH_VALUES'])\n"
+        "class LaunchConfiguration:\n    def __init__(self, name):\n        self.name = name\n"
+        "    def perform(self, context):\n        return VALUES[self.name]\n"
+        "class PythonExpression:\n    def __init__(self, parts):\n        self.parts = parts\n"
+        "    def perform(self, context):\n"
+        "        return str(eval(''.join(p if isinstance(p, str) else p.perform(context) for p in self.parts)))\n"),
+    "launch_ros/__init__.py": "",
+    "launch_ros/actions.py": "class Node:\n    def __init__(self, **k):\n        self.k = k\n",
+    "launch_ros/parameter_descriptions.py": "class ParameterValue:\n    def __init__(self, *a, **k):\n        pass\n",
+    "ament_index_python/__init__.py": "",
+    "ament_index_python/packages.py": "def get_package_share_directory(p):\n    return '/nonexistent/' + p\n",
+}
+EVALUATE_LAUNCH = """
+import importlib.util, json, sys
+spec = importlib.util.spec_from_file_location('rendezvous_launch', sys.argv[1])
+module = importlib.util.module_from_spec(spec)
+spec.loader.exec_module(module)
+composed = [a for a in module.generate_launch_description() if getattr(a, 'k', {}).get('function')]
+node, _ = composed[0].k['function'](None, *composed[0].k['args'])
+print(json.dumps(node.k))
+"""
+
+
+def test_launch_file_composes_plant_and_recorder_with_its_arguments(workspace, tmp_path):
+    """recorder:=composed: the launch file's `compose plant_sim bag_recorder` gets the launch arguments.
+
+    launch_ros is not installable here: the launch file is evaluated against stubs of launch's
+    API, then the command it describes runs for real, so that rcl's precedence between the
+    shipped parameter file and the launch file's own is what is tested."""
+    stubs = tmp_path / "stubs"
+    for rel, text in LAUNCH_STUBS.items():
+        (stubs / rel).parent.mkdir(parents=True, exist_ok=True)
+        (stubs / rel).write_text(text)
+    shipped = workspace.share("config", "scenario.yaml")
+    values = {"params_file": str(shipped), "gains": "30", "controller": "robust", "mode": "realtime",
+              "command_lag_s": "0.0", "startup_timeout_s": "4.0", "output_dir": str(tmp_path / "bags"),
+              "bag_name": "launched", "record": "true", "recorder": "composed"}
+    launch_file = ROOT / "ros2_ws" / "src" / "rvd_ros" / "launch" / "rendezvous.launch.py"
+    ev = subprocess.run([PY, "-c", EVALUATE_LAUNCH, str(launch_file)], capture_output=True, text=True, timeout=60,
+                        env={**os.environ, "PYTHONPATH": str(stubs), "LAUNCH_VALUES": json.dumps(values)})
+    assert ev.returncode == 0, ev.stderr
+    node = json.loads(ev.stdout)
+    assert (node["executable"], node["arguments"], "name" in node) == ("compose", ["plant_sim", "bag_recorder"], False)
+    assert node["parameters"][0] == str(shipped) and len(node["parameters"]) == 2
+    cmd = [str(workspace.executable(node["executable"])), *node["arguments"], "--ros-args", "-r", "__ns:=/"]
+    for f in node["parameters"]:             # as launch_ros passes parameter files: in order
+        cmd += ["--params-file", f]
+    try:
+        run = subprocess.run(cmd, env=workspace.environment(fresh_domain()), capture_output=True, text=True,
+                             timeout=60)
+    finally:
+        Path(node["parameters"][1]).unlink(missing_ok=True)
+    log = run.stdout + run.stderr
+    assert "[plant_sim]: realtime:" in log, log            # the shipped file says lockstep
+    assert "startup_timeout_s = 4.0 s" in log, log         # no controller: the plant gives up after 4 s
+    mcap = tmp_path / "bags" / "launched" / "launched_0.mcap"
+    assert is_finalized(mcap), log
+    with AnyReader([mcap]) as reader:                      # the plant's topics, no loop without a controller
+        assert {CLOCK, TARGET} <= {c.topic for c in reader.connections}
+    records = {r.name: r.metadata for r in recover_records(mcap).metadata}
+    controller = scenario_from_yaml(records["scenario"]["yaml"]).controller
+    assert (controller.gains, controller.variant) == ("30", "robust")      # the shipped file says 29, full
+    assert json.loads(records["command_line"]["use_sim_time"]) is True
 
 
 # --- parameters --------------------------------------------------------------------------------------

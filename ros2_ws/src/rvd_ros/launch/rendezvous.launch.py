@@ -22,16 +22,45 @@ The plant exits at the end of the scenario, which ends the launch. Without launc
 (this repository's venv): scripts/demo.sh does the same and prints the metrics.
 """
 import os
+import tempfile
 
+import yaml
 from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument, EmitEvent, RegisterEventHandler
+from launch.actions import DeclareLaunchArgument, EmitEvent, OpaqueFunction, RegisterEventHandler
 from launch.conditions import IfCondition, UnlessCondition
 from launch.event_handlers import OnProcessExit
 from launch.events import Shutdown
 from launch.substitutions import LaunchConfiguration, PythonExpression
 from launch_ros.actions import Node
 from launch_ros.parameter_descriptions import ParameterValue
+
+
+def _plant_and_recorder(context, params_file, scenario, startup):
+    """``compose plant_sim bag_recorder``: both nodes in one process, the recorder's default placement.
+
+    The Node gets no ``name`` and no parameter dicts (either would reach both nodes of the
+    process). Their values go into a parameter file of their own, with a section per node,
+    given after ``params_file``: rcl applies parameter files in order and a node's section
+    beats ``/**``, so these win over what ``params_file`` says, as the dicts do for the other nodes.
+    """
+    arg = lambda name: LaunchConfiguration(name).perform(context)  # noqa: E731
+    gains = scenario['scenario.controller.gains'].perform(context)          # a preset name: '29' or '30'
+    variant = scenario['scenario.controller.variant'].perform(context)
+    scenario_values = lambda: {'controller': {'gains': gains, 'variant': variant}}  # noqa: E731 (no YAML aliases)
+    sections = {
+        'plant_sim': {'ros__parameters': {
+            'scenario': scenario_values(), 'mode': arg('mode'), 'command_lag_s': float(arg('command_lag_s')),
+            'startup_timeout_s': float(startup.perform(context)), 'wait_for_subscribers': 1}},
+        'bag_recorder': {'ros__parameters': {
+            'scenario': scenario_values(), 'use_sim_time': True, 'output_dir': arg('output_dir'),
+            'bag_name': arg('bag_name')}},
+    }
+    with tempfile.NamedTemporaryFile('w', prefix='rvd_compose_', suffix='.yaml', delete=False) as f:
+        yaml.safe_dump(sections, f, sort_keys=False)
+    node = Node(package='rvd_ros', executable='compose', namespace='/', output='screen',
+                arguments=['plant_sim', 'bag_recorder'], parameters=[params_file.perform(context), f.name])
+    return [node, RegisterEventHandler(OnProcessExit(target_action=node, on_exit=[EmitEvent(event=Shutdown())]))]
 
 
 def generate_launch_description():
@@ -68,21 +97,9 @@ def generate_launch_description():
                     parameters=[params_file, scenario, {'use_sim_time': True,
                                                         'output_dir': LaunchConfiguration('output_dir'),
                                                         'bag_name': LaunchConfiguration('bag_name')}])
-    # plant_sim and bag_recorder in one process: no name and no parameter dicts (both would reach
-    # both nodes); node-scoped '-p node:name:=value' instead, which beat params_file's node sections
-    scoped = {'plant_sim': {'mode': LaunchConfiguration('mode'), 'command_lag_s': LaunchConfiguration('command_lag_s'),
-                            'startup_timeout_s': startup, 'wait_for_subscribers': '1'},
-              'bag_recorder': {'use_sim_time': 'true', 'output_dir': LaunchConfiguration('output_dir'),
-                               'bag_name': ["'", LaunchConfiguration('bag_name'), "'"]}}
-    ros_args = []
-    for name, value in scenario.items():
-        ros_args += ['-p', [f'{name}:=', value]]
-    for node, values in scoped.items():
-        for name, value in values.items():
-            ros_args += ['-p', [f'{node}:{name}:=', *(value if isinstance(value, list) else [value])]]
-    plant_and_recorder = Node(package='rvd_ros', executable='compose', namespace='/', output='screen',
-                              arguments=['plant_sim', 'bag_recorder'], condition=IfCondition(composed),
-                              parameters=[params_file], ros_arguments=ros_args)
+    # plant_sim and bag_recorder in one process: see _plant_and_recorder
+    plant_and_recorder = OpaqueFunction(function=_plant_and_recorder, condition=IfCondition(composed),
+                                        args=[params_file, scenario, startup])
     estimator = Node(package='rvd_ros', executable='state_estimator', name='state_estimator', namespace='/',
                      output='screen', parameters=[params_file, scenario, {'use_sim_time': True}])
     controller = Node(package='rvd_ros', executable='adaptive_controller', name='adaptive_controller',
@@ -118,5 +135,4 @@ def generate_launch_description():
         DeclareLaunchArgument('bag_name', default_value='', description='bag_recorder: bag name (empty: rvd_<time>)'),
         recorder, estimator, controller, pd, plant, plant_and_recorder,
         RegisterEventHandler(OnProcessExit(target_action=plant, on_exit=[EmitEvent(event=Shutdown())])),
-        RegisterEventHandler(OnProcessExit(target_action=plant_and_recorder, on_exit=[EmitEvent(event=Shutdown())])),
     ])
