@@ -16,7 +16,8 @@ Each topic gets a publisher of the recorded type with the recorded QoS (channel 
 only if all were, keep_last with the recorded depth (10 where DDS reported none).
 
 ``--wait-for-subscribers`` holds the start until every played topic has a matched subscriber
-(at most ``--wait-timeout`` s), so a node started just before sees the first message: e.g.
+(at most ``--wait-timeout`` s), then 0.5 s more (the subscribers' side of discovery), so a node
+started just before sees the first message: e.g.
 
     bag_player runs/X --topics /clock /rvd/target/odom /rvd/relative/estimate --wait-for-subscribers
 
@@ -38,6 +39,7 @@ import yaml
 NS = 1_000_000_000
 DEFAULT_DEPTH = 10
 SLEEP_SLICE_S = 0.1            # longest sleep between checks for a shutdown
+SETTLE_S = 0.5                 # after every writer sees its reader: time for the readers to see the writers
 
 
 @dataclass
@@ -127,12 +129,20 @@ class Player:
             time.sleep(min(left, SLEEP_SLICE_S))
 
     def wait_for_subscribers(self) -> list[str]:
-        """Topics still without a matched subscriber after the wait (empty: all matched)."""
+        """Topics still without a matched subscriber after the wait (empty: all matched).
+
+        Discovery is two-sided: a writer counts a reader as matched before that reader has
+        matched the writer, and a reliable reader drops what comes from a writer it does not
+        know yet (it asks for it again later, and only for what the writer still keeps). So,
+        once every writer has its reader, the start waits SETTLE_S more.
+        """
         deadline = time.monotonic() + self.args.wait_timeout
         while True:
             missing = [t for t, p in self.pubs.items() if p.get_subscription_count() < 1]
-            if not missing or not self._sleep_until(min(deadline, time.monotonic() + 0.05)) \
-                    or time.monotonic() >= deadline:
+            if not missing:
+                self._sleep_until(time.monotonic() + SETTLE_S)
+                return missing
+            if not self._sleep_until(min(deadline, time.monotonic() + 0.05)) or time.monotonic() >= deadline:
                 return missing
 
     def play_once(self) -> bool:
