@@ -336,8 +336,9 @@ def test_sigint_to_launcher_stops_everything_cleanly(workspace, tmp_path):
     # (files that appeared but that the nodes never mapped belong to other processes on the host)
     partial = rvd_system.load_results(out / "plant_results.npz")     # the plant saved the run so far
     assert not partial["complete"] and 0 < partial["steps"] < 600
-    if (out / f"{out.name}_0.mcap").exists():      # recorded (composed with the plant): the bag was closed
-        assert (out / "metadata.yaml").exists(), "bag_recorder in plant_sim's process did not close its bag"
+    # the launcher records by default, bag_recorder composed with the plant: its bag was closed too
+    assert (out / f"{out.name}_0.mcap").exists() and (out / "metadata.yaml").exists(), \
+        "bag_recorder in plant_sim's process did not close its bag"
 
 
 # --- invalid parameters --------------------------------------------------------------------------

@@ -80,10 +80,9 @@ def generate_launch_description():
     record = LaunchConfiguration('record')
     # recording: the plant waits for one more subscriber (the recorder) on /clock, target and truth
     recording = ParameterValue(PythonExpression(["1 if '", record, "' == 'true' else 0"]), value_type=int)
-    standalone = PythonExpression(["'", record, "' == 'true' and '", LaunchConfiguration('recorder'),
-                                   "' == 'standalone'"])
-    composed = PythonExpression(["'", record, "' == 'true' and '", LaunchConfiguration('recorder'),
-                                 "' == 'composed'"])
+    recording_as = lambda placement: PythonExpression(  # noqa: E731 - record:=true and recorder:=placement
+        ["'", record, "' == 'true' and '", LaunchConfiguration('recorder'), f"' == '{placement}'"])
+    standalone, composed = recording_as('standalone'), recording_as('composed')
     # name and namespace given: launch_ros then writes the dicts under the node's own name, which
     # beats both '/**' and the node sections of params_file (rcl: node section > '/**', later > earlier)
     plant = Node(package='rvd_ros', executable='plant_sim', name='plant_sim', namespace='/', output='screen',
