@@ -13,6 +13,7 @@ so the same file configures ``rvd-sim`` and every ROS node. Bad values raise
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -20,6 +21,9 @@ from typing import Any, get_type_hints
 
 import numpy as np
 import yaml
+
+from .yamlio import YamlError
+from .yamlio import load as load_yaml
 
 
 class ConfigError(ValueError):
@@ -192,7 +196,7 @@ class ActuatorConfig:
 
 @dataclass
 class TimingConfig:
-    """Control period and plant step [s] (NOTES item 19); duration of a run [s]."""
+    """Control period and plant step [s] (docs/decisions.md, D19); duration of a run [s]."""
     control_period_s: float = _num(0.1, positive=True)
     plant_step_s: float = _num(0.01, positive=True)
     duration_s: float = _num(200.0, positive=True)
@@ -202,6 +206,30 @@ class TimingConfig:
         if abs(n - round(n)) > 1e-9 or round(n) < 1:
             raise ConfigError(f"{prefix}.control_period_s: must be a whole multiple of plant_step_s "
                               f"({self.control_period_s} / {self.plant_step_s})")
+        k = self.duration_s / self.control_period_s
+        if k < 1.0 - 1e-9:
+            raise ConfigError(f"{prefix}.duration_s: {self.duration_s:g} s is shorter than one control period "
+                              f"({self.control_period_s:g} s)")
+        if abs(k - round(k)) > 1e-6 * max(1.0, k):
+            raise ConfigError(f"{prefix}.duration_s: {self.duration_s:g} s is not a whole number of control "
+                              f"periods of {self.control_period_s:g} s")
+
+    @property
+    def steps(self) -> int:
+        """Control steps K of a run."""
+        return int(round(self.duration_s / self.control_period_s))
+
+
+@dataclass
+class DivergenceConfig:
+    """When a run has diverged (``rvd.safety.divergence_reason``): the state is not finite, or beyond these.
+
+    Far outside anything a docking approach reaches (the paper's starts 24.5 m away at 0.7 m/s),
+    and below where RK4 at 0.01 s stops meaning anything (rates of tens of rad/s).
+    """
+    max_position_m: float = _num(1.0e5, positive=True)
+    max_velocity_mps: float = _num(1.0e3, positive=True)
+    max_rate_radps: float = _num(20.0, positive=True)
 
 
 @dataclass
@@ -217,6 +245,7 @@ class ScenarioConfig:
     switching: SwitchingConfig = field(default_factory=SwitchingConfig)
     actuator: ActuatorConfig = field(default_factory=ActuatorConfig)
     timing: TimingConfig = field(default_factory=TimingConfig)
+    divergence: DivergenceConfig = field(default_factory=DivergenceConfig)
 
     # --- dict / YAML ---------------------------------------------------------
     def to_dict(self) -> dict:
@@ -256,15 +285,23 @@ def _flatten(d: dict, prefix: str) -> dict[str, Any]:
 
 
 def unflatten(flat: dict[str, Any], prefix: str = "scenario") -> dict:
-    """Inverse of flat_parameters for the names under ``prefix.``."""
+    """Inverse of flat_parameters for the names under ``prefix.``.
+
+    ConfigError when a name is both a value and a section (``scenario.orbit: 1`` beside
+    ``scenario.orbit.eccentricity: 0.1``).
+    """
     out: dict = {}
     for name, v in flat.items():
         if not name.startswith(prefix + "."):
             continue
         cur = out
         parts = name[len(prefix) + 1:].split(".")
-        for p in parts[:-1]:
+        for i, p in enumerate(parts[:-1]):
             cur = cur.setdefault(p, {})
+            if not isinstance(cur, dict):
+                raise ConfigError(f"{prefix}.{'.'.join(parts[:i + 1])}: given both as a value and as a section")
+        if isinstance(cur.get(parts[-1]), dict) and not isinstance(v, dict):
+            raise ConfigError(f"{name}: given both as a value and as a section")
         cur[parts[-1]] = v
     return out
 
@@ -342,39 +379,103 @@ def _check_value(f, v, name):
             raise ConfigError(f"{name}: must be <= {md['hi']}, got {v!r}")
 
 
-def scenario_section(doc: dict, path: str = "<yaml>") -> dict:
-    """Merge the ``scenario`` mappings of every node section of a ROS parameter file (``/**`` first)."""
-    if not isinstance(doc, dict):
-        raise ConfigError(f"{path}: expected a mapping of node names to ros__parameters")
-    merged: dict = {}
-    for node in sorted(doc, key=lambda n: n != "/**"):
-        sec = doc[node]
+#: Parameters rclpy itself declares or reads; allowed in every section of a parameter file.
+ROS_PARAMETERS = ("use_sim_time", "start_type_description_service")
+
+
+def _is_scenario_key(key: str) -> bool:
+    return key == "scenario" or key.startswith("scenario.")
+
+
+def _is_ros_key(key: str) -> bool:
+    return key in ROS_PARAMETERS or key.startswith("qos_overrides.") or key == "qos_overrides"
+
+
+def parameter_sections(doc: Any, path: str = "<yaml>") -> dict[str, dict]:
+    """{node name: its ros__parameters mapping} of a ROS parameter file's document; ConfigError on any other shape."""
+    if doc is None:
+        raise ConfigError(f"{path}: empty file (expected node sections such as '/**: ros__parameters: ...')")
+    if not isinstance(doc, dict) or not doc:
+        raise ConfigError(f"{path}: expected a mapping of node names to ros__parameters, got {type(doc).__name__}")
+    out = {}
+    for node, sec in doc.items():
+        if not isinstance(node, str):
+            raise ConfigError(f"{path}: section name {node!r} is not a string")
         if not isinstance(sec, dict) or "ros__parameters" not in sec:
             raise ConfigError(f"{path}: section {node!r} has no ros__parameters")
-        params = sec["ros__parameters"] or {}
+        extra = sorted(set(sec) - {"ros__parameters"})
+        if extra:
+            raise ConfigError(f"{path}: {node}.{extra[0]}: unknown key beside ros__parameters")
+        params = sec["ros__parameters"]
+        if params is None:
+            params = {}
+        if not isinstance(params, dict):
+            raise ConfigError(f"{path}: {node}.ros__parameters: expected a mapping, got {type(params).__name__}")
+        for k in params:
+            if not isinstance(k, str):
+                raise ConfigError(f"{path}: {node}.ros__parameters: parameter name {k!r} is not a string")
+        out[node] = params
+    return out
+
+
+def scenario_section(doc: Any, path: str = "<yaml>") -> dict:
+    """Merge the ``scenario`` mappings of every node section of a ROS parameter file (``/**`` first).
+
+    In the ``/**`` section only ``scenario`` (nested or dotted) and ROS's own parameters may
+    appear: anything else (``scenaro:``) is an error, never silently the defaults. Node
+    sections may hold their node's parameters besides (checked against the node's list by
+    ``rvd.system.params.check_parameter_file`` and by the node itself).
+    """
+    sections = parameter_sections(doc, path)
+    merged: dict = {}
+    for node in sorted(sections, key=lambda n: n != "/**"):
+        params = sections[node]
+        if node == "/**":
+            for k in params:
+                if not (_is_scenario_key(k) or _is_ros_key(k)):
+                    hint = difflib.get_close_matches(k, ["scenario"], n=1)
+                    raise ConfigError(f"{path}: /**.{k}: unknown key in the '/**' section"
+                                      f"{f' (did you mean {hint[0]!r}?)' if hint else ''}")
         scen = params.get("scenario", {})
+        if scen is None:
+            scen = {}
+        if not isinstance(scen, dict):
+            raise ConfigError(f"{path}: {node}.scenario: expected a mapping, got {type(scen).__name__}")
         # dotted names (scenario.orbit.x: 1) are allowed too, as ROS allows them
-        scen = _deep_merge(scen, unflatten({k: v for k, v in params.items() if k.startswith("scenario.")}))
-        merged = _deep_merge(merged, scen)
+        dotted = unflatten({k: v for k, v in params.items() if k.startswith("scenario.")})
+        scen = _deep_merge(scen, dotted, "scenario")
+        merged = _deep_merge(merged, scen, "scenario")
     return merged
 
 
-def _deep_merge(a: dict, b: dict) -> dict:
+def _deep_merge(a: dict, b: dict, prefix: str) -> dict:
     out = dict(a)
     for k, v in b.items():
-        out[k] = _deep_merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+        here = out.get(k)
+        if isinstance(v, dict) and isinstance(here, dict):
+            out[k] = _deep_merge(here, v, f"{prefix}.{k}")
+        elif (isinstance(v, dict)) != (isinstance(here, dict)) and k in out:
+            raise ConfigError(f"{prefix}.{k}: given both as a value and as a section")
+        else:
+            out[k] = v
     return out
+
+
+def read_parameter_file(path: str | Path) -> Any:
+    """The document of a parameter/scenario file (ConfigError naming the file for anything unreadable)."""
+    try:
+        return load_yaml(path)
+    except YamlError as exc:
+        raise ConfigError(str(exc)) from None
 
 
 def load_scenario(path: str | Path | None = None, **overrides) -> ScenarioConfig:
     """Load a scenario from a ROS-parameter YAML file (None: the paper defaults), then apply overrides."""
     d: dict = {}
     if path is not None:
-        try:
-            doc = yaml.safe_load(Path(path).read_text())
-        except yaml.YAMLError as exc:
-            raise ConfigError(f"{path}: not valid YAML: {exc}") from exc
-        d = scenario_section(doc or {}, str(path))
+        d = scenario_section(read_parameter_file(path), str(path))
     for sec, vals in overrides.items():
-        d.setdefault(sec, {}).update(vals)
+        if not isinstance(d.setdefault(sec, {}), dict):
+            raise ConfigError(f"scenario.{sec}: expected a mapping, got {type(d[sec]).__name__}")
+        d[sec].update(vals)
     return ScenarioConfig.from_dict(d)

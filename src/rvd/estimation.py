@@ -91,24 +91,26 @@ def run_closed_loop_estimated(scenario, est_cfg: EstimatorConfig | None = None, 
                               label: str = ""):
     """The in-process loop with the estimator model between plant and controller (lockstep rule).
 
-    What the ROS nodes do in ``lockstep`` mode, step for step (docs/interfaces.md):
+    What the ROS nodes do in ``lockstep`` mode, step for step (docs/interfaces.md), through the
+    same :class:`rvd.arbiter.CommandArbiter` as ``plant_sim``:
 
     * the truth x_k (stamp t_k) goes through :class:`EstimatorModel` (push at t_k, pop at t_k:
       the delay is counted on the stamps and released samples keep their stamps);
-    * every released sample (s, y) is answered with u = saturate(ctrl.compute(s, y, target(s)));
-    * the plant applies over [t_k, t_k+1) the newest answer with stamp in [t_k - D T, t_k],
-      D = ceil(lag / T) (``lag_s`` defaults to the estimator delay); for k < D no answer can exist
-      and zero is applied; with none (a dropped sample), the lockstep timeout: ``timeout_policy``
-      (``hold_last`` / ``zero``) for N - 1 steps in a row, then zero from the N-th on
-      (:class:`rvd.safety.CommandWatchdog`, N = ``watchdog_periods``).
+    * every released sample (s, y) is answered with u = saturate(ctrl.compute(s, y, target(s)))
+      and offered to the arbiter, in release order, as its wrench would reach the plant;
+    * the first D = ceil(lag / T) steps run with the zero wrench (``lag_s`` defaults to the
+      estimator delay); a step without an acceptable answer (a dropped sample) is the lockstep
+      timeout: ``timeout_policy`` for N - 1 steps in a row, then zero (the watchdog);
+    * a state that diverges (``rvd.safety.divergence_reason``) ends the run at that step.
 
     Returns an :class:`rvd.simulation.RunSeries` (h from the controller's diagnostics) whose
-    ``meta`` holds ``command_state`` (per step: 1 answered, 2 timeout, 3 lag fill, 4 watchdog),
-    ``dropped`` and ``passed``. With ``est_cfg`` inactive this is ``run_closed_loop`` exactly.
+    ``meta`` holds ``command_state`` (per step, :class:`rvd.arbiter.StepState`), ``dropped``,
+    ``passed`` and the arbiter's counters. With ``est_cfg`` inactive this is ``run_closed_loop``.
     """
+    from .arbiter import CommandArbiter, StepState, Verdict
     from .backstepping import make_controller
     from .plant import Plant
-    from .safety import CommandWatchdog, lag_steps, saturate
+    from .safety import divergence_reason, lag_steps, saturate
     from .simulation import RunSeries
 
     est = EstimatorModel(est_cfg or EstimatorConfig())
@@ -118,49 +120,53 @@ def run_closed_loop_estimated(scenario, est_cfg: EstimatorConfig | None = None, 
     ctrl.reset()
     T = cfg.timing.control_period_s
     T_ns = int(round(T * 1e9))
-    K = int(round(cfg.timing.duration_s / T))
-    D = lag_steps(est.cfg.delay_s if lag_s is None else lag_s, T)
+    K = cfg.timing.steps
+    lag = lag_steps(est.cfg.delay_s if lag_s is None else lag_s, T)
     limits = cfg.actuator.limits()
-    wd = CommandWatchdog(watchdog_periods)
-    nominal = getattr(ctrl, "variant", "") == "nominal"
+    arbiter = CommandArbiter(K, T_ns, mode="lockstep", lag_steps=lag, timeout_policy=timeout_policy,
+                             watchdog_periods=watchdog_periods, limits=limits)
+    has_h = hasattr(ctrl, "diag") and getattr(ctrl, "variant", "") != "nominal"
     t = np.arange(K + 1) * T_ns / 1e9
     x = np.empty((K + 1, 12))
-    u = np.empty((K, 6))
     h = np.full(K, np.nan)
-    state = np.zeros(K, dtype=np.int8)
     targets = {}
-    u_last = np.zeros(6)
+
+    def answer(s, y):
+        """The controller's (clipped) wrench for the sample of stamp s; its h kept by stamp."""
+        u, _ = saturate(ctrl.compute(s / 1e9, y, targets[s]), limits)
+        if has_h and s < K * T_ns:
+            h[s // T_ns] = float(ctrl.diag[0])
+        return u
+
+    n = K
+    diverged = None
     for k in range(K):
         stamp = k * T_ns
         x[k] = plant.x
         targets[stamp] = plant.target_state()
         est.push(stamp, plant.x, stamp)
-        answer = None
+        applied = False
         for s, y in est.pop_ready(stamp):
-            uk, _ = saturate(ctrl.compute(s / 1e9, y, targets[s]), limits)
-            if s >= stamp - D * T_ns:
-                answer = (s, uk, float(ctrl.diag[0]) if hasattr(ctrl, "diag") and not nominal else np.nan)
-        if k < D:
-            state[k], uk = 3, np.zeros(6)
-        elif answer is not None:
-            wd.command()
-            wd.end_step()
-            state[k], uk = 1, answer[1]
-            h[answer[0] // T_ns] = answer[2]
-        elif wd.end_step():
-            state[k], uk = 4, np.zeros(6)
-        else:
-            state[k], uk = 2, (u_last if timeout_policy == "hold_last" else np.zeros(6))
-        u[k] = uk
-        u_last = uk
-        plant.step(uk, T)
-    x[K] = plant.x
-    targets[K * T_ns] = plant.target_state()
-    est.push(K * T_ns, plant.x, K * T_ns)          # the final state is published too (its answer is not applied)
-    for s, y in est.pop_ready(K * T_ns):
-        ctrl.compute(s / 1e9, y, targets[s])
-        if hasattr(ctrl, "diag") and not nominal and s < K * T_ns:
-            h[s // T_ns] = float(ctrl.diag[0])
-    return RunSeries(t=t, x=x, u=u, h=h, label=label,
-                     meta=dict(command_state=state, dropped=est.dropped, passed=est.passed, lag_steps=D,
-                               watchdog_trips=wd.trips, watchdog_steps=wd.zero_steps))
+            u = answer(s, y)
+            if k >= lag and not applied:
+                applied = arbiter.offer(k, s, u) is Verdict.APPLY
+        if k < lag:
+            arbiter.lag_fill(k)
+        elif not applied:
+            arbiter.timeout(k)
+        plant.step(arbiter.wrench(k), T)
+        diverged = divergence_reason(plant.x, cfg.divergence)
+        if diverged:
+            n = k + 1
+            break
+    x[n] = plant.x
+    if diverged is None:
+        targets[K * T_ns] = plant.target_state()
+        est.push(K * T_ns, plant.x, K * T_ns)          # the final state is published too (its answer is not applied)
+        for s, y in est.pop_ready(K * T_ns):
+            answer(s, y)
+    state = arbiter.state[:n]
+    assert not (state == StepState.NONE).any()
+    return RunSeries(t=t[:n + 1], x=x[:n + 1], u=arbiter.applied[:n], h=h[:n], label=label,
+                     diverged=diverged, meta=dict(command_state=state, dropped=est.dropped, passed=est.passed,
+                                                  lag_steps=lag, **arbiter.values()))

@@ -1,17 +1,26 @@
-"""Metrics of a run (the keys of ``rvd-sim --json``), from the sampled series alone."""
+"""Metrics of a run (the keys of ``rvd-sim --json``), from the sampled series alone.
+
+A diverged run (``diverged_at_s`` set, or a non-finite state anywhere) has no final errors
+and no settle times (``None``): a NaN is a failure, never "below a threshold".
+"""
 from __future__ import annotations
+
+import math
 
 import numpy as np
 
 METRIC_KEYS = ("final_position_error_m", "final_velocity_error_mps", "final_attitude_error_mrp",
                "final_angular_rate_error_radps", "settle_time_position_0p1m_s", "settle_time_position_0p01m_s",
                "settle_time_attitude_1e-3_s", "peak_force_N", "peak_torque_Nm", "force_impulse_Ns",
-               "torque_impulse_Nms", "h_fraction")
+               "torque_impulse_Nms", "h_fraction", "diverged_at_s")
 
 
 def settle_time(t: np.ndarray, norm: np.ndarray, threshold: float):
-    """First time after which ``norm`` stays below ``threshold`` to the end; None if it ends above."""
-    above = np.nonzero(norm >= threshold)[0]
+    """First time after which ``norm`` stays below ``threshold`` to the end; None if it ends above.
+
+    A non-finite value counts as above the threshold.
+    """
+    above = np.nonzero(~(norm < threshold))[0]
     if len(above) == 0:
         return round(float(t[0]), 9)
     if above[-1] == len(norm) - 1:
@@ -19,9 +28,22 @@ def settle_time(t: np.ndarray, norm: np.ndarray, threshold: float):
     return round(float(t[above[-1] + 1]), 9)
 
 
-def compute_metrics(t, x, u, h, final_window_s: float = 20.0) -> dict:
-    """t (K+1,), x (K+1, 12), u (K, 6) held over [t_k, t_k+1), h (K,) or NaN."""
+def _finite(v: float):
+    """A float, or None when it is not finite (JSON has no NaN)."""
+    return float(v) if math.isfinite(v) else None
+
+
+def compute_metrics(t, x, u, h, final_window_s: float = 20.0, diverged_at_s: float | None = None) -> dict:
+    """t (K+1,), x (K+1, 12), u (K, 6) held over [t_k, t_k+1), h (K,) or NaN.
+
+    ``diverged_at_s``: the time the run was ended as diverged (the loop's verdict); a
+    non-finite state is taken as divergence at its first sample in any case.
+    """
     t, x, u, h = (np.asarray(a, float) for a in (t, x, u, h))
+    bad = np.nonzero(~np.isfinite(x).all(axis=1))[0]
+    if bad.size and diverged_at_s is None:
+        diverged_at_s = float(t[bad[0]])
+    diverged = diverged_at_s is not None
     n = {name: np.linalg.norm(x[:, sl], axis=1) for name, sl in
          (("r", slice(0, 3)), ("sigma", slice(3, 6)), ("v", slice(6, 9)), ("omega", slice(9, 12)))}
     last = t >= t[-1] - final_window_s
@@ -30,19 +52,28 @@ def compute_metrics(t, x, u, h, final_window_s: float = 20.0) -> dict:
     if len(h) and not np.all(np.isnan(h)):
         hf = {"nn_only": float(np.mean(h <= 0.0)), "blend": float(np.mean((h > 0.0) & (h < 1.0))),
               "robust_only": float(np.mean(h >= 1.0))}
+
+    def final(name):
+        return None if diverged else _finite(n[name][last].mean())
+
+    def settle(name, threshold):
+        return None if diverged else settle_time(t, n[name], threshold)
+
+    uf = np.where(np.isfinite(u), u, 0.0)
     return {
-        "final_position_error_m": float(n["r"][last].mean()),
-        "final_velocity_error_mps": float(n["v"][last].mean()),
-        "final_attitude_error_mrp": float(n["sigma"][last].mean()),
-        "final_angular_rate_error_radps": float(n["omega"][last].mean()),
-        "settle_time_position_0p1m_s": settle_time(t, n["r"], 0.1),
-        "settle_time_position_0p01m_s": settle_time(t, n["r"], 0.01),
-        "settle_time_attitude_1e-3_s": settle_time(t, n["sigma"], 1e-3),
-        "peak_force_N": np.abs(u[:, 0:3]).max(axis=0).tolist(),
-        "peak_torque_Nm": np.abs(u[:, 3:6]).max(axis=0).tolist(),
-        "force_impulse_Ns": float(np.sum(np.linalg.norm(u[:, 0:3], axis=1) * dt)),
-        "torque_impulse_Nms": float(np.sum(np.linalg.norm(u[:, 3:6], axis=1) * dt)),
+        "final_position_error_m": final("r"),
+        "final_velocity_error_mps": final("v"),
+        "final_attitude_error_mrp": final("sigma"),
+        "final_angular_rate_error_radps": final("omega"),
+        "settle_time_position_0p1m_s": settle("r", 0.1),
+        "settle_time_position_0p01m_s": settle("r", 0.01),
+        "settle_time_attitude_1e-3_s": settle("sigma", 1e-3),
+        "peak_force_N": np.abs(uf[:, 0:3]).max(axis=0, initial=0.0).tolist(),
+        "peak_torque_Nm": np.abs(uf[:, 3:6]).max(axis=0, initial=0.0).tolist(),
+        "force_impulse_Ns": float(np.sum(np.linalg.norm(uf[:, 0:3], axis=1) * dt)),
+        "torque_impulse_Nms": float(np.sum(np.linalg.norm(uf[:, 3:6], axis=1) * dt)),
         "h_fraction": hf,
+        "diverged_at_s": None if diverged_at_s is None else round(float(diverged_at_s), 9),
     }
 
 
@@ -50,6 +81,8 @@ def format_value(v) -> str:
     """A metric value as the tables print it."""
     if v is None:
         return "-"
+    if isinstance(v, bool):
+        return "yes" if v else "no"
     if isinstance(v, dict):
         return "/".join(f"{x:.2f}" for x in v.values())
     if isinstance(v, list):

@@ -138,3 +138,22 @@ class CommandWatchdog:
             self.zero_steps += 1
             return True
         return False
+
+
+def divergence_reason(x, cfg) -> str | None:
+    """Why the relative state x (12,) counts as diverged, or None: non-finite, or beyond ``cfg`` limits.
+
+    ``cfg`` is a :class:`rvd.config.DivergenceConfig`. A NaN is a failure, never "small": the
+    comparisons are written so that a non-finite value can only fail them.
+    """
+    x = np.asarray(x, float)
+    if not np.isfinite(x).all():
+        return "non-finite state"
+    r, v, w = (float(np.sqrt(x[i:i + 3] @ x[i:i + 3])) for i in (0, 6, 9))
+    if not r <= cfg.max_position_m:
+        return f"|r| = {r:.3g} m > {cfg.max_position_m:g} m"
+    if not v <= cfg.max_velocity_mps:
+        return f"|v| = {v:.3g} m/s > {cfg.max_velocity_mps:g} m/s"
+    if not w <= cfg.max_rate_radps:
+        return f"|omega| = {w:.3g} rad/s > {cfg.max_rate_radps:g} rad/s"
+    return None

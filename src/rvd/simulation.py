@@ -12,7 +12,7 @@ from .config import ScenarioConfig
 from .orbit import KeplerOrbit, TargetState
 from .plant import Plant
 from .relative_dynamics import disturbance
-from .safety import saturate
+from .safety import divergence_reason, saturate
 
 
 @dataclass
@@ -21,7 +21,8 @@ class RunSeries:
 
     t (K+1,) [s]; x (K+1, 12) relative state; u (K, 6) wrench held over
     [t_k, t_k+1); h (K,) switching value (NaN where the controller has none);
-    diag (K, len(DIAG_FIELDS)) controller diagnostics (optional).
+    diag (K, len(DIAG_FIELDS)) controller diagnostics (optional). ``diverged``: why the run
+    was ended early (``rvd.safety.divergence_reason``), the last sample being that state.
     """
     t: np.ndarray
     x: np.ndarray
@@ -30,10 +31,17 @@ class RunSeries:
     label: str = ""
     diag: np.ndarray | None = None
     meta: dict = field(default_factory=dict)
+    diverged: str | None = None
 
     @property
-    def control_period(self) -> float:
-        return float(np.median(np.diff(self.t))) if len(self.t) > 1 else 0.0
+    def diverged_at_s(self) -> float | None:
+        """The time of the diverged state (the last sample), None for a run that did not diverge."""
+        return float(self.t[-1]) if self.diverged else None
+
+    def metrics(self) -> dict:
+        """:func:`rvd.metrics.compute_metrics` of this run (divergence included)."""
+        from .metrics import compute_metrics
+        return compute_metrics(self.t, self.x, self.u, self.h, diverged_at_s=self.diverged_at_s)
 
     def approximation_error(self, cfg: ScenarioConfig) -> np.ndarray:
         """d* minus the compensation the controller applied, (K, 6): the residual of Fig. 4.
@@ -61,13 +69,14 @@ def run_closed_loop(cfg: ScenarioConfig, controller: Controller | None = None, l
                     progress: bool = False) -> RunSeries:
     """Run the scenario of ``cfg`` for cfg.timing.duration_s; returns the sampled run.
 
-    u is the applied wrench: the controller's, clipped to ``cfg.actuator`` limits.
+    u is the applied wrench: the controller's, clipped to ``cfg.actuator`` limits. A state that
+    diverges (``rvd.safety.divergence_reason``) ends the run at that step (``RunSeries.diverged``).
     """
     plant = Plant(cfg)
     ctrl = controller if controller is not None else make_controller(cfg)
     ctrl.reset()
     T = cfg.timing.control_period_s
-    K = int(round(cfg.timing.duration_s / T))
+    K = cfg.timing.steps
     t = np.empty(K + 1)
     x = np.empty((K + 1, 12))
     u = np.empty((K, 6))
@@ -84,11 +93,18 @@ def run_closed_loop(cfg: ScenarioConfig, controller: Controller | None = None, l
         if has_diag:
             diag[k] = ctrl.diag
         plant.step(u[k], T)
+        diverged = divergence_reason(plant.x, cfg.divergence)
+        if diverged:
+            K = k + 1
+            break
         if progress and (k + 1) / K >= next_report:
             if time.perf_counter() - wall0 > 1.0:
                 print(f"[rvd-sim] {label or 'run'}: t = {plant.t:.1f} / {K * T:.1f} s", file=sys.stderr)
             next_report += 0.1
+    else:
+        diverged = None
     t[K] = plant.t
     x[K] = plant.x
+    t, x, u, diag = t[:K + 1], x[:K + 1], u[:K], diag[:K]
     h = np.full(K, np.nan) if (nominal or not has_diag) else diag[:, 0].copy()
-    return RunSeries(t=t, x=x, u=u, h=h, label=label, diag=diag if has_diag else None)
+    return RunSeries(t=t, x=x, u=u, h=h, label=label, diag=diag if has_diag else None, diverged=diverged)

@@ -1,4 +1,4 @@
-"""``rvd-sim``: the in-process closed loop, its metrics table, JSON and figures."""
+"""rvd-sim: the in-process closed loop of the paper's scenario, its metrics table, JSON and figures."""
 from __future__ import annotations
 
 import argparse
@@ -6,30 +6,50 @@ import json
 import sys
 from pathlib import Path
 
+from .. import budget, exitcodes
 from ..config import GAIN_PRESETS, VARIANTS, ConfigError, load_scenario
-from ..metrics import compute_metrics, format_table
+from ..metrics import format_table
 from ..simulation import run_closed_loop
 
 
-def scenario_from_args(args):
-    """The scenario of --config with the --gains/--controller/--duration overrides applied."""
+def scenario_from_args(args, variants=VARIANTS):
+    """The scenario of --config with the --gains/--controller/--duration overrides applied.
+
+    ``variants``: the --controller values that name a variant of the scenario (others, such as
+    the launcher's ``pd``, leave the scenario's variant as it is).
+    """
     over = {"controller": {}, "timing": {}}
     if args.gains:
         over["controller"]["gains"] = args.gains
-    if args.controller:
+    if args.controller in variants:
         over["controller"]["variant"] = args.controller
-    if args.duration:
+    if args.duration is not None:
         over["timing"]["duration_s"] = args.duration
-    return load_scenario(args.config, **over)
+    cfg = load_scenario(args.config, **over)
+    budget.check(cfg, force=getattr(args, "force", False))
+    return cfg
 
 
-def add_scenario_args(p: argparse.ArgumentParser) -> None:
-    """The options ``rvd-sim`` and ``demo.sh`` share."""
+def add_scenario_args(p: argparse.ArgumentParser, controllers=VARIANTS, controller_help="controller variant") -> None:
+    """The options ``rvd-sim`` and ``demo.sh`` share (``controllers``: the --controller choices)."""
     p.add_argument("--gains", choices=sorted(GAIN_PRESETS), help="gain preset, eq. (29) or (30)")
-    p.add_argument("--controller", choices=VARIANTS, help="controller variant")
-    p.add_argument("--duration", type=float, help="simulated time [s]")
+    p.add_argument("--controller", choices=controllers, help=controller_help)
+    p.add_argument("--duration", type=float, help="simulated time [s] (a whole number of control periods)")
     p.add_argument("--config", type=Path, help="scenario YAML (ROS parameter-file shape)")
     p.add_argument("--json", type=Path, help="write the metrics JSON here")
+    p.add_argument("--force", action="store_true",
+                   help="run a scenario estimated to compute for more than an hour")
+
+
+def write_json(path: Path, data, what: str = "metrics") -> bool:
+    """Write JSON (parents created); False with a message on the console when the disk refuses."""
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(data, indent=2) + "\n")
+        return True
+    except OSError as exc:
+        print(f"cannot write the {what} to {path}: {exc.strerror or exc}", file=sys.stderr)
+        return False
 
 
 def main(argv=None) -> int:
@@ -42,14 +62,21 @@ def main(argv=None) -> int:
         cfg = scenario_from_args(args)
     except ConfigError as exc:
         print(f"rvd-sim: invalid configuration: {exc}", file=sys.stderr)
-        return 2
+        return exitcodes.USAGE
     label = f"{cfg.controller.variant}, gains ({cfg.controller.gains})"
-    run = run_closed_loop(cfg, label=label, progress=True)
-    metrics = compute_metrics(run.t, run.x, run.u, run.h)
+    try:
+        run = run_closed_loop(cfg, label=label, progress=True)
+    except KeyboardInterrupt:
+        print("rvd-sim: interrupted", file=sys.stderr)
+        return exitcodes.INTERRUPTED
+    metrics = run.metrics()
     print(format_table({label: metrics}))
-    if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(metrics, indent=2) + "\n")
+    if run.diverged:
+        print(f"rvd-sim: DIVERGED at t = {run.diverged_at_s:g} s ({run.diverged}): the run was ended there",
+              file=sys.stderr)
+    code = exitcodes.DIVERGED if run.diverged else exitcodes.OK
+    if args.json and not write_json(args.json, metrics):
+        code = code or exitcodes.FAILURE
     if args.plots:
         from ..plots import figure_set
         runs, errs = [run], {}
@@ -59,9 +86,13 @@ def main(argv=None) -> int:
         if cfg.controller.gains in GAIN_PRESETS and not (cfg.controller.K1 or cfg.controller.K2):
             cfg2 = cfg.with_overrides(controller={"gains": other})
             runs.append(run_closed_loop(cfg2, label=f"{cfg.controller.variant}, gains ({other})", progress=True))
-        files = figure_set(runs, args.plots, errs)
-        print(f"wrote {len(files)} figures to {args.plots}", file=sys.stderr)
-    return 0
+        try:
+            files = figure_set(runs, args.plots, errs)
+            print(f"wrote {len(files)} figures to {args.plots}", file=sys.stderr)
+        except OSError as exc:
+            print(f"rvd-sim: cannot write the figures to {args.plots}: {exc.strerror or exc}", file=sys.stderr)
+            code = code or exitcodes.FAILURE
+    return code
 
 
 if __name__ == "__main__":

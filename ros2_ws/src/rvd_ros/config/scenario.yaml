@@ -103,6 +103,10 @@
         control_period_s: 0.1
         plant_step_s: 0.01
         duration_s: 200.0
+      divergence:
+        max_position_m: 100000.0
+        max_velocity_mps: 1000.0
+        max_rate_radps: 20.0
 plant_sim:
   ros__parameters:
     mode: lockstep

@@ -1,0 +1,14 @@
+"""Exit codes of every rvd command and node (one table; docs/interfaces.md lists them).
+
+Scripts can rely on them: ``demo.sh && next`` goes on only after a clean run.
+"""
+OK = 0              # the run ended normally, or the command did what it was asked
+FAILURE = 1         # something failed (a node crashed, a file could not be written, a check failed)
+USAGE = 2           # invalid command line, configuration or parameter (the message names it)
+NO_CONTROLLER = 3   # the plant saw no wrench within startup_timeout_s
+DIVERGED = 4        # the plant state diverged (non-finite or beyond scenario.divergence): the run ended there
+INTRUDED = 5        # a publisher outside the run's description was seen on a loop topic
+INTERRUPTED = 130   # stopped by Ctrl-C / SIGINT or SIGTERM (128 + SIGINT, the shell's convention)
+
+NAMES = {OK: "ok", FAILURE: "failure", USAGE: "usage", NO_CONTROLLER: "no controller", DIVERGED: "diverged",
+         INTRUDED: "intruded", INTERRUPTED: "interrupted"}

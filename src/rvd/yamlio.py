@@ -1,0 +1,105 @@
+"""Reading YAML the way ROS parameter files are read: one loader for every YAML the project takes.
+
+PyYAML resolves scalars by YAML 1.1 rules, under which ``1.0e9``, ``2e2`` and ``1e-3`` are
+strings (YAML 1.1 wants a dot and a signed exponent: ``1.0e+9``). rcl's parameter-file
+parser, and YAML 1.2, read them as numbers; :func:`load` does too, so a scenario file means
+the same to ``rvd-sim`` and to the nodes. Everything a file can do wrong (missing, a
+directory, not text, not YAML, nested beyond reason) becomes a :class:`YamlError` naming
+the file, never a traceback.
+"""
+from __future__ import annotations
+
+import re
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+#: The largest file read as a configuration [B]; a scenario is a few kB.
+MAX_BYTES = 4 * 1024 * 1024
+#: Deepest nesting of mappings and sequences accepted (a scenario is 4 deep).
+MAX_DEPTH = 32
+
+_FLOAT_12 = re.compile(r"""^(?:[-+]?(?:[0-9][0-9_]*)\.[0-9_]*(?:[eE][-+]?[0-9]+)?
+                          |[-+]?(?:[0-9][0-9_]*)(?:[eE][-+]?[0-9]+)
+                          |[-+]?\.[0-9_]+(?:[eE][-+]?[0-9]+)?
+                          |[-+]?\.(?:inf|Inf|INF)
+                          |\.(?:nan|NaN|NAN))$""", re.X)
+
+
+class YamlError(ValueError):
+    """A YAML text or file cannot be read; the message names it and says why."""
+
+
+class _Loader(yaml.SafeLoader):
+    """SafeLoader whose floats follow YAML 1.2 (``1e9``, ``2e2``, ``1.0e9`` are numbers)."""
+
+
+# Replace the float resolver for the characters a float can start with (the YAML 1.1 one
+# stays for nothing: ours accepts everything it accepted).
+_Loader.yaml_implicit_resolvers = {k: [r for r in v if r[0] != "tag:yaml.org,2002:float"]
+                                   for k, v in yaml.SafeLoader.yaml_implicit_resolvers.items()}
+_Loader.add_implicit_resolver("tag:yaml.org,2002:float", _FLOAT_12, list("-+0123456789."))
+
+
+def _depth_ok(node, limit: int) -> bool:
+    """True when the composed node tree is at most ``limit`` levels deep (iterative: no recursion)."""
+    stack = [(node, 1)]
+    while stack:
+        n, d = stack.pop()
+        if d > limit:
+            return False
+        if isinstance(n, yaml.MappingNode):
+            stack.extend((v, d + 1) for _, v in n.value)
+        elif isinstance(n, yaml.SequenceNode):
+            stack.extend((v, d + 1) for v in n.value)
+    return True
+
+
+def loads(text: str, name: str = "<yaml>") -> Any:
+    """Parse one YAML document; YamlError (naming ``name``) on anything but plain data."""
+    try:
+        node = yaml.compose(text, Loader=_Loader)
+    except yaml.YAMLError as exc:
+        raise YamlError(f"{name}: not valid YAML: {_one_line(exc)}") from None
+    except RecursionError:
+        raise YamlError(f"{name}: nested too deeply (more than {MAX_DEPTH} levels)") from None
+    if node is None:
+        return None
+    if not _depth_ok(node, MAX_DEPTH):
+        raise YamlError(f"{name}: nested too deeply (more than {MAX_DEPTH} levels)")
+    try:
+        return _Loader(text).get_single_data()
+    except yaml.YAMLError as exc:
+        raise YamlError(f"{name}: not valid YAML: {_one_line(exc)}") from None
+    except RecursionError:
+        raise YamlError(f"{name}: nested too deeply (more than {MAX_DEPTH} levels)") from None
+
+
+def load(path: str | Path) -> Any:
+    """Read and parse a YAML file; YamlError for a missing file, a directory, binary data, bad YAML."""
+    p = Path(path)
+    try:
+        if p.is_dir():
+            raise YamlError(f"{p}: is a directory, not a YAML file")
+        size = p.stat().st_size
+        if size > MAX_BYTES:
+            raise YamlError(f"{p}: {size} bytes is too large for a configuration file (at most {MAX_BYTES})")
+        raw = p.read_bytes()
+    except FileNotFoundError:
+        raise YamlError(f"{p}: no such file") from None
+    except PermissionError:
+        raise YamlError(f"{p}: permission denied") from None
+    except OSError as exc:
+        raise YamlError(f"{p}: cannot be read: {exc.strerror or exc}") from None
+    if b"\x00" in raw:
+        raise YamlError(f"{p}: binary data, not a YAML text file")
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise YamlError(f"{p}: not UTF-8 text (byte {exc.start})") from None
+    return loads(text, str(p))
+
+
+def _one_line(exc: Exception) -> str:
+    return " ".join(str(exc).split())
