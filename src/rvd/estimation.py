@@ -103,7 +103,7 @@ def run_closed_loop_estimated(scenario, est_cfg: EstimatorConfig | None = None, 
       timeout: ``timeout_policy`` for N - 1 steps in a row, then zero (the watchdog);
     * a state that diverges (``rvd.safety.divergence_reason``) ends the run at that step.
 
-    Returns an :class:`rvd.simulation.RunSeries` (h from the controller's diagnostics) whose
+    Returns an :class:`rvd.runseries.RunSeries` (h from the controller's diagnostics) whose
     ``meta`` holds ``command_state`` (per step, :class:`rvd.arbiter.StepState`), ``dropped``,
     ``passed`` and the arbiter's counters. With ``est_cfg`` inactive this is ``run_closed_loop``.
     """
@@ -111,7 +111,7 @@ def run_closed_loop_estimated(scenario, est_cfg: EstimatorConfig | None = None, 
     from .backstepping import make_controller
     from .plant import Plant
     from .safety import divergence_reason, lag_steps, saturate
-    from .simulation import RunSeries
+    from .runseries import RunSeries
 
     est = EstimatorModel(est_cfg or EstimatorConfig())
     cfg = scenario

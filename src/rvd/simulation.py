@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import sys
 import time
-from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -12,57 +11,30 @@ from .config import ScenarioConfig
 from .orbit import KeplerOrbit, TargetState
 from .plant import Plant
 from .relative_dynamics import disturbance
+from .runseries import RunSeries
 from .safety import divergence_reason, saturate
 
 
-@dataclass
-class RunSeries:
-    """One run sampled at the control period, as the loop, a node or a bag gives it.
+def approximation_error(run: RunSeries, cfg: ScenarioConfig) -> np.ndarray:
+    """d* minus the compensation the controller applied, (K, 6): the residual of Fig. 4.
 
-    t (K+1,) [s]; x (K+1, 12) relative state; u (K, 6) wrench held over
-    [t_k, t_k+1); h (K,) switching value (NaN where the controller has none);
-    diag (K, len(DIAG_FIELDS)) controller diagnostics (optional). ``diverged``: why the run
-    was ended early (``rvd.safety.divergence_reason``), the last sample being that state.
+    d* = d - D~ x2 - N~1 (16) from the true and estimated models; the compensation is
+    (1-h)(Ŵ^T Phi + Tanh(z2/varpi) ε̂) + h Tanh(z2/varpi) γ̂ (the negative of the adaptive
+    terms of (20)), read from the run's diagnostics ``robust_0`` .. ``robust_5``.
     """
-    t: np.ndarray
-    x: np.ndarray
-    u: np.ndarray
-    h: np.ndarray
-    label: str = ""
-    diag: np.ndarray | None = None
-    meta: dict = field(default_factory=dict)
-    diverged: str | None = None
-
-    @property
-    def diverged_at_s(self) -> float | None:
-        """The time of the diverged state (the last sample), None for a run that did not diverge."""
-        return float(self.t[-1]) if self.diverged else None
-
-    def metrics(self) -> dict:
-        """:func:`rvd.metrics.compute_metrics` of this run (divergence included)."""
-        from .metrics import compute_metrics
-        return compute_metrics(self.t, self.x, self.u, self.h, diverged_at_s=self.diverged_at_s)
-
-    def approximation_error(self, cfg: ScenarioConfig) -> np.ndarray:
-        """d* minus the compensation the controller applied, (K, 6): the residual of Fig. 4.
-
-        d* = d - D~ x2 - N~1 (16) from the true and estimated models; the
-        compensation is (1-h)(Ŵ^T Phi + Tanh(z2/varpi) ε̂) + h Tanh(z2/varpi) γ̂
-        (the negative of the adaptive terms of (20)).
-        """
-        if self.diag is None:
-            raise ValueError("this run has no controller diagnostics")
-        orbit = KeplerOrbit.from_config(cfg.orbit)
-        amp = np.concatenate([cfg.disturbance.force_amplitude_N, cfg.disturbance.torque_amplitude_Nm])
-        n_dist = orbit.mean_motion * cfg.disturbance.frequency_scale
-        i0 = DIAG_FIELDS.index("robust_0")
-        out = np.empty((len(self.u), 6))
-        for k in range(len(self.u)):
-            r, v = orbit.eci_state(self.t[k])
-            tgt = TargetState.from_eci(r, v, orbit.mu)
-            d_true = disturbance(float(self.t[k]), n_dist, amp)
-            out[k] = d_star(self.x[k], tgt, cfg, d_true) + self.diag[k, i0:i0 + 6]
-        return out
+    if run.diag is None or "robust_0" not in run.diag_fields:
+        raise ValueError("this run has no controller diagnostics")
+    orbit = KeplerOrbit.from_config(cfg.orbit)
+    amp = np.concatenate([cfg.disturbance.force_amplitude_N, cfg.disturbance.torque_amplitude_Nm])
+    n_dist = orbit.mean_motion * cfg.disturbance.frequency_scale
+    i0 = run.diag_fields.index("robust_0")
+    out = np.empty((len(run.u), 6))
+    for k in range(len(run.u)):
+        r, v = orbit.eci_state(run.t[k])
+        tgt = TargetState.from_eci(r, v, orbit.mu)
+        d_true = disturbance(float(run.t[k]), n_dist, amp)
+        out[k] = d_star(run.x[k], tgt, cfg, d_true) + run.diag[k, i0:i0 + 6]
+    return out
 
 
 def run_closed_loop(cfg: ScenarioConfig, controller: Controller | None = None, label: str = "",
@@ -107,4 +79,5 @@ def run_closed_loop(cfg: ScenarioConfig, controller: Controller | None = None, l
     x[K] = plant.x
     t, x, u, diag = t[:K + 1], x[:K + 1], u[:K], diag[:K]
     h = np.full(K, np.nan) if (nominal or not has_diag) else diag[:, 0].copy()
-    return RunSeries(t=t, x=x, u=u, h=h, label=label, diag=diag if has_diag else None, diverged=diverged)
+    return RunSeries(t=t, x=x, u=u, h=h, label=label, diag=diag if has_diag else None,
+                     diag_fields=tuple(DIAG_FIELDS) if has_diag else (), diverged=diverged)

@@ -163,10 +163,11 @@ def main(argv=None) -> int:
     (out / "metrics.json").write_text(json.dumps(payload, indent=2) + "\n")
 
     from ..plots import figure_set
+    from ..simulation import approximation_error
     errs = {}
     for i, (run, cfg, info) in enumerate(zip(runs, cfgs, infos)):
         if run.diag is not None and info["variant"] != "nominal" and args.state == "truth":
-            errs[i] = run.approximation_error(cfg)
+            errs[i] = approximation_error(run, cfg)
     figures = figure_set(runs, out, errs)
     (out / "report.html").write_text(render_html(labels, metrics, infos, cfgs, figures, table),
                                      encoding="utf-8")

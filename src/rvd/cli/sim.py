@@ -9,7 +9,7 @@ from pathlib import Path
 from .. import budget, exitcodes
 from ..config import GAIN_PRESETS, VARIANTS, ConfigError, load_scenario
 from ..metrics import format_table
-from ..simulation import run_closed_loop
+from ..simulation import approximation_error, run_closed_loop
 
 
 def scenario_from_args(args, variants=VARIANTS):
@@ -81,7 +81,7 @@ def main(argv=None) -> int:
         from ..plots import figure_set
         runs, errs = [run], {}
         if run.diag is not None and cfg.controller.variant != "nominal":
-            errs[0] = run.approximation_error(cfg)
+            errs[0] = approximation_error(run, cfg)
         other = "30" if cfg.controller.gains == "29" else "29"
         if cfg.controller.gains in GAIN_PRESETS and not (cfg.controller.K1 or cfg.controller.K2):
             cfg2 = cfg.with_overrides(controller={"gains": other})

@@ -45,7 +45,7 @@ from rvd.recording.bag_writer import ROSBAG2_RECORD
 from rvd.recording.repair import is_finalized, mcap_files, read_bag_messages, read_bag_metadata, \
     recover_records
 from rvd.recording.schemas import message_schema
-from rvd.simulation import RunSeries
+from rvd.runseries import RunSeries
 from rvd.wire import (NS_PER_S, ns_to_seconds, relative_state_fields, relative_state_from_fields,  # noqa: F401
                       seconds_to_ns, target_from_fields)
 
@@ -324,6 +324,7 @@ def load_run(bag: str | os.PathLike[str], *, state: str = "truth", label: str | 
         "scenario_yaml": metadata.get(SCENARIO_RECORD, {}).get(SCENARIO_KEY) or cfg.to_yaml(),
     }
     run = RunSeries(t=t, x=x, u=u, h=h, label=name if label is None else label, diag=diag,
+                    diag_fields=tuple(DIAG_FIELDS) if diag is not None else (),
                     meta={"bag": str(bag), "state": state, "variant": variant})
     return run, cfg, info
 
