@@ -1,11 +1,34 @@
-"""Shared fixtures. DDS stays on this host for every test process (see README)."""
+"""Shared fixtures. DDS stays on this host for every test process; each DDS test leases a domain of its own."""
 import os
 
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-os.environ.setdefault("ROS_DOMAIN_ID", str(100 + os.getpid() % 100))
+os.environ.setdefault("RVD_PROGRESS", "0")
 
+import pytest  # noqa: E402
 from hypothesis import settings  # noqa: E402
 
 # numba compiles on first call: no per-example deadline.
 settings.register_profile("rvd", deadline=None, max_examples=100)
 settings.load_profile("rvd")
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _session_domain():
+    """A leased ROS_DOMAIN_ID for anything in this test process that does not lease its own."""
+    from rvd.system import domain
+    if "ROS_DOMAIN_ID" in os.environ:
+        yield int(os.environ["ROS_DOMAIN_ID"])
+        return
+    lease = domain.lease()
+    os.environ["ROS_DOMAIN_ID"] = str(lease.domain_id)
+    yield lease.domain_id
+    lease.release()
+
+
+@pytest.fixture(scope="session")
+def workspace(tmp_path_factory):
+    """rvd_ros and rvd_example_pd built once with colcon into a temporary build/install (works from a clean clone)."""
+    from rvd.system.launcher import Workspace
+    ws = Workspace.under(tmp_path_factory.mktemp("ros_ws"))
+    ws.build()
+    return ws

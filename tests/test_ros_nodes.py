@@ -15,65 +15,35 @@ What is validated and why:
   stamp. The responder also checks the wire: every truth message is the plant's own state of that
   step (decoded with the documented convention), target odometry comes with the same stamps, and
   /clock carries t_k;
-* Ctrl-C: SIGINT to the launcher mid-run stops every node, exit code 0, no child left, and none of
-  the Fast DDS shared-memory files the children had mapped is left behind;
+* a new run is announced by ``~/reset``, never by a message: a restarted plant's stamps are
+  refused by the estimator (backwards) until the reset, then the run is the in-process loop again;
+* Ctrl-C: SIGINT to the launcher mid-run stops every node, exit code 130, no child left, and none
+  of the Fast DDS shared-memory files the children had mapped is left behind;
 * an invalid parameter file stops each node at start-up with exit code 2 and a message naming
   the parameter.
 
-Each test runs on a ROS_DOMAIN_ID of its own (100..199, skipping domains in use on this host) and
-stops every process it starts, also on failure.
+Each test runs on a ROS_DOMAIN_ID of its own (leased: rvd.system.domain) and stops every process
+it starts, also on failure.
 """
 import json
 import os
 import signal
 import subprocess
-import sys
-import threading
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
-import yaml
+from ros_harness import (LOOP_NODES, PY, Listener, cli_env, Responder, assert_nodes_reject, fresh_domain, params_doc,
+                         run_plant_alone, run_system, start_node, write_params)
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "scripts"))
-sys.path.insert(0, str(ROOT / "ros2_ws" / "src" / "rvd_ros"))
-
-import rvd_system  # noqa: E402
-
-from rvd.config import ScenarioConfig  # noqa: E402
-from rvd.metrics import compute_metrics  # noqa: E402
-from rvd.simulation import run_closed_loop  # noqa: E402
-from rvd_ros.params import params_file_text  # noqa: E402
+from rvd import exitcodes
+from rvd.config import ScenarioConfig
+from rvd.metrics import compute_metrics
+from rvd.simulation import run_closed_loop
+from rvd.system.launcher import load_results, stop_processes
 
 pytestmark = pytest.mark.ros
-PY = sys.executable
-_DOMAINS_TAKEN = {int(os.environ.get("ROS_DOMAIN_ID", "0"))}
-
-
-def fresh_domain() -> int:
-    """A ROS_DOMAIN_ID in 100..199 of this test alone: derived from the pid, skipping domains whose
-    first participant's shared-memory port exists on this host (someone is using it)."""
-    for i in range(100):
-        d = 100 + (os.getpid() * 7 + 11 * len(_DOMAINS_TAKEN) + i) % 100
-        if d in _DOMAINS_TAKEN or Path(f"/dev/shm/fastrtps_port{7411 + 250 * d}").exists():
-            continue
-        _DOMAINS_TAKEN.add(d)
-        return d
-    raise RuntimeError("no free ROS_DOMAIN_ID in 100..199")
-
-
-@pytest.fixture(scope="session")
-def workspace(tmp_path_factory):
-    """rvd_ros built with colcon into a temporary build/install (works from a clean clone)."""
-    ws = rvd_system.Workspace.under(tmp_path_factory.mktemp("ros_ws"))
-    ws.build()
-    return ws
-
-
-def quiet(_):
-    pass
 
 
 def assert_metrics_agree(a: dict, b: dict, rtol=1e-9):
@@ -93,9 +63,8 @@ def test_lockstep_matches_in_process_loop_and_is_deterministic(workspace, tmp_pa
     cfg = ScenarioConfig().with_overrides(controller={"gains": "29", "variant": "full"}, timing={"duration_s": 200.0})
     ref = run_closed_loop(cfg)
     # a long lockstep timeout: a loaded machine must not turn a slow step into a timeout here
-    runs = [rvd_system.run_system(cfg, mode="lockstep", out_dir=tmp_path / f"run{i}", domain_id=fresh_domain(),
-                                  ws=workspace, timeout_s=180, plant_params={"lockstep_timeout_s": 30.0}, log=quiet)
-            for i in range(2)]
+    runs = [run_system(cfg, mode="lockstep", out_dir=tmp_path / f"run{i}", ws=workspace, timeout_s=180,
+                       plant={"lockstep_timeout_s": 30.0}) for i in range(2)]
     r = runs[0].results
     K = len(ref.u)
     assert r["complete"] and r["steps"] == K and r["x"].shape == (K + 1, 12)
@@ -111,40 +80,55 @@ def test_lockstep_matches_in_process_loop_and_is_deterministic(workspace, tmp_pa
     assert all(c == 0 for run in runs for c in run.exit_codes.values())
 
 
-def test_controller_resets_for_a_restarted_plant(workspace, tmp_path):
-    """The estimator and controller stay up while the plant runs twice: both runs are the in-process loop."""
+def test_a_new_run_is_announced_by_reset_never_by_a_message(workspace, tmp_path):
+    """The estimator and controller stay up while the plant runs again.
+
+    Without ~/reset the second plant's stamps (from 0 again) are refused as going backwards: no
+    message resets the adaptive state, and with no estimate the plant gives up (exit 3). After
+    ~/reset on both, the next run is the in-process loop again.
+    """
+    from std_srvs.srv import Trigger
+
     cfg = ScenarioConfig().with_overrides(timing={"duration_s": 5.0})
     ref = run_closed_loop(cfg)
     domain = fresh_domain()
     env = workspace.environment(domain)
+    params = write_params(tmp_path / "params.yaml", cfg)
     procs = {}
+    listener = Listener(domain, clients={"est": (Trigger, "/state_estimator/reset"),
+                                         "ctl": (Trigger, "/adaptive_controller/reset")})
     try:
         for node in ("state_estimator", "adaptive_controller"):
-            params = tmp_path / "params.yaml"
-            params.write_text(params_file_text(cfg))
-            procs[node] = rvd_system.start_node(workspace, node, params, env, tmp_path / "logs")
-        for run in range(2):
-            f = tmp_path / f"plant{run}.yaml"
-            f.write_text(params_file_text(cfg, {"plant_sim": {"results_path": str(tmp_path / f"r{run}.npz"),
-                                                              "lockstep_timeout_s": 30.0}}))
-            plant = rvd_system.start_node(workspace, "plant_sim", f, env, tmp_path / f"logs{run}")
+            procs[node] = start_node(workspace, node, params, env, tmp_path / "logs")
+        for run, reset, startup, expect in ((0, False, 60.0, 0), (1, False, 4.0, exitcodes.NO_CONTROLLER),
+                                            (2, True, 60.0, 0)):
+            if reset:
+                assert listener.call("est", Trigger.Request()).success
+                assert listener.call("ctl", Trigger.Request()).success
+            f = write_params(tmp_path / f"plant{run}.yaml", cfg, {"plant_sim": {
+                "results_path": str(tmp_path / f"r{run}.npz"), "lockstep_timeout_s": 30.0,
+                "startup_timeout_s": startup}})
+            plant = start_node(workspace, "plant_sim", f, env, tmp_path / f"logs{run}")
             procs[f"plant{run}"] = plant
-            assert plant.wait(timeout=90) == 0, (tmp_path / f"logs{run}" / "plant_sim.log").read_text()
+            assert plant.wait(timeout=90) == expect, (tmp_path / f"logs{run}" / "plant_sim.log").read_text()
     finally:
-        codes = rvd_system.stop_processes(procs)
+        codes = stop_processes(procs)
+        listener.close()
     assert codes["adaptive_controller"] == 0 and codes["state_estimator"] == 0
-    for run in range(2):
-        r = rvd_system.load_results(tmp_path / f"r{run}.npz")
+    for run in (0, 2):
+        r = load_results(tmp_path / f"r{run}.npz")
         np.testing.assert_allclose(r["x"], ref.x, rtol=0, atol=1e-9 * np.abs(ref.x).max(), err_msg=f"run {run}")
-    assert "new run, controller reset" in (tmp_path / "logs" / "adaptive_controller.log").read_text()
+    est = [v for _, v in listener.estimator_status if int(v.get("refused_truth_backwards", 0))]
+    assert est, "the estimator did not refuse the restarted plant's stamps"
+    log = (tmp_path / "logs" / "adaptive_controller.log").read_text()
+    assert "reset: adaptive state cleared" in log
 
 
 # --- real time ---------------------------------------------------------------------------------
 
 def test_realtime_at_speed_factor_10_converges(workspace, tmp_path):
     cfg = ScenarioConfig().with_overrides(timing={"duration_s": 60.0})
-    out = rvd_system.run_system(cfg, mode="realtime", speed_factor=10.0, out_dir=tmp_path, domain_id=fresh_domain(),
-                                ws=workspace, timeout_s=120, log=quiet)
+    out = run_system(cfg, mode="realtime", speed_factor=10.0, out_dir=tmp_path, ws=workspace, timeout_s=120)
     r = out.results
     K = 600
     assert r["complete"] and r["mode"] == "realtime" and r["steps"] == K
@@ -162,88 +146,20 @@ def test_realtime_at_speed_factor_10_converges(workspace, tmp_path):
 
 # --- lockstep timeout policy, with a responder in this process ------------------------------------
 
-class Responder:
-    """A stand-in controller: answers /rvd/relative/truth with u(k), except at the steps in ``skip``."""
-
-    def __init__(self, domain: int, T: float, skip: set):
-        import rclpy
-        from geometry_msgs.msg import WrenchStamped
-        from nav_msgs.msg import Odometry
-        from rclpy.context import Context
-        from rclpy.executors import SingleThreadedExecutor
-        from rclpy.signals import SignalHandlerOptions
-        from rosgraph_msgs.msg import Clock
-
-        from rvd_ros import conversions as cv
-        from rvd_ros.interfaces import CLOCK_TOPIC, LOOP_QOS, TARGET_TOPIC, TRUTH_TOPIC, WRENCH_TOPIC
-
-        self.cv, self.T_ns, self.skip = cv, cv.seconds_to_ns(T), skip
-        self.truth, self.target_stamps, self.clock_stamps = {}, [], []
-        self.ctx = Context()
-        rclpy.init(context=self.ctx, domain_id=domain, signal_handler_options=SignalHandlerOptions.NO)
-        self.node = rclpy.create_node("responder", context=self.ctx)
-        self.pub = self.node.create_publisher(WrenchStamped, WRENCH_TOPIC, LOOP_QOS)
-        self.node.create_subscription(Odometry, TRUTH_TOPIC, self._on_truth, LOOP_QOS)
-        self.node.create_subscription(Odometry, TARGET_TOPIC,
-                                      lambda m: self.target_stamps.append(cv.stamp_to_ns(m.header.stamp)), LOOP_QOS)
-        self.node.create_subscription(Clock, CLOCK_TOPIC,
-                                      lambda m: self.clock_stamps.append(cv.stamp_to_ns(m.clock)), 10)
-        self.executor = SingleThreadedExecutor(context=self.ctx)
-        self.executor.add_node(self.node)
-        self._stop = threading.Event()
-        self.thread = threading.Thread(target=self._spin, daemon=True)
-        self.thread.start()
-
-    @staticmethod
-    def wrench(k: int) -> np.ndarray:
-        return np.array([1.0 + k, -0.5 * k, 0.25, 0.01 * k, -0.02, 0.003 * k])
-
-    def _on_truth(self, msg):
-        stamp, x = self.cv.relative_state_from_msg(msg)
-        k, rem = divmod(stamp, self.T_ns)
-        assert rem == 0
-        self.truth[k] = x
-        if k not in self.skip:
-            self.pub.publish(self.cv.wrench_msg(stamp, self.wrench(k)))
-
-    def _spin(self):
-        while not self._stop.is_set():
-            self.executor.spin_once(timeout_sec=0.05)
-
-    def close(self):
-        import rclpy
-        self._stop.set()
-        self.thread.join(timeout=5)
-        self.node.destroy_node()
-        rclpy.shutdown(context=self.ctx)
-
-
-def run_plant_alone(workspace, tmp_path, params, domain, *helpers):
-    """Run plant_sim to its end against in-test stand-ins (closed afterwards); it must exit 0."""
-    procs = {}
-    try:
-        procs["plant_sim"] = rvd_system.start_node(workspace, "plant_sim", params, workspace.environment(domain),
-                                                   tmp_path / "logs")
-        assert procs["plant_sim"].wait(timeout=90) == 0, (tmp_path / "logs" / "plant_sim.log").read_text()
-    finally:
-        rvd_system.stop_processes(procs)
-        for h in helpers:
-            h.close()
-
-
 @pytest.mark.parametrize("policy", ["hold_last", "zero"])
 def test_lockstep_timeout_policy(workspace, tmp_path, policy):
     T, K, skip = 0.1, 15, {3, 4, 9}
     cfg = ScenarioConfig().with_overrides(timing={"duration_s": K * T})
     params = tmp_path / "params.yaml"
     results = tmp_path / "plant.npz"
-    params.write_text(params_file_text(cfg, {"plant_sim": {"lockstep_timeout_s": 0.5, "timeout_policy": policy,
-                                                            "results_path": str(results)}}))
+    write_params(params, cfg, {"plant_sim": {"lockstep_timeout_s": 0.5, "timeout_policy": policy,
+                                             "results_path": str(results)}},
+                 common={"graph_guard.controller": ["responder"]})
     domain = fresh_domain()
     responder = Responder(domain, T, skip)
     run_plant_alone(workspace, tmp_path, params, domain, responder)
-    r = rvd_system.load_results(results)
-    assert r["complete"] and r["timeouts"] == len(skip) and r["stale_commands"] == 0
+    r = load_results(results)
+    assert r["complete"] and r["timeouts"] == len(skip) and r.get("refused_commands_stale", 0) == 0
     assert [k for k in range(K) if r["command_state"][k] == 2] == sorted(skip)
     applied = np.zeros(6)
     for k in range(K):
@@ -297,10 +213,10 @@ def _shm_listing() -> set:
 def test_sigint_to_launcher_stops_everything_cleanly(workspace, tmp_path):
     out = tmp_path / "run"
     before = _shm_listing()
-    cmd = [PY, str(ROOT / "scripts" / "run_system.py"), "--mode", "realtime", "--speed-factor", "1",
-           "--duration", "60", "--out", str(out), "--domain-id", str(fresh_domain()),
+    cmd = [PY, "-m", "rvd.system.cli", "--mode", "realtime", "--speed-factor", "1",
+           "--duration", "60", "--out", str(out),
            "--workspace-base", str(workspace.install.parent), "--timeout", "120"]
-    launcher = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    launcher = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=cli_env())
     pids, shm = {}, set()
     try:
         plant_log = out / "logs" / "plant_sim.log"
@@ -324,9 +240,8 @@ def test_sigint_to_launcher_stops_everything_cleanly(workspace, tmp_path):
         for p in pids.values():
             if _alive(p):
                 os.kill(p, signal.SIGKILL)
-    assert launcher.returncode == 0, output
-    assert "interrupted" in output and "exit codes {'state_estimator': 0, 'adaptive_controller': 0, 'plant_sim': 0}" \
-        in output, output
+    assert launcher.returncode == exitcodes.INTERRUPTED, output
+    assert "interrupted" in output and "all nodes stopped" in output and "Traceback" not in output, output
     assert not [n for n, p in pids.items() if _alive(p)], "orphaned node processes"
     in_use = _all_mapped_shm()               # other live processes on this host may share port files
     # files that existed before the run are not the nodes' (Fast DDS reuses orphaned port files of
@@ -334,7 +249,7 @@ def test_sigint_to_launcher_stops_everything_cleanly(workspace, tmp_path):
     left = {f for f in shm if Path(f).exists()} - in_use - before
     assert not left, f"shared memory of the nodes left behind: {sorted(left)}"
     # (files that appeared but that the nodes never mapped belong to other processes on the host)
-    partial = rvd_system.load_results(out / "plant_results.npz")     # the plant saved the run so far
+    partial = load_results(out / "plant_results.npz")     # the plant saved the run so far
     assert not partial["complete"] and 0 < partial["steps"] < 600
     # the launcher records by default, bag_recorder composed with the plant: its bag was closed too
     assert (out / f"{out.name}_0.mcap").exists() and (out / "metadata.yaml").exists(), \
@@ -343,45 +258,15 @@ def test_sigint_to_launcher_stops_everything_cleanly(workspace, tmp_path):
 
 # --- invalid parameters --------------------------------------------------------------------------
 
-def _params_doc(**node_sections):
-    doc = yaml.safe_load(params_file_text())
-    for node, values in node_sections.items():
-        doc.setdefault(node, {"ros__parameters": {}})["ros__parameters"].update(values)
-    return doc
-
-
-
-def start_with_param_files(workspace, tmp_path, cases, timeout_s=90):
-    """Start each (node, params document) as its own process; return [(returncode, stdout, stderr)]."""
-    env = workspace.environment(fresh_domain())
-    procs, outputs = {}, {}
-    try:
-        for i, (node, doc) in enumerate(cases):
-            f = tmp_path / f"bad{i}.yaml"
-            f.write_text(yaml.safe_dump(doc, sort_keys=False))
-            procs[i] = subprocess.Popen(rvd_system.node_command(workspace, node, f), env=env, text=True,
-                                        stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-        outputs = {i: p.communicate(timeout=timeout_s) for i, p in procs.items()}
-    finally:
-        rvd_system.stop_processes({str(i): p for i, p in procs.items()})
-    return [(procs[i].returncode, *outputs[i]) for i in range(len(cases))]
-
-
-def assert_nodes_reject(workspace, tmp_path, cases):
-    """Every (node, params document, field) case exits 2 with a message naming the field."""
-    results = start_with_param_files(workspace, tmp_path, [(n, d) for n, d, _ in cases])
-    for (node, _, field), (code, out, err) in zip(cases, results):
-        assert code == 2, f"{node}: exit {code}\n{out}\n{err}"
-        assert f"invalid parameter: {field}:" in err, f"{node} should name {field}:\n{err}"
-
 def test_invalid_parameters_stop_each_node_naming_the_field(workspace, tmp_path):
-    bad_mass = _params_doc()
+    bad_mass = params_doc()
     bad_mass["/**"]["ros__parameters"]["scenario"]["spacecraft"]["mass_kg"] = -60.0
-    unknown_key = _params_doc()
+    unknown_key = params_doc()
     unknown_key["/**"]["ros__parameters"]["scenario"]["network"]["nodez"] = 100
-    cases = [(node, bad_mass, "scenario.spacecraft.mass_kg") for node in rvd_system.NODES]
+    cases = [(node, bad_mass, "scenario.spacecraft.mass_kg") for node in LOOP_NODES]
     cases += [("adaptive_controller", unknown_key, "scenario.network.nodez"),
-              ("plant_sim", _params_doc(plant_sim={"mode": "warp"}), "mode"),
-              ("plant_sim", _params_doc(plant_sim={"lockstep_timeout_s": -1.0}), "lockstep_timeout_s"),
-              ("state_estimator", _params_doc(state_estimator={"gain": 2.0}), "gain")]
+              ("plant_sim", params_doc(plant_sim={"mode": "warp"}), "mode"),
+              ("plant_sim", params_doc(plant_sim={"lockstep_timeout_s": -1.0}), "lockstep_timeout_s"),
+              ("plant_sim", params_doc(plant_sim={"graph_guard.policy": "ignore"}), "graph_guard.policy"),
+              ("state_estimator", params_doc(state_estimator={"gain": 2.0}), "gain")]
     assert_nodes_reject(workspace, tmp_path, cases)

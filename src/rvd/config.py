@@ -20,9 +20,8 @@ from pathlib import Path
 from typing import Any, get_type_hints
 
 import numpy as np
-import yaml
 
-from .yamlio import YamlError
+from .yamlio import YamlError, dumps
 from .yamlio import load as load_yaml
 
 
@@ -267,7 +266,7 @@ class ScenarioConfig:
 
     def to_yaml(self, node: str = "/**") -> str:
         """YAML in the ROS parameter-file shape."""
-        return yaml.safe_dump({node: {"ros__parameters": {"scenario": self.to_dict()}}}, sort_keys=False)
+        return dumps({node: {"ros__parameters": {"scenario": self.to_dict()}}})
 
     def flat_parameters(self, prefix: str = "scenario") -> dict[str, Any]:
         """Dotted ROS parameter names -> values, e.g. ``scenario.orbit.eccentricity``."""

@@ -103,3 +103,15 @@ def load(path: str | Path) -> Any:
 
 def _one_line(exc: Exception) -> str:
     return " ".join(str(exc).split())
+
+
+class _NoAliasDumper(yaml.SafeDumper):
+    """SafeDumper that never writes anchors and aliases (rcl's parameter parser refuses them)."""
+
+    def ignore_aliases(self, data) -> bool:
+        return True
+
+
+def dumps(data: Any) -> str:
+    """YAML text of plain data, block style, keys in their order, no aliases (what rcl reads)."""
+    return yaml.dump(data, Dumper=_NoAliasDumper, sort_keys=False, default_flow_style=False)

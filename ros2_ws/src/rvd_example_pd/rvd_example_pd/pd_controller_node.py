@@ -12,6 +12,8 @@ the orbital terms are left out (they are of the order of 1e-3 N here).
 
 Never publishes a non-finite wrench: if an estimate or the result is not finite, the last
 good wrench is held (zero before the first), so the lockstep plant is never left waiting.
+Messages are taken as bytes and deserialized here: bytes that are no message of the type
+(truncated, random, oversized) are refused and counted, never allowed to stop the node.
 """
 from __future__ import annotations
 
@@ -27,6 +29,7 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import deserialize_message
 
 from .pd_law import PDParams, TargetRates, pd_wrench
 
@@ -37,6 +40,7 @@ BODY_FRAME = 'pursuer_body'
 QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=10,
                  durability=DurabilityPolicy.VOLATILE)
 _TARGET_BUFFER = 32  # target odometries kept for matching stamps
+_MAX_BYTES = 4096    # an Odometry is about 0.7 kB
 
 
 def _stamp_key(stamp) -> tuple:
@@ -84,9 +88,10 @@ class PDControllerNode(Node):
         self._warned_no_target = False
         self.answered = 0
         self.held = 0
+        self.refused = 0
         self._pub = self.create_publisher(WrenchStamped, WRENCH_TOPIC, QOS)
-        self.create_subscription(Odometry, TARGET_TOPIC, self._on_target, QOS)
-        self.create_subscription(Odometry, ESTIMATE_TOPIC, self._on_estimate, QOS)
+        self.create_subscription(Odometry, TARGET_TOPIC, self._raw(self._on_target), QOS, raw=True)
+        self.create_subscription(Odometry, ESTIMATE_TOPIC, self._raw(self._on_estimate), QOS, raw=True)
         self.get_logger().info(
             f'pd_controller: kp_r={self.params.kp_r} kd_r={self.params.kd_r} kp_sigma={self.params.kp_sigma} '
             f'kd_omega={self.params.kd_omega} m_hat={self.params.mass_hat_kg} '
@@ -119,6 +124,21 @@ class PDControllerNode(Node):
         return SetParametersResult(successful=True)
 
     # --- callbacks
+    def _raw(self, callback):
+        """A callback on raw bytes: deserialized here, refused (counted) when they are not an Odometry."""
+        def on_bytes(data):
+            try:
+                if len(data) > _MAX_BYTES:
+                    raise ValueError(f'{len(data)} bytes')
+                msg = deserialize_message(bytes(data), Odometry)
+            except Exception as exc:  # noqa: BLE001 - hostile bytes: refuse, never die
+                self.refused += 1
+                self.get_logger().warning(f'undecodable message refused ({self.refused} so far): {exc}',
+                                          throttle_duration_sec=5.0)
+                return
+            callback(msg)
+        return on_bytes
+
     def _on_target(self, msg: Odometry) -> None:
         tgt = target_from_msg(msg)
         if not (np.isfinite([tgt.r_t, tgt.r_dot, tgt.nu_dot]).all() and tgt.r_t > 0.0):
@@ -162,7 +182,14 @@ def main(args=None) -> int:
         # was measured here to ignore SIGINT/SIGTERM and spin a core at 100 %.
         executor = SingleThreadedExecutor()
         executor.add_node(node)
-        executor.spin()
+        while rclpy.ok():
+            try:
+                executor.spin_once(timeout_sec=0.25)
+            except (KeyboardInterrupt, ExternalShutdownException):
+                raise
+            except Exception as exc:  # noqa: BLE001 - one bad message or callback must not stop the controller
+                node.get_logger().error(f'callback failed, going on: {type(exc).__name__}: {exc}',
+                                        throttle_duration_sec=5.0)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

@@ -2,35 +2,34 @@
 
 A managed (lifecycle) node: ``unconfigured`` -> configure -> ``inactive`` -> activate ->
 ``active`` (and deactivate, cleanup, shutdown), through the standard ``~/change_state``
-service or the ``~/enable`` service (std_srvs/SetBool: true = configure if needed and
-activate, false = deactivate). ``auto_activate`` (default true) configures and activates it
-at start-up. Only an active node computes and publishes: an inactive one publishes nothing
-(neither wrench nor status) but keeps the latest estimate and the target odometries, so that
-on activation it answers the estimate the plant is waiting for at once (a handover between
-controllers without stopping the plant). Activation starts the adaptive law afresh
-(Ŵ = 0, Θ̂ = 0).
+service or ``~/enable`` (std_srvs/SetBool: true = configure if needed and activate, false =
+deactivate). ``auto_activate`` (default true) configures and activates it at start-up. Only an
+active node computes and publishes; an inactive one keeps the latest estimate and the target
+odometries, so that on activation it answers at once the estimate the plant is waiting for (a
+handover between controllers without stopping the plant). Activation and ``~/reset``
+(std_srvs/Trigger, a new run of the plant) start the adaptive law afresh (Ŵ = 0, Θ̂ = 0); no
+message ever does.
 
-Active: subscribes ``/rvd/target/odom`` and ``/rvd/relative/estimate``; each estimate first
-passes :class:`rvd.safety.StateGuard` (non-finite, wrong frames, stale or in the future
-against the node's sim clock, out of range, bad quaternion: refused, counted per reason,
-never answered). For an accepted estimate stamped t it takes the target odometry of the
-same stamp (waiting for it if it has not arrived: the two topics are not ordered), computes
-``u = ctrl.compute(t, x, target)`` with ``rvd.backstepping``, clips it with
-``rvd.safety.saturate`` to ``scenario.actuator`` (as ``rvd.simulation.run_closed_loop``
-does; a non-finite output becomes 0 on that axis, is counted, and resets the controller) and
-publishes ``/rvd/wrench_cmd`` with the estimate's stamp, then ``/rvd/controller/status``.
-A refused estimate is reported by a status without the per-step keys (at most every 0.1 s).
+Active: each estimate is checked (decodable; :class:`rvd.safety.StateGuard`: finite, frames,
+fresh against the node's sim clock, in range, a unit quaternion), refused with a counted reason
+otherwise, never answered. An accepted estimate stamped t waits (up to 16 of them) for the
+target odometry of the same stamp (the two topics are not ordered), then ``u = ctrl.compute(t,
+x, target)``, clipped with ``rvd.safety.saturate`` to ``scenario.actuator`` (as the in-process
+loop does; a non-finite output becomes 0 on that axis, is counted, and resets the controller),
+is published on ``/rvd/wrench_cmd`` with the estimate's stamp, then ``/rvd/controller/status``.
 
-An estimate whose stamp was already answered (the plant repeats step 0 until the loop is up)
-gets the same wrench again without a second evaluation, so the adaptive state advances once
-per stamp. An estimate older than the last one answered means the plant was restarted: the
-controller is reset (Ŵ = 0, Θ̂ = 0) and answers the new run.
+Stamps: the same stamp with the same numbers again (the plant repeats a step) gets the same
+wrench without a second evaluation, so the adaptive state advances once per stamp; the same
+stamp with other numbers (``conflict``) or an older stamp (``backwards``) is evidence of a
+second source: refused and counted. A refused estimate is reported by a status without the
+per-step keys (at most every 0.1 s).
 """
 from __future__ import annotations
 
 import copy
 import sys
 import time
+from collections import OrderedDict
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -38,39 +37,36 @@ from geometry_msgs.msg import WrenchStamped
 from nav_msgs.msg import Odometry
 from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
 from rclpy.qos_overriding_options import QoSOverridingOptions
-from rclpy.serialization import deserialize_message
-from std_srvs.srv import SetBool
+from std_srvs.srv import SetBool, Trigger
 
 from rvd.backstepping import DIAG_FIELDS, make_controller
+from rvd.codec import WireError, WrenchEncoder, decode_odometry, decode_target
 from rvd.config import ConfigError
 from rvd.orbit import KeplerOrbit, TargetState
+from rvd.refusals import Refusals
 from rvd.safety import StateGuard, saturate
+from rvd.system.params import CONTROLLER_PARAMETERS, guard_config
+from rvd.wire import (ESTIMATE_TOPIC, STATUS_TOPIC, TARGET_TOPIC, WRENCH_TOPIC, ns_to_seconds,
+                      relative_state_fields, relative_state_from_fields)
 
-from . import cdr
-from .conversions import (FrameError, WrenchEncoder, ns_to_seconds, relative_state_fields,
-                          relative_state_from_fields, set_stamp, stamp_to_ns, target_from_cdr)
-from .interfaces import ESTIMATE_TOPIC, LOOP_QOS, STATUS_TOPIC, TARGET_TOPIC, WRENCH_TOPIC
-from .params import CONTROLLER_PARAMETERS, guard_config, read_parameters
-from .runtime import log, run
+from .graph_guard import GraphGuard
+from .interfaces import LOOP_QOS
+from .params import read_parameters
+from .runtime import callback_errors, guarded, log, run
+from .status import set_stamp
 
 TARGET_BUFFER = 256          # target odometries kept for matching stamps (delayed estimates too)
+PENDING_ESTIMATES = 16       # accepted estimates waiting for the target of their stamp
 STEP_KEYS = tuple(DIAG_FIELDS) + ('compute_time_s',)
-COUNTER_KEYS = (('answered', 'repeated', 'accepted') + tuple(f'refused_{r}' for r in StateGuard.REASONS)
-                + ('refused_malformed', 'refused_total', 'rejected_targets', 'saturated_steps', 'saturated_fraction',
-                   'non_finite_outputs', 'lifecycle_state'))
+ESTIMATE_REASONS = StateGuard.REASONS + ('malformed', 'oversized', 'unsupported_encoding', 'conflict', 'backwards')
+TARGET_REASONS = ('malformed', 'oversized', 'unsupported_encoding', 'wrong_frame', 'non_finite', 'not_an_orbit',
+                  'conflict', 'backwards')
+COUNTER_KEYS = (('answered', 'repeated', 'accepted') + tuple(f'refused_{r}' for r in ESTIMATE_REASONS)
+                + ('refused_total', 'missed_estimates', 'unanswered_no_target')
+                + tuple(f'refused_target_{r}' for r in TARGET_REASONS)
+                + ('rejected_targets', 'saturated_steps', 'saturated_fraction', 'non_finite_outputs', 'callback_errors',
+                   'intrusions', 'lifecycle_state'))
 REFUSAL_STATUS_PERIOD_S = 0.1
-
-
-def odometry_fields(data):
-    """(stamp [ns], frame_id, child_frame_id, 13 floats: position, quaternion xyzw, linear, angular)."""
-    try:
-        return cdr.decode_odometry(data)
-    except cdr.CdrError:
-        msg = deserialize_message(bytes(data), Odometry)
-        p, q = msg.pose.pose.position, msg.pose.pose.orientation
-        lin, ang = msg.twist.twist.linear, msg.twist.twist.angular
-        return (stamp_to_ns(msg.header.stamp), msg.header.frame_id, msg.child_frame_id,
-                (p.x, p.y, p.z, q.x, q.y, q.z, q.w, lin.x, lin.y, lin.z, ang.x, ang.y, ang.z))
 
 
 class AdaptiveController(LifecycleNode):
@@ -84,24 +80,29 @@ class AdaptiveController(LifecycleNode):
         self.limits = self.cfg.actuator.limits()
         self.ctrl = make_controller(self.cfg)
         self.mu = float(self.cfg.orbit.mu_m3ps2)
+        self.T_ns = int(round(self.cfg.timing.control_period_s * 1e9))
         self._warm_up()
         self._publish_status = p['publish_status']
-        self._targets: dict[int, TargetState] = {}
-        self._pending = None                      # (stamp, x) waiting for its target
-        self._last_stamp = -1
-        self._last_wrench = b''
+        self._state = 'unconfigured'
+        self._targets: OrderedDict[int, tuple] = OrderedDict()      # stamp -> (fields, TargetState)
+        self._pending: OrderedDict[int, tuple] = OrderedDict()      # stamp -> (fields, x) waiting for its target
         self._inactive_latest = None              # raw estimate received while inactive
         self._active = False
         self._subs = []
         self._pub_wrench = self._pub_status = None
         self._configure_error = ''
-        self.answered = self.repeated = self.malformed = self.rejected_targets = 0
+        self.estimate_refusals = Refusals()
+        self.target_refusals = Refusals()
+        self.answered = self.repeated = self.missed = self.unanswered_no_target = 0
         self.saturated_steps = self.non_finite_outputs = 0
         self._t_refusal_status = 0.0
         self._wrench = WrenchEncoder()
         self._status, self._status_kv = self._status_message(STEP_KEYS + COUNTER_KEYS, DiagnosticStatus.OK)
         self._refusal, self._refusal_kv = self._status_message(COUNTER_KEYS, DiagnosticStatus.WARN)
+        self.graph = GraphGuard(self, p, lambda _i: self._publish_refusal(force=True))
+        self._forget_run()
         self.create_service(SetBool, '~/enable', self._on_enable)
+        self.create_service(Trigger, '~/reset', self._on_reset)
         if p['auto_activate']:
             if self.trigger_configure() != TransitionCallbackReturn.SUCCESS:
                 raise ConfigError(f'configure failed: {self._configure_error}')
@@ -131,19 +132,29 @@ class AdaptiveController(LifecycleNode):
                               hardware_id='pursuer', values=list(kv.values()))
         return DiagnosticArray(status=[st]), kv
 
+    def _forget_run(self) -> None:
+        """A new run: Ŵ = 0, Θ̂ = 0, no stamp answered yet, nothing pending."""
+        self.ctrl.reset()
+        self._last_stamp = -1
+        self._last_fields = None
+        self._last_wrench = b''
+        self._pending.clear()
+
     # --- lifecycle --------------------------------------------------------------------
     @property
     def lifecycle_state(self) -> str:
-        return self._state_machine.current_state[1]
+        return self._state
 
     def on_configure(self, state) -> TransitionCallbackReturn:
         try:
             # subscriptions first: the plant starts once it sees the wrench publisher
             self._subs = [
-                self.create_subscription(Odometry, TARGET_TOPIC, self._on_target, LOOP_QOS, raw=True),
+                self.create_subscription(Odometry, TARGET_TOPIC, guarded(self, self._on_target, 'target'), LOOP_QOS,
+                                         raw=True),
                 # a copy: qos_overrides rewrite the profile they are given
-                self.create_subscription(Odometry, ESTIMATE_TOPIC, self._on_estimate, copy.copy(LOOP_QOS),
-                                         raw=True, qos_overriding_options=QoSOverridingOptions.with_default_policies()),
+                self.create_subscription(Odometry, ESTIMATE_TOPIC, guarded(self, self._on_estimate, 'estimate'),
+                                         copy.copy(LOOP_QOS), raw=True,
+                                         qos_overriding_options=QoSOverridingOptions.with_default_policies()),
             ]
             self._pub_status = self.create_lifecycle_publisher(DiagnosticArray, STATUS_TOPIC, LOOP_QOS)
             self._pub_wrench = self.create_lifecycle_publisher(WrenchStamped, WRENCH_TOPIC, LOOP_QOS)
@@ -154,15 +165,16 @@ class AdaptiveController(LifecycleNode):
             return TransitionCallbackReturn.FAILURE
         self.get_logger().info(f'configured: controller {self.ctrl.variant}, gains ({self.cfg.controller.gains}), '
                                f'{self.cfg.network.nodes} RBF nodes')
-        return super().on_configure(state)
+        ret = super().on_configure(state)
+        if ret == TransitionCallbackReturn.SUCCESS:
+            self._state = 'inactive'
+        return ret
 
     def on_activate(self, state) -> TransitionCallbackReturn:
-        self.ctrl.reset()
-        self._last_stamp = -1
-        self._last_wrench = b''
-        self._pending = None
+        self._forget_run()
         ret = super().on_activate(state)          # enables the lifecycle publishers
         self._active = True
+        self._state = 'active'
         self.get_logger().info('active: answering estimates')
         latest, self._inactive_latest = self._inactive_latest, None
         if latest is not None:
@@ -171,16 +183,19 @@ class AdaptiveController(LifecycleNode):
 
     def on_deactivate(self, state) -> TransitionCallbackReturn:
         self._active = False
+        self._state = 'inactive'
         self.get_logger().info('inactive: publishing nothing')
         return super().on_deactivate(state)
 
     def on_cleanup(self, state) -> TransitionCallbackReturn:
         self._destroy_entities()
+        self._state = 'unconfigured'
         return super().on_cleanup(state)
 
     def on_shutdown(self, state) -> TransitionCallbackReturn:
         self._active = False
         self._destroy_entities()
+        self._state = 'finalized'
         return TransitionCallbackReturn.SUCCESS
 
     def _destroy_entities(self) -> None:
@@ -198,77 +213,104 @@ class AdaptiveController(LifecycleNode):
         """~/enable: true = configure (if unconfigured) and activate; false = deactivate."""
         try:
             if request.data:
-                if self.lifecycle_state == 'unconfigured':
+                if self._state == 'unconfigured':
                     self.trigger_configure()
-                if self.lifecycle_state == 'inactive':
+                if self._state == 'inactive':
                     self.trigger_activate()
-            elif self.lifecycle_state == 'active':
+            elif self._state == 'active':
                 self.trigger_deactivate()
         except Exception as exc:  # noqa: BLE001 - report, do not die
             response.message = f'{type(exc).__name__}: {exc}'
-        response.success = (self.lifecycle_state == 'active') == bool(request.data)
-        response.message = response.message or self.lifecycle_state
+        response.success = (self._state == 'active') == bool(request.data)
+        response.message = response.message or self._state
+        return response
+
+    def _on_reset(self, request, response):
+        """~/reset: a new run of the plant follows: the adaptive law starts afresh."""
+        self._forget_run()
+        self._targets.clear()
+        self.get_logger().info('reset: adaptive state cleared, ready for a new run')
+        response.success, response.message = True, 'reset'
         return response
 
     # --- callbacks ------------------------------------------------------------
-    def _on_target(self, data: bytes) -> None:
+    def _on_target(self, data) -> None:
         try:
-            stamp, tgt = target_from_cdr(data, self.mu)
-            if not np.isfinite(tgt.as_array()).all():
-                raise ValueError('non-finite target odometry')
-        except (FrameError, ValueError, ZeroDivisionError, cdr.CdrError) as exc:
-            self.rejected_targets += 1
-            self.get_logger().error(str(exc), throttle_duration_sec=5.0)
+            stamp, tgt = decode_target(data, self.mu)
+        except WireError as exc:
+            self._refuse_target(exc.reason, str(exc))
             return
-        targets = self._targets
-        if targets and stamp < next(reversed(targets)):
-            targets.clear()                           # time went back: a new run
-        targets[stamp] = tgt
-        if len(targets) > TARGET_BUFFER:
-            del targets[next(iter(targets))]
-        pending = self._pending
-        if pending is not None and pending[0] == stamp and self._active:
-            self._pending = None
-            self._answer(stamp, pending[1], tgt)
+        known = self._targets.get(stamp)
+        if known is not None:
+            if known.as_array().tolist() != tgt.as_array().tolist():
+                self._refuse_target('conflict', f'a second, different target for t = {ns_to_seconds(stamp)} s')
+            return                                    # the same again (a repeated step)
+        if self._targets and stamp < next(reversed(self._targets)):
+            self._refuse_target('backwards', f'target stamp {ns_to_seconds(stamp)} s is before the newest one')
+            return
+        self._targets[stamp] = tgt
+        while len(self._targets) > TARGET_BUFFER:
+            self._targets.popitem(last=False)
+        pending = self._pending.pop(stamp, None)
+        if pending is not None and self._active:
+            self._answer(stamp, pending[0], pending[1], tgt)
 
-    def _on_estimate(self, data: bytes) -> None:
+    def _refuse_target(self, reason: str, text: str) -> None:
+        if self.target_refusals.count(reason, text):
+            self.get_logger().warning(f'target refused ({reason}): {text}')
+
+    def _on_estimate(self, data) -> None:
         if not self._active:
             self._inactive_latest = data
             return
         try:
-            stamp, frame, child, v = odometry_fields(data)
-        except Exception as exc:  # noqa: BLE001 - any undecodable message is refused
-            self.malformed += 1
-            self.get_logger().error(f'undecodable estimate refused: {exc}', throttle_duration_sec=5.0)
-            self._publish_refusal()
+            stamp, frame, child, v = decode_odometry(data)
+        except WireError as exc:
+            self._refuse(exc.reason, f'undecodable estimate refused: {exc}')
             return
         now = self.get_clock().now().nanoseconds
         reason = self.guard.check(v[0:3], v[3:7], v[7:10], v[10:13], stamp, now, frame, child)
         if reason is not None:
-            self.get_logger().warning(f'estimate t = {ns_to_seconds(stamp)} s refused: {reason}',
-                                      throttle_duration_sec=5.0)
-            self._publish_refusal()
+            self._refuse(reason, f'estimate t = {ns_to_seconds(stamp)} s refused: {reason}')
             return
         if stamp == self._last_stamp:
+            if v != self._last_fields:
+                self._refuse('conflict', f'a second, different estimate for t = {ns_to_seconds(stamp)} s '
+                                         '(a second source?): refused')
+                return
             self.repeated += 1
             self._pub_wrench.publish(self._last_wrench)
             return
-        if stamp < self._last_stamp:                  # time went back: a new run of the plant
-            self.get_logger().warning(f'estimate stamp {ns_to_seconds(stamp)} s is before the last one '
-                                      f'({ns_to_seconds(self._last_stamp)} s): new run, controller reset')
-            self.ctrl.reset()
-            self._last_stamp = -1
-            self._pending = None
-            for old in [k for k in self._targets if k > stamp]:
-                del self._targets[old]
+        if stamp < self._last_stamp:
+            self._refuse('backwards', f'estimate stamp {ns_to_seconds(stamp)} s is before the last one answered '
+                                      f'({ns_to_seconds(self._last_stamp)} s): refused (a new run is announced by '
+                                      '~/reset or a lifecycle activation)')
+            return
+        known = self._pending.get(stamp)
+        if known is not None:
+            if v != known[0]:
+                self._refuse('conflict', f'a second, different estimate for t = {ns_to_seconds(stamp)} s: refused')
+            return
         x = relative_state_from_fields(v[0:3], v[3:7], v[7:10], v[10:13])
         tgt = self._targets.get(stamp)
-        if tgt is None:
-            self._pending = (stamp, x)
-        else:
-            self._answer(stamp, x, tgt)
+        if tgt is not None:
+            self._answer(stamp, v, x, tgt)
+            return
+        self._pending[stamp] = (v, x)
+        while len(self._pending) > PENDING_ESTIMATES:
+            self._pending.popitem(last=False)
+            self.unanswered_no_target += 1
 
-    def _answer(self, stamp: int, x: np.ndarray, tgt: TargetState) -> None:
+    def _refuse(self, reason: str, text: str) -> None:
+        """Count, log at a limited rate, publish a refusal status."""
+        if self.estimate_refusals.count(reason, text):
+            self.get_logger().warning(text)
+        self._publish_refusal()
+
+    def _answer(self, stamp: int, fields, x: np.ndarray, tgt: TargetState) -> None:
+        for old in [s for s in self._pending if s < stamp]:       # older ones can no longer be answered in order
+            del self._pending[old]
+            self.unanswered_no_target += 1
         t0 = time.perf_counter()
         u_raw = self.ctrl.compute(ns_to_seconds(stamp), x, tgt)
         dt = time.perf_counter() - t0
@@ -283,8 +325,11 @@ class AdaptiveController(LifecycleNode):
             self.ctrl.reset()
         data = self._wrench.encode(stamp, u)
         self._pub_wrench.publish(data)
-        self._last_stamp = stamp
-        self._last_wrench = data
+        if self._last_stamp >= 0:
+            gap, rem = divmod(stamp - self._last_stamp, self.T_ns)
+            if rem == 0 and gap > 1:
+                self.missed += gap - 1
+        self._last_stamp, self._last_fields, self._last_wrench = stamp, fields, data
         self.answered += 1
         if self._publish_status:
             st = self._status
@@ -301,34 +346,40 @@ class AdaptiveController(LifecycleNode):
     # --- status -----------------------------------------------------------------
     def counters(self) -> dict:
         g = self.guard
-        refused = {f'refused_{r}': n for r, n in g.counts.items()}
+        refused = {f'refused_{r}': self.estimate_refusals.counts.get(r, 0) for r in ESTIMATE_REASONS}
+        target = {f'refused_target_{r}': self.target_refusals.counts.get(r, 0) for r in TARGET_REASONS}
         return {'answered': self.answered, 'repeated': self.repeated, 'accepted': g.accepted, **refused,
-                'refused_malformed': self.malformed, 'refused_total': sum(g.counts.values()) + self.malformed,
-                'rejected_targets': self.rejected_targets, 'saturated_steps': self.saturated_steps,
+                'refused_total': sum(refused.values()), 'missed_estimates': self.missed,
+                'unanswered_no_target': self.unanswered_no_target, **target,
+                'rejected_targets': sum(target.values()), 'saturated_steps': self.saturated_steps,
                 'saturated_fraction': self.saturated_steps / self.answered if self.answered else 0.0,
-                'non_finite_outputs': self.non_finite_outputs, 'lifecycle_state': self.lifecycle_state}
+                'non_finite_outputs': self.non_finite_outputs,
+                'callback_errors': callback_errors(self),
+                'intrusions': len(self.graph.intrusions), 'lifecycle_state': self._state}
 
     def _fill_counters(self, kv: dict) -> None:
         for key, v in self.counters().items():
             kv[key].value = repr(v) if isinstance(v, float) else str(v)
 
-    def _publish_refusal(self) -> None:
+    def _publish_refusal(self, force: bool = False) -> None:
         """A status with the counters only (no h: the plant ignores it), at most every 0.1 s."""
         now = time.monotonic()
-        if not self._publish_status or now - self._t_refusal_status < REFUSAL_STATUS_PERIOD_S:
+        if self._pub_status is None or not self._publish_status or (
+                not force and now - self._t_refusal_status < REFUSAL_STATUS_PERIOD_S):
             return
         self._t_refusal_status = now
         st = self._refusal
         set_stamp(st.header.stamp, self.get_clock().now().nanoseconds)
         self._fill_counters(self._refusal_kv)
-        st.status[0].message = 'estimate refused'
+        st.status[0].message = (f'intruded: {self.graph.intrusions[-1].text()}' if self.graph.intrusions
+                                else 'estimate refused')
         self._pub_status.publish(st)
 
     def close(self, interrupted: bool) -> None:
         c = self.counters()
         refused = {k[8:]: v for k, v in c.items() if k.startswith('refused_') and v and k != 'refused_total'}
         log(self, f'answered {self.answered} estimates ({self.repeated} repeated, refused {c["refused_total"]}'
-                  f'{" " + str(refused) if refused else ""}, saturated {self.saturated_steps}, '
+                  f'{" " + str(refused) if refused else ""}, missed {self.missed}, saturated {self.saturated_steps}, '
                   f'non-finite outputs {self.non_finite_outputs})')
 
 

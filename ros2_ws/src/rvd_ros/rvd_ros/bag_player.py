@@ -223,10 +223,15 @@ def main(argv=None) -> int:
         log.info(f'playing {len(topics)} topics of {args.bag} at rate {args.rate:g}'
                  f'{f" from {args.start_offset:g} s" if args.start_offset else ""}{" in a loop" if args.loop else ""}')
         t_start = time.monotonic()
-        while rclpy.ok() and player.play_once():
-            passes += 1
-            if not args.loop:
-                break
+        try:
+            while rclpy.ok() and player.play_once():
+                passes += 1
+                if not args.loop:
+                    break
+        except (OSError, ValueError) as exc:          # a bag damaged past what the reader skips
+            print(f'bag_player: {args.bag} could not be read to its end: {exc} (check it: rvd-bag check)',
+                  file=sys.stderr)
+            code = 1
         wall = time.monotonic() - t_start
         if rclpy.ok():
             player.wait_acked()

@@ -34,6 +34,13 @@ End: on SIGINT/SIGTERM the messages already received are taken and written, then
 closed (summary, indexes, ``rosbag2`` record, ``metadata.yaml``). The open chunk is written out
 at least every ``max_chunk_interval_s`` of wall time, so a SIGKILL loses at most that much;
 ``rvd-bag repair`` finalizes such a bag.
+
+A failing disk (ENOSPC, EIO) stops the recording, never the process the recorder runs in (with
+``compose`` that is the plant's): the subscriptions go, the console and ``/rvd/recorder/status``
+(every ``status_period_s``: state, messages, path, error) say the recording stopped, where, and
+after how many messages; the bag is left as it is for ``rvd-bag repair``. A publisher on a loop
+topic outside the run's description (``rvd_ros.graph_guard``) is written into the bag as an MCAP
+metadata record ``intrusion_<n>``.
 """
 from __future__ import annotations
 
@@ -54,8 +61,10 @@ from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 
 import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 import rvd
@@ -63,10 +72,15 @@ from rvd.config import ConfigError
 from rvd.recording import BagWriter
 from rvd.recording.bag_writer import METADATA_FILE
 from rvd.recording.schemas import message_schema
+from rvd.system.params import RECORDER_PARAMETERS
+from rvd.wire import CLOCK_TOPIC, RECORDER_STATUS_TOPIC
 
-from .interfaces import CLOCK_TOPIC
-from .params import RECORDER_PARAMETERS, read_parameters
-from .runtime import log, run
+from .graph_guard import GraphGuard
+from .interfaces import LOOP_QOS
+from .params import read_parameters
+from .rclpy_private import parameter_overrides, take
+from .runtime import callback_errors, guarded, log, run
+from .status import ERROR, OK, WARN, status_message
 
 READY_LOOKS = 2                       # consecutive graph looks with everything matched before last_topics
 _STAMP = {1: struct.Struct('<iI'), 0: struct.Struct('>iI')}   # CDR flag byte -> builtin_interfaces/Time
@@ -216,7 +230,7 @@ class BagRecorder(Node):
 
     def __init__(self, shared_process: bool = False):
         super().__init__('bag_recorder')
-        scenario_given = any(n.startswith('scenario.') for n in getattr(self, '_parameter_overrides', {}))
+        scenario_given = any(n.startswith('scenario.') for n in parameter_overrides(self))
         self.cfg, p = read_parameters(self, RECORDER_PARAMETERS)
         self.exit_code = None
         self.p = p
@@ -228,10 +242,9 @@ class BagRecorder(Node):
         self._sim_ns = 0                        # simulated time: the last /clock received
         if self._sim_time:
             # The log time comes from the /clock messages this node takes itself, each at its reception;
-            # rclpy's TimeSource subscription (a Python callback per /clock, i.e. per step) is not needed.
-            time_source = getattr(self, '_time_source', None)
-            if time_source is not None and hasattr(time_source, 'detach_node'):
-                time_source.detach_node()
+            # rclpy's TimeSource subscription (a Python callback per /clock, i.e. per step) is not needed:
+            # turning use_sim_time off destroys it (the bag records use_sim_time as given).
+            self.set_parameters([Parameter('use_sim_time', Parameter.Type.BOOL, False)])
         name = p['bag_name'] or datetime.now(timezone.utc).strftime('rvd_%Y%m%d_%H%M%S')
         self.bag_dir = Path(p['output_dir']).expanduser().absolute() / name
         self._subs: dict[str, object] = {}      # recorded topic -> subscription (on the io node)
@@ -247,17 +260,27 @@ class BagRecorder(Node):
         elif p['nice']:
             renice_process(p['nice'])
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self.writer = open_bag(self.bag_dir, name, compression=p['compression'],
-                               max_chunk_interval_s=p['max_chunk_interval_s'],
-                               metadata=self._run_metadata(scenario_given))
+        self.state = 'recording'
+        self.error = ''
+        self.written = 0
+        try:
+            self.writer = open_bag(self.bag_dir, name, compression=p['compression'],
+                                   max_chunk_interval_s=p['max_chunk_interval_s'],
+                                   metadata=self._run_metadata(scenario_given))
+        except OSError as exc:
+            raise ConfigError(f'output_dir: cannot create the bag in {self.bag_dir}: {exc.strerror or exc}') from None
         self._io = rclpy.create_node(f'{self.get_name()}_io', namespace=self.get_namespace(), context=self.context,
                                      start_parameter_services=False, enable_rosout=False)
         self.get_logger().info(f'recording {", ".join(self._topics) or "-"}'
                                f'{f" and /{self._regex.pattern}/" if self._regex else ""} into {self.writer.path}'
                                f' (log time: {"simulated, from /clock" if self._sim_time else "reception"})')
+        self._pub_status = self.create_publisher(DiagnosticArray, RECORDER_STATUS_TOPIC, LOOP_QOS)
+        self.guard = GraphGuard(self, p, self._on_intrusion)
         self._discover()
-        self.create_timer(p['discovery_period_s'], self._discover, clock=self._steady)
-        self.create_timer(p['batch_period_s'], self._drain, clock=self._steady)
+        self._timers = [self.create_timer(p['discovery_period_s'], guarded(self, self._discover, 'discovery'),
+                                          clock=self._steady),
+                        self.create_timer(p['batch_period_s'], self._drain, clock=self._steady)]
+        self.create_timer(p['status_period_s'], self._publish_status, clock=self._steady)
 
     # --- metadata -----------------------------------------------------------------------------
     def _run_metadata(self, scenario_given: bool) -> dict[str, dict[str, str]]:
@@ -309,7 +332,8 @@ class BagRecorder(Node):
         if self._ready_looks >= READY_LOOKS:
             self._gate_open = True
             self.get_logger().info(f'every other topic of `topics` matched: subscribing {last}')
-        elif self._gate_since is not None and now - self._gate_since > self.p['last_topics_timeout_s']:
+        elif (self._gate_since is not None and self.p['last_topics_timeout_s'] > 0
+              and now - self._gate_since > self.p['last_topics_timeout_s']):
             self._gate_open = True
             self.get_logger().warning(f'{", ".join(missing)}: not matched with a publisher within '
                                       f'last_topics_timeout_s = {self.p["last_topics_timeout_s"]} s; subscribing '
@@ -371,7 +395,31 @@ class BagRecorder(Node):
 
     # --- writing ----------------------------------------------------------------------------------
     def _drain(self) -> int:
-        """Take everything the subscriptions hold, in reception order, and write it; returns the count."""
+        """Take and write what the subscriptions hold; a write error stops the recording (never the process)."""
+        if self.state != 'recording':
+            return 0
+        try:
+            return self._write_batch()
+        except OSError as exc:
+            self._stop_recording(exc)
+            return 0
+
+    def _stop_recording(self, exc: OSError) -> None:
+        """The disk refused: drop the subscriptions, say so on the console and the status, keep the process."""
+        self.state = 'stopped'
+        self.error = f'{exc.strerror or exc} ({type(exc).__name__}, errno {exc.errno})'
+        for timer in self._timers:
+            timer.cancel()
+        for sub in list(self._subs.values()) + ([self._clock_sub] if self._clock_sub else []):
+            self._io.destroy_subscription(sub)
+        self._subs.clear()
+        self._clock_sub = None
+        self.get_logger().error(f'RECORDING STOPPED after {self.written} messages: cannot write {self.writer.path}: '
+                                f'{self.error}. The run goes on unrecorded; the bag holds what was written before '
+                                f'(finalize it with: rvd-bag repair {self.bag_dir})')
+        self._publish_status()
+
+    def _write_batch(self) -> int:
         batch = []
         for topic, sub in self._subs.items():
             _take_all(sub, topic, batch)
@@ -393,14 +441,43 @@ class BagRecorder(Node):
             stamp = leading_stamp_ns(data) if stamped[topic] else None
             write(topic, data, log_time, log_time if stamp is None else stamp, sequence)
             n += 1
+        self.written += n
         return n
+
+    # --- status and intrusions ----------------------------------------------------------------------
+    def _on_intrusion(self, intrusion) -> None:
+        if self.state == 'recording':
+            try:
+                self.writer.add_metadata(f'intrusion_{len(self.guard.intrusions)}',
+                                         {k: str(v) for k, v in intrusion.as_dict().items()})
+            except OSError as exc:
+                self._stop_recording(exc)
+        self._publish_status()
+
+    def _publish_status(self) -> None:
+        values = {'state': self.state, 'messages': self.written, 'topics': len(self._subs),
+                  'path': str(self.writer.path), 'error': self.error, **self.guard.status_values(),
+                  'callback_errors': callback_errors(self)}
+        level = ERROR if self.state == 'stopped' else (WARN if self.guard.intrusions else OK)
+        text = (f'recording stopped: {self.error}' if self.state == 'stopped'
+                else f'{self.state}: {self.written} messages')
+        stamp = self._sim_ns if self._sim_time else time.time_ns()
+        self._pub_status.publish(status_message(stamp, level, self.get_name(), 'recorder', text, values))
 
     # --- end --------------------------------------------------------------------------------------
     def close(self, interrupted: bool) -> None:
-        if self.writer.closed:
+        if self.writer.closed or self.state == 'closed':
             return
         drained = self._drain()
-        meta = self.writer.close()
+        try:
+            meta = self.writer.close()
+        except OSError as exc:
+            self.state = 'closed'
+            log(self, f'the bag could not be finalized: {exc.strerror or exc}; it holds {self.written} messages '
+                      f'up to its last complete chunk (finalize it with: rvd-bag repair {self.bag_dir})')
+            self._io.destroy_node()
+            return
+        self.state = 'closed'
         self._io.destroy_node()
         counts = ', '.join(f'{t["topic_metadata"]["name"]} {t["message_count"]}'
                            for t in meta['topics_with_message_count'])
@@ -418,10 +495,9 @@ def _reception(item) -> int:
 
 
 def _take_all(sub, topic, batch: list) -> None:
-    take, msg_type = sub.handle.take_message, sub.msg_type
     while True:
         try:
-            taken = take(msg_type, True)
+            taken = take(sub)
         except Exception:  # noqa: BLE001 - the subscription is gone (shutdown): nothing more to take
             return
         if taken is None:

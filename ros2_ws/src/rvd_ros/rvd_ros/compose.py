@@ -16,7 +16,8 @@ On a 2-core machine those deliveries and wake-ups are what a separate recorder p
 the lockstep loop; the README ("Recording and replay", "Benchmarks") gives the measured
 overheads of both placements. The price: the recorder shares the plant's process (a plant
 crash ends the recording too, and the bag then needs ``rvd-bag repair``) and its thread (the
-messages are taken and written between steps).
+messages are taken and written between steps). A recorder whose disk fails stops recording
+and leaves the plant running (bag_recorder catches its own write errors).
 """
 from __future__ import annotations
 
@@ -25,6 +26,8 @@ import os
 import sys
 
 from rclpy.utilities import remove_ros_args
+
+from rvd import exitcodes
 
 from .runtime import run_nodes
 
@@ -53,7 +56,7 @@ def main(args=None) -> int:
     if not names or unknown or len(set(names)) != len(names):
         print(f'compose: give distinct node names among {", ".join(NODES)}'
               f'{f" (unknown: {unknown})" if unknown else ""}', file=sys.stderr)
-        sys.exit(2)
+        sys.exit(exitcodes.USAGE)
     linger = float(os.environ.get('RVD_COMPOSE_LINGER_S', LINGER_S))
     sys.exit(run_nodes([node_maker(n) for n in names], 'compose', args, linger_s=linger))
 

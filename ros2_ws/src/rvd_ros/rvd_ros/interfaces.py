@@ -1,25 +1,17 @@
-"""Topic names, frame ids and QoS of the rvd wire interface (docs/interfaces.md)."""
+"""The rclpy QoS profiles of the wire interface (the names, types and QoS numbers are rvd.wire's)."""
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-# --- topics ------------------------------------------------------------------
-CLOCK_TOPIC = '/clock'                        # rosgraph_msgs/Clock, plant -> all
-TARGET_TOPIC = '/rvd/target/odom'             # nav_msgs/Odometry, plant -> controller
-TRUTH_TOPIC = '/rvd/relative/truth'           # nav_msgs/Odometry, plant -> estimator
-ESTIMATE_TOPIC = '/rvd/relative/estimate'     # nav_msgs/Odometry, estimator -> controller
-WRENCH_TOPIC = '/rvd/wrench_cmd'              # geometry_msgs/WrenchStamped, controller -> plant
-STATUS_TOPIC = '/rvd/controller/status'       # diagnostic_msgs/DiagnosticArray, controller -> all
-PLANT_STATUS_TOPIC = '/rvd/plant/status'       # diagnostic_msgs/DiagnosticArray, plant -> all
+from rvd import wire
 
-# --- frames ------------------------------------------------------------------
-ECI_FRAME = 'eci'                  # Earth-centred inertial
-LVLH_FRAME = 'target_lvlh'         # target body = LVLH: x radial, z orbit normal, y = z x x
-BODY_FRAME = 'pursuer_body'        # pursuer body frame, origin at its CoM
 
-# --- QoS ---------------------------------------------------------------------
-#: The loop topics (target, truth, estimate, wrench, status).
-LOOP_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
-                      depth=10, durability=DurabilityPolicy.VOLATILE)
-#: /clock: reliable keep_last 1 volatile. A reliable writer also serves the best-effort
-#: depth-1 reader that rclpy/rclcpp time sources create (ClockQoS), and reliable recorders.
-CLOCK_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
-                       depth=1, durability=DurabilityPolicy.VOLATILE)
+def qos_profile(spec: dict) -> QoSProfile:
+    """An rclpy QoSProfile from rvd.wire's plain description of one."""
+    return QoSProfile(reliability=ReliabilityPolicy[spec["reliability"].upper()],
+                      history=HistoryPolicy[spec["history"].upper()], depth=int(spec["depth"]),
+                      durability=DurabilityPolicy[spec["durability"].upper()])
+
+
+#: The loop topics (target, truth, estimate, wrench, statuses).
+LOOP_QOS = qos_profile(wire.LOOP_QOS)
+#: /clock.
+CLOCK_QOS = qos_profile(wire.CLOCK_QOS)

@@ -1,22 +1,14 @@
-"""Loop statistics of ``plant_sim`` and its status message ``/rvd/plant/status``.
+"""Loop statistics of ``plant_sim`` (shown on ``/rvd/plant/status``).
 
 :class:`LoopStats` measures the wall-clock discipline of the realtime loop: the interval between
 consecutive ticks of the step timer against the nominal period T / speed_factor (period jitter),
 the timer slots missed because a tick came a whole period or more late (overruns: the
 simulation then falls behind the wall clock, ``behind_s``), and the time spent inside a tick.
 The command watchdog itself is ROS-free (:class:`rvd.safety.CommandWatchdog`).
-
-:func:`status_message` builds the ``diagnostic_msgs/DiagnosticArray`` the plant publishes every
-``status_period_s`` of wall time and at once when the watchdog engages or releases
-(docs/interfaces.md lists the keys).
 """
 from __future__ import annotations
 
 import math
-
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-
-from .conversions import set_stamp
 
 
 class LoopStats:
@@ -84,24 +76,3 @@ class LoopStats:
                'behind_s': self.behind_s(now_ns)}
         self.window_jitter_max_s = 0.0
         return out
-
-
-def _text(v) -> str:
-    if isinstance(v, bool):
-        return 'true' if v else 'false'
-    if isinstance(v, float):
-        return repr(v)
-    return str(v)
-
-
-def status_message(stamp_ns: int, level: int, message: str, values: dict) -> DiagnosticArray:
-    """One DiagnosticStatus ``plant_sim`` / hardware ``plant`` with ``values`` as strings (repr of floats)."""
-    msg = DiagnosticArray()
-    set_stamp(msg.header.stamp, stamp_ns)
-    st = DiagnosticStatus(level=level, name='plant_sim', message=message, hardware_id='plant',
-                          values=[KeyValue(key=k, value=_text(v)) for k, v in values.items()])
-    msg.status = [st]
-    return msg
-
-
-OK, WARN, ERROR = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR

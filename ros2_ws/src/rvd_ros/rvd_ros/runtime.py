@@ -1,7 +1,13 @@
-"""The ``main`` shared by the nodes: init, parameters, spin, clean shutdown, exit code.
+"""The ``main`` shared by the nodes: init, parameters, spin, clean shutdown, exit code; guarded callbacks.
 
-Exit codes: 0 normal end or SIGINT/SIGTERM; 2 invalid parameters or arguments
-(the message names the parameter); other values as the node sets them.
+Exit codes (rvd.exitcodes): 0 normal end or SIGINT/SIGTERM; 2 invalid parameters or arguments
+(the message names the parameter); other values as the node sets them (the plant: 3 no
+controller, 4 diverged, 5 intruded).
+
+:func:`guarded` wraps every callback that takes bytes from DDS: whatever a message does to the
+code behind it, the exception is counted (``callback_errors``), logged at a limited rate with
+its traceback, and the node goes on. Decoders refuse hostile bytes themselves
+(``rvd.cdr.WireError``); this is the second line.
 
 The executor is ``rclpy.experimental.EventsExecutor`` (the fastest here), spun
 with ``spin_once(timeout_sec=...)``: in rclpy 7.1.6 its blocking ``spin()``
@@ -13,12 +19,38 @@ from __future__ import annotations
 
 import sys
 import time
+import traceback
 
 import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.experimental import EventsExecutor
 
+from rvd import exitcodes
 from rvd.config import ConfigError
+from rvd.refusals import Refusals
+
+
+def guarded(node, fn, what: str):
+    """``fn`` as a callback that never raises: an exception is counted (:func:`callback_errors`) and logged."""
+    errors = getattr(node, "_rvd_callback_errors", None)
+    if errors is None:
+        errors = node._rvd_callback_errors = Refusals()
+
+    def callback(*args):
+        try:
+            return fn(*args)
+        except Exception as exc:  # noqa: BLE001 - a hostile message must never stop the node
+            if errors.count(what, f"{type(exc).__name__}: {exc}"):
+                node.get_logger().error(f"{what}: {type(exc).__name__}: {exc} (counted as callback_errors; the "
+                                        f"node goes on)\n{traceback.format_exc(limit=6)}")
+            return None
+    return callback
+
+
+def callback_errors(node) -> int:
+    """How many exceptions :func:`guarded` caught in this node's callbacks."""
+    errors = getattr(node, "_rvd_callback_errors", None)
+    return errors.total if errors is not None else 0
 
 
 def log(node, text: str) -> None:
@@ -47,7 +79,7 @@ def run_nodes(makers, name: str, args=None, linger_s: float = 0.0) -> int:
         rclpy.init(args=args)
     except Exception as exc:  # noqa: BLE001 - rcl rejects the arguments or the parameter file
         print(f'{name}: cannot start: {exc}', file=sys.stderr)
-        return 2
+        return exitcodes.USAGE
     nodes = []
     interrupted = False
     code = 0
@@ -65,7 +97,7 @@ def run_nodes(makers, name: str, args=None, linger_s: float = 0.0) -> int:
             executor.spin_once(timeout_sec=max(0.0, min(0.05, end - time.monotonic())))
     except ConfigError as exc:
         print(f'{name}: invalid parameter: {exc}', file=sys.stderr)
-        code = 2
+        code = exitcodes.USAGE
     except (KeyboardInterrupt, ExternalShutdownException):
         interrupted = True
     except Exception:

@@ -1,17 +1,22 @@
 """Node ``state_estimator``: ``/rvd/relative/truth`` -> ``/rvd/relative/estimate``, with an error model.
 
-By default (every ``estimator.*`` parameter zero) the bytes of each truth message are
-republished as they are (same stamp, frames and numbers): the controller sees the true
-relative state of the stamp it answers, and lockstep equals the in-process loop.
+By default (every ``estimator.*`` parameter zero) each valid truth message is republished as it
+is (same bytes: stamp, frames and numbers): the controller sees the true relative state of the
+stamp it answers, and lockstep equals the in-process loop.
 
 With ``estimator.*`` set, each truth sample goes through :class:`rvd.estimation.EstimatorModel`
 (seeded noise on position, attitude, velocity and rate; constant biases; a fixed transport
 delay; random dropout). The delay is counted on the plant's stamps: the sample stamped t_k is
 published, with its own stamp, right after the truth of the first stamp >= t_k + delay arrives
-(the delay acts in whole control periods, rounded up; the plant's ``command_lag_s`` must be the
-same delay in lockstep). Dropped samples are never published. A repeated truth stamp (the
-plant's start-up handshake) republishes what that stamp released, without drawing new noise; a
-truth stamp older than the last one (a new run of the plant) restarts the model (same seed).
+(the plant's ``command_lag_s`` must be the same delay in lockstep). Dropped samples are never
+published.
+
+Every truth message is checked first (decodable, frames ``target_lvlh`` / ``pursuer_body``,
+finite, a rotation). The same stamp again with the same bytes (the plant's start-up handshake,
+a retransmission) republishes what that stamp released, without drawing new noise; the same
+stamp with other bytes (a second truth source) or an older stamp is refused and counted — no
+message resets the model: ``~/reset`` (std_srvs/Trigger) does, for a new run of the plant.
+Counters go out on ``/rvd/estimator/status`` every ``status_period_s``.
 
 The estimate publisher takes ``qos_overrides./rvd/relative/estimate.publisher.*`` (e.g.
 ``reliability: best_effort``, then the controller's subscription must be best effort too).
@@ -21,21 +26,30 @@ from __future__ import annotations
 import copy
 import sys
 
+from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import Odometry
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos_overriding_options import QoSOverridingOptions
+from std_srvs.srv import Trigger
 
+from rvd.codec import RelativeStateEncoder, WireError, check_relative_state
+from rvd.wire import relative_state_from_fields
 from rvd.config import ConfigError
 from rvd.estimation import EstimatorModel
+from rvd.refusals import Refusals
+from rvd.system.params import ESTIMATOR_PARAMETERS, estimator_config
+from rvd.wire import ESTIMATE_TOPIC, ESTIMATOR_STATUS_TOPIC, TRUTH_TOPIC, ns_to_seconds
 
-from .conversions import FrameError, RelativeStateEncoder, ns_to_seconds, relative_state_from_cdr
-from .interfaces import ESTIMATE_TOPIC, LOOP_QOS, TRUTH_TOPIC
-from .params import ESTIMATOR_PARAMETERS, estimator_config, read_parameters
-from .runtime import log, run
+from .graph_guard import GraphGuard
+from .interfaces import LOOP_QOS
+from .params import read_parameters
+from .runtime import callback_errors, guarded, log, run
+from .status import ERROR, OK, WARN, status_message
 
 
 class StateEstimator(Node):
-    """Truth in, estimate out: a byte pass-through, or the error model of rvd.estimation."""
+    """Truth in, estimate out: a checked byte pass-through, or the error model of rvd.estimation."""
 
     def __init__(self):
         super().__init__('state_estimator')
@@ -51,40 +65,84 @@ class StateEstimator(Node):
         self.active = self.model.cfg.active()
         self._encoder = RelativeStateEncoder()
         self._last_stamp = -1
+        self._last_bytes = b''
         self._released: list[bytes] = []          # what the last truth stamp released
-        self.received = self.repeats = self.rejected = 0
-        self.create_subscription(Odometry, TRUTH_TOPIC, self._on_truth if self.active else self._pub.publish,
-                                 LOOP_QOS, raw=True)
+        self.refusals = Refusals()
+        self.received = self.repeats = self.published = 0
+        self._pub_status = self.create_publisher(DiagnosticArray, ESTIMATOR_STATUS_TOPIC, LOOP_QOS)
+        self.guard = GraphGuard(self, p, lambda _i: self._publish_status())
+        self.create_subscription(Odometry, TRUTH_TOPIC, guarded(self, self._on_truth, 'truth'), LOOP_QOS, raw=True)
+        self.create_service(Trigger, '~/reset', self._on_reset)
+        self.create_timer(p['status_period_s'], self._publish_status, clock=Clock(clock_type=ClockType.STEADY_TIME))
         if self.active:
             self.get_logger().info(f'error model: {self.model.cfg}')
 
-    def _on_truth(self, data: bytes) -> None:
+    def _on_truth(self, data) -> None:
         try:
-            stamp, x = relative_state_from_cdr(data)
-        except (FrameError, ValueError) as exc:
-            self.rejected += 1
-            self.get_logger().error(f'truth refused: {exc}', throttle_duration_sec=5.0)
+            stamp, v = check_relative_state(data)
+        except WireError as exc:
+            self._refuse(exc.reason, str(exc))
             return
-        if stamp == self._last_stamp:             # the plant's handshake repeats a step
-            self.repeats += 1
-            for out in self._released:
-                self._pub.publish(out)
+        data = bytes(data)
+        if stamp == self._last_stamp:
+            if data != self._last_bytes:
+                self._refuse('conflict', f'a second, different truth for t = {ns_to_seconds(stamp)} s (a second '
+                                         'truth source?)')
+                return
+            self.repeats += 1                     # the plant repeats a step: the same answer again
+            self._publish(self._released)
             return
         if stamp < self._last_stamp:
-            self.get_logger().warning(f'truth stamp {ns_to_seconds(stamp)} s is before the last one: new run, '
-                                      'error model restarted')
-            self.model.reset()
-        self._last_stamp = stamp
+            self._refuse('backwards', f'truth stamp {ns_to_seconds(stamp)} s is before the last one '
+                                      f'({ns_to_seconds(self._last_stamp)} s); a new run is announced by ~/reset')
+            return
+        self._last_stamp, self._last_bytes = stamp, data
         self.received += 1
-        self.model.push(stamp, x, stamp)
-        self._released = [self._encoder.encode(s, y) for s, y in self.model.pop_ready(stamp)]
-        for out in self._released:
+        if not self.active:
+            self._released = [data]               # the pass-through: the truth's own bytes
+        else:
+            x = relative_state_from_fields(v[0:3], v[3:7], v[7:10], v[10:13])
+            self.model.push(stamp, x, stamp)
+            self._released = [self._encoder.encode(s, y) for s, y in self.model.pop_ready(stamp)]
+        self._publish(self._released)
+
+    def _publish(self, messages) -> None:
+        for out in messages:
             self._pub.publish(out)
+            self.published += 1
+
+    def _refuse(self, reason: str, text: str) -> None:
+        if self.refusals.count(reason, text):
+            self.get_logger().warning(f'truth refused ({reason}): {text}')
+
+    def _on_reset(self, request, response):
+        """~/reset: a new run of the plant follows (the model restarts with its seed)."""
+        self.model.reset()
+        self._last_stamp, self._last_bytes, self._released = -1, b'', []
+        self.get_logger().info('reset: ready for a new run')
+        response.success, response.message = True, 'reset'
+        return response
+
+    def counters(self) -> dict:
+        out = {'received': self.received, 'published': self.published, 'repeats': self.repeats,
+               'dropped': self.model.dropped, 'delayed': len(self.model.queue), 'error_model': self.active}
+        out.update(self.refusals.values('refused_truth_'))
+        out.update(self.guard.status_values())
+        out['callback_errors'] = callback_errors(self)
+        return out
+
+    def _publish_status(self) -> None:
+        values = self.counters()
+        level = ERROR if self.guard.intrusions else (WARN if self.refusals.total else OK)
+        text = (f'intruded: {self.guard.intrusions[0].text()}' if self.guard.intrusions
+                else f'{self.received} truths, {self.published} estimates')
+        stamp = self._last_stamp if self._last_stamp >= 0 else self.get_clock().now().nanoseconds
+        self._pub_status.publish(status_message(stamp, level, self.get_name(), 'navigation', text, values))
 
     def close(self, interrupted: bool) -> None:
-        if self.active:
-            log(self, f'{self.received} truth samples: {self.model.passed} published, {self.model.dropped} dropped, '
-                      f'{len(self.model.queue)} still delayed; {self.repeats} repeats, {self.rejected} refused')
+        c = self.counters()
+        log(self, f'{self.received} truth samples: {self.published} estimates published, {self.model.dropped} dropped, '
+                  f'{c["delayed"]} still delayed; {self.repeats} repeats; refused {self.refusals.summary()}')
 
 
 def main(args=None) -> int:

@@ -1,0 +1,134 @@
+"""Who is talking: every publisher of a loop topic that the run's description does not name is an intruder.
+
+rclpy 7.1.6's message info carries no publisher GID, so a message cannot be attributed to its
+sender. What ROS 2 does offer is the graph: ``get_publishers_info_by_topic`` names each
+publisher's node and GID. Every node of a run builds one :class:`GraphGuard` from its
+``graph_guard.*`` parameters (the roles of ``rvd.system.params.ROLE_TOPICS``: plant, estimator,
+controller, recorder, each a list of node names) and looks at the graph every
+``graph_guard.period_s`` (0.25 s): any other publisher of a loop topic — a second ``/clock``, a
+rogue ``/rvd/wrench_cmd``, a spoofed estimate, a second node of an allowed name — is named
+once on the console (ERROR) and on the node's status, with its GID, and reported to the node
+(``on_intrusion``), which applies ``graph_guard.policy``. A controller role given as an empty
+list means "the one that answers the start-up handshake": until the plant names it with
+:meth:`adopt_controller`, at most one node may publish the controller's topics.
+
+During discovery the graph may know an endpoint before the name of its node
+(``_NODE_NAME_UNKNOWN_``); such a publisher is judged once its name is known, or named an
+intruder of unknown name if it stays unknown for ``UNKNOWN_GRACE_S`` (a bare DDS participant
+publishing on a ROS topic has no ROS node name at all).
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+from rvd.system.params import ROLE_TOPICS
+from rvd.wire import TOPIC_TYPES
+
+_TOPIC_ROLE = {topic: role for role, topics in ROLE_TOPICS.items() for topic in topics}
+_UNKNOWN = "_NODE_NAME_UNKNOWN_"
+UNKNOWN_GRACE_S = 1.0
+
+
+@dataclass(frozen=True)
+class Intrusion:
+    """A publisher the run's description does not name."""
+    topic: str
+    node: str              # fully qualified node name of the publisher
+    gid: str               # hex
+    topic_type: str
+    t_s: float             # the node's clock [s] when it was first seen
+    why: str
+
+    def as_dict(self) -> dict:
+        return {"topic": self.topic, "node": self.node, "gid": self.gid, "type": self.topic_type, "t_s": self.t_s,
+                "why": self.why}
+
+    def text(self) -> str:
+        return f"{self.node} (gid {self.gid[:16]}…) publishes {self.topic}: {self.why}"
+
+
+def _fqn(namespace: str, name: str) -> str:
+    return f"{namespace.rstrip('/')}/{name}"
+
+
+def _matches(fqn: str, allowed: list[str]) -> bool:
+    short = fqn.rsplit("/", 1)[-1]
+    return any((a == fqn) if a.startswith("/") else (a == short) for a in allowed)
+
+
+class GraphGuard:
+    """Looks at the publishers of every loop topic; reports those outside the roles (once each)."""
+
+    def __init__(self, node, values: dict, on_intrusion=None, time_s=None):
+        self.node = node
+        self._time_s = time_s or (lambda: node.get_clock().now().nanoseconds / 1e9)
+        self.policy = values["graph_guard.policy"]
+        self.roles = {role: list(values[f"graph_guard.{role}"]) for role in ROLE_TOPICS}
+        self.intrusions: list[Intrusion] = []
+        self._seen: set[tuple[str, str]] = set()
+        self._unknown_since: dict[str, float] = {}      # gid -> wall time its node name was first unknown
+        self._on_intrusion = on_intrusion
+        self.looks = 0
+        if self.policy != "off":
+            self._timer = node.create_timer(values["graph_guard.period_s"], self.look, clock=_steady())
+
+    def adopt_controller(self, name: str) -> None:
+        """The plant learnt the controller at the handshake: from now on only it may publish its topics."""
+        if not self.roles["controller"]:
+            self.roles["controller"] = [name]
+
+    def controller_publishers(self) -> list[str]:
+        """Fully qualified names of the nodes publishing the controller's first topic now."""
+        topic = ROLE_TOPICS["controller"][0]
+        return sorted({_fqn(i.node_namespace, i.node_name) for i in self.node.get_publishers_info_by_topic(topic)})
+
+    def look(self) -> list[Intrusion]:
+        """One look at the graph; the new intrusions (also reported to ``on_intrusion``)."""
+        self.looks += 1
+        new = []
+        now = self._time_s()
+        wall = time.monotonic()
+        for topic, role in _TOPIC_ROLE.items():
+            allowed = self.roles[role]
+            infos = self.node.get_publishers_info_by_topic(topic)
+            per_node: dict[str, int] = {}
+            for info in infos:
+                fqn = _fqn(info.node_namespace, info.node_name)
+                gid = bytes(info.endpoint_gid).hex()
+                why = None
+                if info.node_name == _UNKNOWN:
+                    first = self._unknown_since.setdefault(gid, wall)
+                    if wall - first < UNKNOWN_GRACE_S:
+                        continue                      # discovery has not told its node's name yet
+                    why = f"a publisher of no known ROS node for {UNKNOWN_GRACE_S:g} s"
+                per_node[fqn] = per_node.get(fqn, 0) + 1
+                if why:
+                    pass
+                elif info.topic_type != TOPIC_TYPES[topic]:
+                    why = f"type {info.topic_type}, the interface is {TOPIC_TYPES[topic]}"
+                elif allowed and not _matches(fqn, allowed):
+                    why = f"not a {role} of this run ({', '.join(allowed)})"
+                elif per_node[fqn] > 1:
+                    why = f"a second publisher of node {fqn} (two nodes of one name?)"
+                elif not allowed and len(per_node) > 1:
+                    why = f"a second {role} (this run has one: {next(iter(per_node))})"
+                if why and (topic, gid) not in self._seen:
+                    self._seen.add((topic, gid))
+                    new.append(Intrusion(topic, fqn, gid, info.topic_type, now, why))
+        for i in new:
+            self.intrusions.append(i)
+            self.node.get_logger().error(f"INTRUDER on the loop: {i.text()} (graph_guard.policy: {self.policy})")
+            if self._on_intrusion is not None:
+                self._on_intrusion(i)
+        return new
+
+    def status_values(self) -> dict:
+        """For the node's status: how many, and the first few by name."""
+        return {"intrusions": len(self.intrusions),
+                "intruders": ", ".join(sorted({f"{i.node} on {i.topic}" for i in self.intrusions}))[:1000]}
+
+
+def _steady():
+    from rclpy.clock import Clock, ClockType
+    return Clock(clock_type=ClockType.STEADY_TIME)

@@ -1,0 +1,100 @@
+"""The loop's messages as bytes: rvd's numbers <-> CDR of the wire interface (docs/interfaces.md).
+
+One codec path per message type, ROS-free: :mod:`rvd.cdr` for the bytes, :mod:`rvd.wire` for
+the numbers <-> fields and the frame ids. Decoders refuse with :class:`rvd.cdr.WireError`
+(``reason``: ``malformed``, ``oversized``, ``unsupported_encoding``, ``wrong_frame``,
+``non_finite``, ``not_a_rotation``) and never raise anything else.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .cdr import (OdometryWriter, WireError, WrenchWriter, decode_clock, decode_diagnostic_values,  # noqa: F401
+                  decode_odometry, decode_wrench, encode_clock)
+from .orbit import TargetState
+from .wire import (BODY_FRAME, ECI_FRAME, LVLH_FRAME, relative_state_fields, relative_state_from_fields,
+                   target_fields, target_from_fields)
+
+
+def _frames(kind: str, frame: str, child: str | None, want_frame: str, want_child: str | None) -> None:
+    if frame != want_frame or child != want_child:
+        got = f"{frame!r}" + (f" / {child!r}" if want_child is not None else "")
+        want = f"{want_frame!r}" + (f" / {want_child!r}" if want_child is not None else "")
+        raise WireError("wrong_frame", f"{kind}: frames {got}, expected {want}")
+
+
+def _finite(kind: str, values) -> None:
+    if not all(math.isfinite(v) for v in values):
+        raise WireError("non_finite", f"{kind}: a number is not finite")
+
+
+class RelativeStateEncoder:
+    """x (12,) -> CDR of the relative-state Odometry (frame ``target_lvlh``, child ``pursuer_body``)."""
+
+    def __init__(self):
+        self._w = OdometryWriter(LVLH_FRAME, BODY_FRAME)
+
+    def encode(self, stamp_ns: int, x) -> bytes:
+        return self._w.encode(stamp_ns, *relative_state_fields(x))
+
+
+class TargetEncoder:
+    """Target ECI state -> CDR of the ``/rvd/target/odom`` Odometry (frame ``eci``, child ``target_lvlh``)."""
+
+    def __init__(self):
+        self._w = OdometryWriter(ECI_FRAME, LVLH_FRAME)
+
+    def encode(self, stamp_ns: int, r_eci, v_eci) -> bytes:
+        return self._w.encode(stamp_ns, *target_fields(r_eci, v_eci))
+
+
+class WrenchEncoder:
+    """u = [f (N), tau (N m)] -> CDR of the WrenchStamped in ``pursuer_body``."""
+
+    def __init__(self):
+        self._w = WrenchWriter(BODY_FRAME)
+
+    def encode(self, stamp_ns: int, u) -> bytes:
+        return self._w.encode(stamp_ns, u)
+
+
+def check_relative_state(data):
+    """(stamp [ns], 13 floats) of a usable relative-state Odometry: frames, finite, a rotation; WireError otherwise.
+
+    The floats are position (3), quaternion [x, y, z, w] (4), linear (3), angular (3).
+    """
+    stamp, frame, child, v = decode_odometry(data)
+    _frames("relative state", frame, child, LVLH_FRAME, BODY_FRAME)
+    _finite("relative state", v)
+    if not v[3] * v[3] + v[4] * v[4] + v[5] * v[5] + v[6] * v[6] > 0.0:
+        raise WireError("not_a_rotation", "relative state: the quaternion is zero")
+    return stamp, v
+
+
+def decode_relative_state(data):
+    """(stamp [ns], x (12,)) of a relative-state Odometry (truth or estimate); WireError otherwise."""
+    stamp, v = check_relative_state(data)
+    return stamp, relative_state_from_fields(v[0:3], v[3:7], v[7:10], v[10:13])
+
+
+def decode_target(data, mu: float) -> tuple[int, TargetState]:
+    """(stamp [ns], TargetState) of a ``/rvd/target/odom`` Odometry; WireError otherwise."""
+    stamp, frame, child, v = decode_odometry(data)
+    _frames("target", frame, child, ECI_FRAME, LVLH_FRAME)
+    _finite("target", v)
+    r = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+    if not (r > 0.0 and v[12] > 0.0):
+        raise WireError("not_an_orbit", f"target: |r| = {r:g} m, nu_dot = {v[12]:g} rad/s")
+    tgt = target_from_fields(v[0:3], v[7:10], v[10:13], mu)
+    if not np.isfinite(tgt.as_array()).all():
+        raise WireError("not_an_orbit", "target: the orbit it implies is not finite")
+    return stamp, tgt
+
+
+def decode_wrench_command(data) -> tuple[int, np.ndarray]:
+    """(stamp [ns], u (6,)) of a ``/rvd/wrench_cmd`` WrenchStamped (finiteness is the plant's to judge)."""
+    stamp, frame, u = decode_wrench(data)
+    _frames("wrench", frame, None, BODY_FRAME, None)
+    return stamp, np.array(u)

@@ -1,0 +1,457 @@
+"""Build the ROS 2 workspace and run a :class:`RunDescription` as separate OS processes (ROS-free).
+
+Each process is started as ``ros2 run <package> <executable>`` would start it: the executable
+``<install>/<pkg>/lib/<pkg>/<exe>`` with ``--ros-args --params-file <out>/params.yaml`` in the
+environment ``source install/setup.bash`` gives, on a DDS domain of the run's own
+(:mod:`rvd.system.domain`) with ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``. The plant ends
+the run; the others are then stopped with SIGINT (SIGTERM, SIGKILL if they do not exit).
+Warnings and errors the nodes log are echoed on the console as they come (what changes what
+the user gets is never only in the logs). Metrics come from the plant's results file with
+:mod:`rvd.metrics`, as in ``rvd-sim``.
+
+Used by ``scripts/demo.sh`` (:mod:`rvd.system.cli`), the benchmarks and the tests.
+"""
+from __future__ import annotations
+
+import ctypes
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from dataclasses import dataclass, field
+from datetime import datetime
+from pathlib import Path
+
+import numpy as np
+
+from .. import exitcodes
+from . import domain as domains
+from .description import PACKAGE, PD_PACKAGE, RECORDER, RunDescription
+
+REPO = Path(__file__).resolve().parents[3]          # src/rvd/system/launcher.py -> the repository
+STOP_GRACE_S = (5.0, 2.0)        # wait after SIGINT, then after SIGTERM, before SIGKILL
+PACKAGES = (PACKAGE, PD_PACKAGE)
+EXECUTABLES = {PACKAGE: ("plant_sim", "state_estimator", "adaptive_controller", RECORDER, "bag_player", "compose"),
+               PD_PACKAGE: ("pd_controller",)}
+_CONSOLE_LEVELS = re.compile(r"^\[(WARN|ERROR|FATAL)\]")
+
+
+class RunError(RuntimeError):
+    """The workspace did not build, a node failed, or the run timed out; ``code`` is the exit code to give."""
+
+    def __init__(self, text: str, code: int = exitcodes.FAILURE):
+        super().__init__(text)
+        self.code = code
+
+
+# --- the workspace ----------------------------------------------------------------------
+
+def _default_src() -> Path:
+    return Path(os.environ.get("RVD_ROS2_WS") or REPO / "ros2_ws") / "src"
+
+
+@dataclass
+class Workspace:
+    """A colcon workspace: sources, and where build, install and log go."""
+    src: Path = field(default_factory=_default_src)
+    build_base: Path = field(default_factory=lambda: _default_src().parent / "build")
+    install: Path = field(default_factory=lambda: _default_src().parent / "install")
+    log_base: Path = field(default_factory=lambda: _default_src().parent / "log")
+
+    @classmethod
+    def under(cls, base: Path, src: Path | None = None) -> "Workspace":
+        """Build, install and log below ``base`` (e.g. a temporary directory)."""
+        base = Path(base)
+        return cls(src=Path(src) if src else _default_src(), build_base=base / "build", install=base / "install",
+                   log_base=base / "log")
+
+    @property
+    def stamp(self) -> Path:
+        return self.install / f".{PACKAGE}_built"
+
+    def executable(self, package: str, exe: str) -> Path:
+        return self.install / package / "lib" / package / exe
+
+    def share(self, package: str, *parts) -> Path:
+        return self.install.joinpath(package, "share", package, *parts)
+
+    def needs_build(self) -> bool:
+        """True when install/ lacks an executable or a source file is newer than the last build."""
+        if not self.stamp.exists() or not all(self.executable(p, e).exists()
+                                               for p, exes in EXECUTABLES.items() for e in exes):
+            return True
+        built = self.stamp.stat().st_mtime
+        for p in (f for pkg in PACKAGES for f in (self.src / pkg).rglob("*")):
+            if p.is_file() and "__pycache__" not in p.parts and p.stat().st_mtime > built:
+                return True
+        return False
+
+    def build(self, log=None) -> None:
+        """``colcon build --packages-up-to rvd_ros rvd_example_pd`` into this workspace's build/install/log."""
+        if not self.src.is_dir():
+            raise RunError(f"no ROS 2 workspace sources at {self.src} (set RVD_ROS2_WS)")
+        colcon = Path(sys.executable).with_name("colcon")
+        cmd = [str(colcon) if colcon.exists() else "colcon", "--log-base", str(self.log_base), "build",
+               "--base-paths", str(self.src), "--build-base", str(self.build_base),
+               "--install-base", str(self.install), "--packages-up-to", *PACKAGES,
+               "--event-handlers", "console_direct-", "console_start_end+"]
+        t0 = time.time()
+        proc = subprocess.Popen(cmd, cwd=self.src.parent, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                                start_new_session=True)
+        lines = []
+        try:
+            for line in proc.stdout:                    # colcon's "Starting >>> pkg" / "Finished <<< pkg [2.1s]"
+                lines.append(line)
+                if log and (line.startswith(("Starting", "Finished", "Failed", "Summary"))):
+                    log(f"[colcon] {line.rstrip()} ({time.time() - t0:.0f} s)")
+            code = proc.wait()
+        except KeyboardInterrupt:
+            proc.send_signal(signal.SIGINT)
+            proc.wait()
+            raise
+        if code != 0:
+            raise RunError(f"colcon build failed ({' '.join(cmd)}):\n{''.join(lines)[-4000:]}")
+        self.stamp.parent.mkdir(parents=True, exist_ok=True)
+        self.stamp.write_text(f"{t0}\n")
+        os.utime(self.stamp, (t0, t0))   # sources edited during the build stay "newer"
+
+    def ensure_built(self, log=print) -> None:
+        if self.needs_build():
+            log(f"[rvd] building {', '.join(PACKAGES)} with colcon into {self.install}")
+            self.build(log)
+
+    def environment(self, domain_id: int, base: dict | None = None) -> dict:
+        """The child environment: ``source install/setup.bash`` plus the DDS settings."""
+        env = dict(os.environ if base is None else base)
+        prefixes = [self.install / pkg for pkg in PACKAGES]
+        site = [str(s[-1]) for s in (sorted(pre.glob("lib/python3*/site-packages")) for pre in prefixes) if s]
+        if site:
+            env["PYTHONPATH"] = os.pathsep.join(site + [p for p in [env.get("PYTHONPATH")] if p])
+        venv = Path(sys.prefix)
+        ament = [str(pre) for pre in prefixes] + ([str(venv)] if (venv / "share" / "ament_index").exists() else [])
+        ament += [p for p in env.get("AMENT_PREFIX_PATH", "").split(os.pathsep) if p and p not in ament]
+        env["AMENT_PREFIX_PATH"] = os.pathsep.join(ament)
+        env["ROS_DOMAIN_ID"] = str(domains.validate(domain_id))
+        env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+        profile = self.share(PACKAGE, "config", "fastdds_discovery.xml")
+        if profile.exists():
+            env.setdefault("FASTRTPS_DEFAULT_PROFILES_FILE", str(profile))
+        env["PYTHONUNBUFFERED"] = "1"
+        env.setdefault("RVD_PROGRESS", "0")          # the nodes' logs are files: no progress bars there
+        return env
+
+
+# --- processes ------------------------------------------------------------------------------
+
+def _die_with_parent() -> None:
+    """preexec: SIGTERM to the child if the launcher dies without cleaning up (Linux)."""
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)   # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+
+def command(ws: Workspace, package: str, exe: str, params_file: Path, extra=(), args=(), sim_time=False) -> list[str]:
+    """The command line of one process, as ``ros2 run <package> <exe> [args] --ros-args ...`` (+ ``extra``)."""
+    cmd = [str(ws.executable(package, exe)), *args, "--ros-args", "--params-file", str(params_file)]
+    if sim_time:
+        cmd += ["-p", "use_sim_time:=true"]
+    return cmd + list(extra)
+
+
+def start_process(cmd: list[str], env: dict, log_path: Path) -> subprocess.Popen:
+    """Start one process in its own session (Ctrl-C on the terminal reaches only the launcher), output to a log."""
+    log_path.parent.mkdir(parents=True, exist_ok=True)
+    with open(log_path, "wb") as out:
+        return subprocess.Popen(cmd, env=env, stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT,
+                                start_new_session=True, preexec_fn=_die_with_parent)
+
+
+def start_node(ws: Workspace, node: str, params_file: Path, env: dict, log_dir: Path, extra=(),
+               log_name: str | None = None, args=(), package: str = PACKAGE) -> subprocess.Popen:
+    """Start one executable of a package (``node``) with the run's parameter file."""
+    sim = node not in ("plant_sim", "compose", "bag_player")
+    return start_process(command(ws, package, node, params_file, extra, args, sim_time=sim), env,
+                         log_dir / f"{log_name or node}.log")
+
+
+def stop_processes(procs: dict[str, subprocess.Popen], grace=STOP_GRACE_S) -> dict[str, int]:
+    """SIGINT to every live process, wait; then SIGTERM, wait; then SIGKILL. Returns exit codes."""
+    for sig, wait_s in ((signal.SIGINT, grace[0]), (signal.SIGTERM, grace[1]), (signal.SIGKILL, 5.0)):
+        live = [p for p in procs.values() if p.poll() is None]
+        if not live:
+            break
+        for p in live:
+            try:
+                p.send_signal(sig)
+            except ProcessLookupError:
+                pass
+        deadline = time.monotonic() + wait_s
+        for p in live:
+            try:
+                p.wait(timeout=max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                pass
+    return {n: p.wait() for n, p in procs.items()}
+
+
+class LogEcho:
+    """Echo the WARN/ERROR/FATAL lines of the nodes' log files on the console while they run."""
+
+    def __init__(self, logs: dict[str, Path], out=None, period_s: float = 0.2):
+        self.logs, self.out, self.period_s = logs, out or (lambda s: print(s, file=sys.stderr, flush=True)), period_s
+        self._pos = dict.fromkeys(logs, 0)
+        self._stop = threading.Event()
+        self.lines: list[str] = []
+        self._thread = threading.Thread(target=self._loop, name="rvd-log-echo", daemon=True)
+        self._thread.start()
+
+    def _loop(self) -> None:
+        while not self._stop.wait(self.period_s):
+            self.poll()
+
+    def poll(self) -> None:
+        for name, path in self.logs.items():
+            try:
+                with open(path, "rb") as f:
+                    f.seek(self._pos[name])
+                    chunk = f.read()
+            except OSError:
+                continue
+            end = chunk.rfind(b"\n") + 1
+            self._pos[name] += end
+            for raw in chunk[:end].splitlines():
+                line = raw.decode("utf-8", "replace")
+                if _CONSOLE_LEVELS.match(line):
+                    self.lines.append(line)
+                    self.out(f"[{name}] {line}")
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2)
+        self.poll()
+
+
+# --- one run ----------------------------------------------------------------------------------
+
+@dataclass
+class RunOutcome:
+    """What a run left: results (the plant's npz as a dict), metrics, exit codes, paths."""
+    out_dir: Path
+    results: dict | None
+    metrics: dict | None
+    exit_codes: dict
+    pids: dict
+    domain_id: int
+    interrupted: bool = False
+    label: str = ""
+    logs: dict = field(default_factory=dict)
+    bag: Path | None = None          # the bag directory (= out_dir) when a bag was written
+    results_path: Path | None = None
+    warnings: list = field(default_factory=list)
+
+    @property
+    def intrusions(self) -> list:
+        r = self.results or {}
+        text = r.get("intrusions_json", "[]")
+        return json.loads(text) if isinstance(text, str) else []
+
+    @property
+    def diverged(self) -> str:
+        return str((self.results or {}).get("diverged", "") or "")
+
+    def exit_code(self) -> int:
+        """The launcher's exit code for this run (rvd.exitcodes)."""
+        if self.interrupted:
+            return exitcodes.INTERRUPTED
+        if self.results is None:
+            return exitcodes.FAILURE
+        if self.intrusions:
+            return exitcodes.INTRUDED
+        if self.diverged:
+            return exitcodes.DIVERGED
+        if any(c != 0 for c in self.exit_codes.values()):
+            return exitcodes.FAILURE
+        return exitcodes.OK
+
+
+def load_results(path: Path) -> dict:
+    with np.load(path, allow_pickle=False) as d:
+        return {k: (d[k].item() if d[k].shape == () else d[k]) for k in d.files}
+
+
+def _bag_written(out_dir: Path) -> bool:
+    return any(p.stat().st_size > 8 for p in out_dir.glob("*.mcap"))
+
+
+def run(desc: RunDescription, *, out_dir: Path | None = None, domain_id: int | domains.Lease | None = None,
+        ws: Workspace | None = None, timeout_s: float | None = None, log=print, on_started=None,
+        launch_command: str = "", pd_params_file: Path | None = None, echo: bool = True) -> RunOutcome:
+    """Run ``desc`` over DDS to its end; returns the outcome.
+
+    ``domain_id``: the DDS domain: None for a free one (leased for the run), an id (it must be
+    free: DomainError otherwise), or a :class:`rvd.system.domain.Lease` the caller holds (a test
+    that brings its own participants onto the domain first).
+    ``on_started(procs)`` is called once all processes are started. KeyboardInterrupt (Ctrl-C, or
+    SIGTERM mapped to it by the command line) stops the nodes cleanly and returns with
+    ``interrupted=True``. RunError when a node fails (its ``code``: 2 for invalid parameters).
+    """
+    from ..metrics import compute_metrics
+
+    ws = ws or Workspace()
+    ws.ensure_built(log)
+    out_dir = Path(out_dir or Path.cwd() / "runs" / datetime.now().strftime("%Y%m%d-%H%M%S"))
+    if desc.record and out_dir.is_dir() and ((out_dir / "metadata.yaml").exists() or any(out_dir.glob("*.mcap"))):
+        raise RunError(f"{out_dir} already holds a bag: choose another --out or --bag-name", exitcodes.USAGE)
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise RunError(f"cannot create the output directory {out_dir}: {exc.strerror or exc}") from None
+    results_path = out_dir / "plant_results.npz"
+    results_path.unlink(missing_ok=True)
+    fallback = Path(tempfile.mkdtemp(prefix="rvd-results-"))
+    desc.plant.setdefault("results_path", str(results_path))
+    desc.plant.setdefault("results_fallback_dir", str(fallback))
+    if desc.record:
+        desc.recorder.setdefault("output_dir", str(out_dir.resolve().parent))
+        desc.recorder.setdefault("bag_name", out_dir.resolve().name)
+        desc.recorder.setdefault("launch_command", launch_command)
+        if desc.controller == "external":    # hold truth (and so the plant) until the controller is heard
+            desc.recorder.setdefault("last_topics_timeout_s", 0.0)
+    params = out_dir / "params.yaml"
+    try:
+        params.write_text(desc.params_text())
+    except OSError as exc:
+        raise RunError(f"cannot write {params}: {exc.strerror or exc}") from None
+    pd_params = Path(pd_params_file) if pd_params_file else ws.share(PD_PACKAGE, "config", "pd.yaml")
+    own_lease = not isinstance(domain_id, domains.Lease)
+    lease = domains.lease(domain_id) if own_lease else domain_id
+    env = ws.environment(lease.domain_id)
+    log(f"[rvd] {desc.label()}, {desc.mode}, {desc.cfg.timing.duration_s:g} s on ROS_DOMAIN_ID={lease.domain_id}; "
+        f"output in {out_dir}{f' (recorded, recorder {desc.recorder_placement})' if desc.record else ''}")
+    procs: dict[str, subprocess.Popen] = {}
+    logs: dict[str, Path] = {}
+    interrupted = False
+    failure = None
+    recorder_died = False
+    echoer = None
+    t0 = time.monotonic()
+    try:
+        for spec in desc.processes():
+            pfile = pd_params if spec.own_params_file else params
+            cmd = command(ws, spec.package, spec.executable, pfile, args=spec.args, sim_time=spec.sim_time)
+            logs[spec.name] = out_dir / "logs" / f"{spec.name}.log"
+            procs[spec.name] = start_process(cmd, env, logs[spec.name])
+        if echo:
+            echoer = LogEcho(logs, log)
+        if desc.controller == "external":
+            log(f"[rvd] no controller started: the plant waits up to {desc.plant_values()['startup_timeout_s']:g} s "
+                f"for one node publishing /rvd/wrench_cmd on ROS_DOMAIN_ID={lease.domain_id}, e.g.:\n"
+                f"  ROS_DOMAIN_ID={lease.domain_id} ./scripts/ros2run rvd_example_pd pd_controller --ros-args "
+                f"--params-file {pd_params} -p use_sim_time:=true")
+        pids = {n: p.pid for n, p in procs.items()}
+        (out_dir / "pids.json").write_text(json.dumps(pids) + "\n")
+        if on_started:
+            on_started(procs)
+        plant = procs["plant_sim"]
+        while plant.poll() is None:
+            dead = [n for n, p in procs.items() if p.poll() is not None and n not in (RECORDER, "plant_sim")]
+            if RECORDER in procs and procs[RECORDER].poll() is not None and not recorder_died:
+                recorder_died = True
+                log(f"[rvd] {RECORDER} exited with code {procs[RECORDER].returncode}; the run goes on "
+                    f"(finalize the bag with: rvd-bag repair {out_dir})")
+            if dead:
+                code = procs[dead[0]].returncode
+                failure = RunError(f"{dead[0]} exited with code {code} before the plant finished",
+                                   exitcodes.USAGE if code == exitcodes.USAGE else exitcodes.FAILURE)
+                break
+            if timeout_s is not None and time.monotonic() - t0 > timeout_s:
+                failure = RunError(f"run did not finish within {timeout_s} s")
+                break
+            time.sleep(0.05)
+        else:
+            code = plant.returncode
+            if code in (exitcodes.USAGE, exitcodes.NO_CONTROLLER) or code not in (
+                    exitcodes.OK, exitcodes.DIVERGED, exitcodes.INTRUDED):
+                failure = RunError(f"plant_sim exited with code {code} ({exitcodes.NAMES.get(code, 'crashed')})",
+                                   code if code in (exitcodes.USAGE, exitcodes.NO_CONTROLLER) else exitcodes.FAILURE)
+    except KeyboardInterrupt:
+        interrupted = True
+    finally:
+        # a second Ctrl-C (or a SIGTERM) must not cut the cleanup short
+        previous = {s: signal.signal(s, signal.SIG_IGN) for s in (signal.SIGINT, signal.SIGTERM)}
+        try:
+            codes = stop_processes({n: p for n, p in procs.items() if n != RECORDER})
+            if RECORDER in procs:         # last, so that it records the other nodes' final messages
+                codes.update(stop_processes({RECORDER: procs[RECORDER]}))
+            if echoer is not None:
+                echoer.close()
+        finally:
+            for s, h in previous.items():
+                signal.signal(s, h)
+            if own_lease:
+                lease.release()
+    found = results_path if results_path.exists() else next(iter(sorted(fallback.glob("*.npz"))), None)
+    if found is None or found == results_path:
+        _remove_empty(fallback)
+    if failure is not None and not interrupted:
+        tails = "\n".join(f"--- {n}.log\n" + p.read_text(errors="replace")[-1500:] for n, p in logs.items()
+                          if p.exists())
+        failure.args = (f"{failure}\n{tails}",)
+        raise failure
+    results = load_results(found) if found is not None else None
+    metrics = None
+    if results is not None and results["steps"] > 0:
+        div = results.get("diverged_at_s")
+        metrics = compute_metrics(results["t"], results["x"], results["u"], results["h"],
+                                  diverged_at_s=float(div) if div is not None and np.isfinite(div) else None)
+    warnings = echoer.lines if echoer is not None else []
+    return RunOutcome(out_dir=out_dir, results=results, metrics=metrics, exit_codes=codes, pids=pids if procs else {},
+                      domain_id=lease.domain_id, interrupted=interrupted, label=desc.label(), logs=logs,
+                      bag=out_dir if desc.record and _bag_written(out_dir) else None, results_path=found,
+                      warnings=warnings)
+
+
+def _remove_empty(d: Path) -> None:
+    try:
+        d.rmdir()
+    except OSError:
+        pass
+
+
+def summary_lines(outcome: RunOutcome) -> list[str]:
+    """The counters and speed of a run, for the console (what the user must know, not only in logs)."""
+    r = outcome.results
+    if r is None:
+        return []
+    sim = r["steps"] * r["control_period_s"]
+    wall = r["loop_wall_s"]
+    speed = f" ({sim / wall:.1f}x real time)" if wall and np.isfinite(wall) and wall > 0 else ""
+    lines = [f"{r['mode']}: {r['steps']} steps ({sim:g} s simulated) in {wall:.2f} s wall{speed}; "
+             f"timeouts {r['timeouts']}, retransmissions {r.get('retransmissions', 0)}, watchdog "
+             f"{r.get('watchdog_trips', 0)} trips ({r.get('watchdog_steps', 0)} zero-wrench steps)"]
+    refused = {k[len("refused_commands_"):]: int(v) for k, v in r.items()
+               if k.startswith("refused_commands_") and k != "refused_commands_total" and int(v)}
+    if refused:
+        lines.append("wrenches refused: " + ", ".join(f"{k} {v}" for k, v in sorted(refused.items())))
+    if r["mode"] == "realtime" and "jitter_rms_s" in r:
+        lines.append(f"timer period jitter rms {r['jitter_rms_s'] * 1e3:.2f} ms, max {r['jitter_max_s'] * 1e3:.2f} ms; "
+                     f"overruns {r['overruns']}, late {r['late_commands']}")
+    cyc = r["cycle_s"][r["cycle_s"] >= 0] * 1e3
+    if cyc.size:
+        lines.append(f"cycle (state published -> wrench back) median {np.median(cyc):.2f} ms, "
+                     f"p99 {np.percentile(cyc, 99):.2f} ms")
+    for i in outcome.intrusions:
+        lines.append(f"INTRUDED: node {i['node']!r} published {i['topic']} (first seen at t = {i['t_s']:g} s)")
+    if outcome.diverged:
+        lines.append(f"DIVERGED at t = {r['diverged_at_s']:g} s: {outcome.diverged}")
+    if not r["complete"] and not outcome.interrupted:
+        lines.append(f"the run ended at step {r['steps']} of {r['steps_planned']}: {r.get('end_reason', '')}")
+    if outcome.results_path is not None and outcome.results_path.parent != outcome.out_dir:
+        lines.append(f"results written to {outcome.results_path} (the output directory could not take them)")
+    return lines

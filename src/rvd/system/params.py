@@ -1,0 +1,365 @@
+"""The nodes' parameters, without ROS: names, defaults, checks, and the parameter file of a run.
+
+Every node of ``rvd_ros`` reads ``scenario.*`` (exactly ``ScenarioConfig().flat_parameters()``),
+the ``graph_guard.*`` parameters every node of a run has (docs/interfaces.md, "Who may
+publish"), and its own table below. The ``/**`` section of a parameter file holds the scenario
+only; everything else belongs to a node's section. ``rvd_ros.params.read_parameters`` (the rclpy side)
+validates a node's overrides against these tables; the launcher writes a run's parameter file
+with :func:`params_file_text` and checks a user's file with :func:`check_parameter_file` before
+anything starts, so a typo is one clear line, never a silent default.
+"""
+from __future__ import annotations
+
+import difflib
+import math
+import re
+from dataclasses import MISSING, dataclass, fields
+from typing import Any, Callable
+
+from ..config import ROS_PARAMETERS, ConfigError, ScenarioConfig, parameter_sections, scenario_section, unflatten
+from ..estimation import EstimatorConfig
+from ..safety import GuardConfig
+from ..yamlio import dumps
+from ..wire import (CLOCK_TOPIC, ESTIMATE_TOPIC, ESTIMATOR_STATUS_TOPIC, LOOP_TOPICS, PLANT_STATUS_TOPIC,
+                    RECORDER_STATUS_TOPIC, STATUS_TOPIC, TARGET_TOPIC, TRUTH_TOPIC, WRENCH_TOPIC)
+
+
+@dataclass(frozen=True)
+class NodeParameter:
+    """One node parameter: default, a check returning an error text (or None), a description."""
+    default: Any
+    check: Callable[[Any], str | None]
+    description: str
+
+
+# --- checks ---------------------------------------------------------------------------------
+
+def _number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _choice(*options):
+    return lambda v: None if v in options else f"must be one of {', '.join(options)}, got {v!r}"
+
+
+def _positive(v):
+    return None if _number(v) and v > 0 else f"must be a number > 0, got {v!r}"
+
+
+def _non_negative(v):
+    return None if _number(v) and v >= 0 else f"must be a number >= 0, got {v!r}"
+
+
+def _string(v):
+    return None if isinstance(v, str) else f"must be a string, got {v!r}"
+
+
+def _boolean(v):
+    return None if isinstance(v, bool) else f"must be true or false, got {v!r}"
+
+
+def _count(v):
+    return None if isinstance(v, int) and not isinstance(v, bool) and v >= 0 else f"must be an integer >= 0, got {v!r}"
+
+
+def _positive_int(v):
+    return None if isinstance(v, int) and not isinstance(v, bool) and v >= 1 else f"must be an integer >= 1, got {v!r}"
+
+
+def _string_list(v):
+    if not isinstance(v, (list, tuple)) or not all(isinstance(s, str) for s in v):
+        return f"must be a list of strings, got {v!r}"
+    return None
+
+
+def _node_names(v):
+    err = _string_list(v)
+    if err:
+        return err
+    bad = [s for s in v if not re.fullmatch(r"/?[A-Za-z_][A-Za-z0-9_/]*", s)]
+    return f"not ROS node names: {bad}" if bad else None
+
+
+def _regex(v):
+    if not isinstance(v, str):
+        return f"must be a string (a regular expression), got {v!r}"
+    try:
+        re.compile(v)
+    except re.error as exc:
+        return f"not a valid regular expression ({exc}): {v!r}"
+    return None
+
+
+def _probability(v):
+    return None if _number(v) and 0.0 <= v < 1.0 else f"must be a probability in [0, 1), got {v!r}"
+
+
+def _vector3(v):
+    if not isinstance(v, (list, tuple)) or len(v) != 3 or not all(_number(a) for a in v):
+        return f"must be a list of 3 finite numbers, got {v!r}"
+    return None
+
+
+# --- the tables -----------------------------------------------------------------------------
+
+#: Who may publish each loop topic, by role; every node of a run watches the graph for others
+#: (rvd_ros.graph_guard). Role -> the topics its nodes publish.
+ROLE_TOPICS = {
+    "plant": (CLOCK_TOPIC, TARGET_TOPIC, TRUTH_TOPIC, PLANT_STATUS_TOPIC),
+    "estimator": (ESTIMATE_TOPIC, ESTIMATOR_STATUS_TOPIC),
+    "controller": (WRENCH_TOPIC, STATUS_TOPIC),
+    "recorder": (RECORDER_STATUS_TOPIC,),
+}
+DEFAULT_ROLE_NODES = {"plant": ["plant_sim"], "estimator": ["state_estimator"],
+                      "controller": ["adaptive_controller"], "recorder": ["bag_recorder"]}
+GUARD_POLICIES = ("stop", "flag", "off")
+
+COMMON_PARAMETERS = {
+    "graph_guard.policy": NodeParameter(
+        "stop", _choice(*GUARD_POLICIES),
+        "what a publisher outside the run's description on a loop topic causes: stop (the plant applies "
+        "the zero wrench and ends the run, exit 5), flag (the run goes on, marked intruded, exit 5), "
+        "off (not watched)"),
+    "graph_guard.period_s": NodeParameter(0.25, _positive, "wall time [s] between looks at the ROS graph"),
+    **{f"graph_guard.{role}": NodeParameter(
+        list(names), _node_names,
+        f"nodes that may publish {', '.join(ROLE_TOPICS[role])}"
+        + (" (empty: the one that answers the plant's start-up handshake)" if role == "controller" else ""))
+       for role, names in DEFAULT_ROLE_NODES.items()},
+}
+
+_ESTIMATOR_CHECKS = {"dropout_probability": _probability, "seed": _count,
+                     **{n: _vector3 for n in ("position_bias_m", "attitude_bias_rad", "velocity_bias_mps",
+                                              "rate_bias_radps")}}
+_ESTIMATOR_DOC = {
+    "position_noise_m": "standard deviation of the position noise per axis [m] (pursuer_body)",
+    "attitude_noise_rad": "standard deviation of the attitude noise per axis [rad] (a small rotation)",
+    "velocity_noise_mps": "standard deviation of the velocity noise per axis [m/s]",
+    "rate_noise_radps": "standard deviation of the body-rate noise per axis [rad/s]",
+    "position_bias_m": "constant position bias [m] (3)",
+    "attitude_bias_rad": "constant attitude bias, a rotation vector [rad] (3)",
+    "velocity_bias_mps": "constant velocity bias [m/s] (3)",
+    "rate_bias_radps": "constant body-rate bias [rad/s] (3)",
+    "delay_s": "transport delay [s] on the stamps: the sample of t_k goes out with the truth of t_k + delay "
+               "(rounded up to a period), keeping its stamp",
+    "dropout_probability": "probability that a sample is dropped (never published)",
+    "seed": "seed of the noise and dropout generator (~/reset restarts it)",
+}
+_GUARD_DOC = {
+    "max_age_s": "refuse an estimate older than this [s] against the node's (sim) clock",
+    "max_position_m": "refuse |r| above this [m]",
+    "max_velocity_mps": "refuse |v| above this [m/s]",
+    "max_rate_radps": "refuse |omega| above this [rad/s]",
+    "quaternion_norm_tol": "refuse a quaternion whose norm differs from 1 by more than this",
+    "expected_frame_id": "frame_id an estimate must carry",
+    "expected_child_frame_id": "child_frame_id an estimate must carry",
+}
+
+
+def estimator_config(values: dict) -> EstimatorConfig:
+    """EstimatorConfig from a node's ``estimator.*`` values (lists as floats)."""
+    kw = {}
+    for f in fields(EstimatorConfig):
+        v = values[f"estimator.{f.name}"]
+        kw[f.name] = [float(a) for a in v] if isinstance(v, (list, tuple)) else v
+    return EstimatorConfig(**kw)
+
+
+def guard_config(values: dict) -> GuardConfig:
+    """GuardConfig from a node's ``guard.*`` values."""
+    return GuardConfig(**{f.name: values[f"guard.{f.name}"] for f in fields(GuardConfig)})
+
+
+PLANT_PARAMETERS = {
+    "mode": NodeParameter("lockstep", _choice("lockstep", "realtime"),
+                          "lockstep: wait for the wrench of each step; realtime: wall-clock timer"),
+    "lockstep_timeout_s": NodeParameter(1.0, _positive,
+                                        "lockstep: wall time [s] to wait for the wrench of a step"),
+    "retransmit_period_s": NodeParameter(0.25, _non_negative,
+                                         "lockstep: publish the step again when its wrench is this late [s] "
+                                         "(a lost message costs a retry, not a timeout; 0: never)"),
+    "timeout_policy": NodeParameter("hold_last", _choice("hold_last", "zero"),
+                                    "lockstep: wrench applied after a timeout (last applied one, or zero)"),
+    "speed_factor": NodeParameter(1.0, _positive, "realtime: simulated seconds per wall-clock second"),
+    "startup_timeout_s": NodeParameter(60.0, _positive,
+                                       "wall time [s] to wait for the other nodes and the first wrench"),
+    "results_path": NodeParameter("", _string, ".npz written at the end of the run (empty: none)"),
+    "results_fallback_dir": NodeParameter("", _string, "where the results go when results_path cannot be "
+                                                       "written (full disk); empty: the system's temporary "
+                                                       "directory"),
+    "wait_for_subscribers": NodeParameter(0, _count,
+                                          "extra subscribers (recorders) each of /clock, target and truth must be "
+                                          "matched with, beyond the loop's own, before step 0 is published"),
+    "watchdog_periods": NodeParameter(5, _positive_int,
+                                      "zero wrench from the N-th consecutive control step without a fresh valid "
+                                      "command on, until commands return (flagged on /rvd/plant/status)"),
+    "command_lag_s": NodeParameter(0.0, _non_negative,
+                                   "accept for step k the newest not-yet-applied wrench stamped in "
+                                   "[t_k - lag, t_k] (lag rounded up to whole periods; = the estimator delay)"),
+    "status_period_s": NodeParameter(0.5, _positive, "wall time [s] between /rvd/plant/status messages"),
+}
+ESTIMATOR_PARAMETERS = {
+    **{f"estimator.{f.name}": NodeParameter(f.default_factory() if f.default_factory is not MISSING else f.default,
+                                            _ESTIMATOR_CHECKS.get(f.name, _non_negative), _ESTIMATOR_DOC[f.name])
+       for f in fields(EstimatorConfig)},
+    "status_period_s": NodeParameter(0.5, _positive, "wall time [s] between /rvd/estimator/status messages"),
+}
+CONTROLLER_PARAMETERS = {
+    "publish_status": NodeParameter(True, _boolean, "publish /rvd/controller/status after each wrench"),
+    "auto_activate": NodeParameter(True, _boolean, "lifecycle: configure and activate at start-up (false: stay "
+                                                   "unconfigured until told by change_state or ~/enable)"),
+    **{f"guard.{f.name}": NodeParameter(f.default, _string if isinstance(f.default, str) else _positive,
+                                        _GUARD_DOC[f.name]) for f in fields(GuardConfig)},
+}
+#: The loop topics: what bag_recorder records by default (docs/interfaces.md).
+RECORDED_TOPICS = list(LOOP_TOPICS)
+RECORDER_PARAMETERS = {
+    "topics": NodeParameter(list(RECORDED_TOPICS), _string_list,
+                            "topics to record; each must have a publisher before last_topics are subscribed"),
+    "topic_regex": NodeParameter("^/rvd/", _regex,
+                                 "also record every topic whose name matches this (re.search; empty: none)"),
+    "output_dir": NodeParameter("runs", _string, "directory of the bags (relative: to the working directory)"),
+    "bag_name": NodeParameter("", _string, "bag directory <output_dir>/<bag_name>, file <bag_name>_0.mcap "
+                                           "(empty: rvd_<UTC start time>)"),
+    "compression": NodeParameter("zstd", _choice("zstd", "lz4", "none"), "MCAP chunk compression"),
+    "max_chunk_interval_s": NodeParameter(1.0, _positive, "wall time [s] after which the open chunk is written "
+                                                          "out: the most a SIGKILL loses"),
+    "queue_depth": NodeParameter(1000, _positive_int, "history depth (keep_last) of every subscription"),
+    "discovery_period_s": NodeParameter(0.1, _positive, "wall time [s] between looks at the graph for new topics"),
+    "batch_period_s": NodeParameter(0.005, _positive, "wall time [s] between takes of what the subscriptions hold "
+                                                      "(at most queue_depth messages per topic meanwhile)"),
+    "last_topics": NodeParameter(["/rvd/relative/truth"], _string_list,
+                                 "subscribed only once every other topic of `topics` is subscribed and matched "
+                                 "with all its publishers (so a plant waiting for the recorder on them starts "
+                                 "with the recorder listening everywhere)"),
+    "last_topics_timeout_s": NodeParameter(0.0, _non_negative,
+                                           "subscribe last_topics anyway after this wall time [s] (0: wait as long "
+                                           "as it takes: the bag then holds every message from step 0)"),
+    "launch_command": NodeParameter("", _string, "command line of the launcher, recorded in the bag"),
+    "status_period_s": NodeParameter(1.0, _positive, "wall time [s] between /rvd/recorder/status messages"),
+    "nice": NodeParameter(0, _count, "nice increment of the thread that writes the bag (DDS reception keeps its "
+                                     "priority): > 0 lets the loop nodes go first when CPUs are short, at the risk "
+                                     "of losing messages when the recorder then falls queue_depth behind"),
+}
+NODE_PARAMETERS = {
+    "plant_sim": PLANT_PARAMETERS,
+    "state_estimator": ESTIMATOR_PARAMETERS,
+    "adaptive_controller": CONTROLLER_PARAMETERS,
+    "bag_recorder": RECORDER_PARAMETERS,
+}
+
+
+# --- validation -----------------------------------------------------------------------------
+
+def check_values(node: str, own: dict[str, NodeParameter], given: dict[str, Any]) -> tuple[ScenarioConfig, dict]:
+    """(scenario, {parameter: value}) of ``node`` from its flat overrides; ConfigError naming the first bad one.
+
+    ``given``: every override the node received (the parameter files and ``-p``), flattened
+    (``scenario.orbit.eccentricity``). Unknown names are errors. Values of own and common
+    parameters are checked; defaults fill the rest.
+    """
+    table = {**COMMON_PARAMETERS, **own}
+    flat, values = {}, {}
+    for name, v in given.items():
+        if name.startswith("scenario."):
+            flat[name] = v
+        elif name in table:
+            values[name] = v
+        elif name not in ROS_PARAMETERS and not name.startswith("qos_overrides."):
+            hint = difflib.get_close_matches(name, list(table) + ["scenario"], n=1)
+            known = ", ".join(sorted(own)) or "none besides scenario.* and graph_guard.*"
+            raise ConfigError(f"{name}: unknown parameter of node {node}"
+                              + (f" (did you mean {hint[0]!r}?)" if hint else f" (its own: {known})"))
+    cfg = ScenarioConfig.from_dict(unflatten(flat))
+    for name, spec in table.items():
+        v = values.get(name, spec.default)
+        if isinstance(spec.default, float) and isinstance(v, int) and not isinstance(v, bool):
+            v = float(v)
+        err = spec.check(v)
+        if err:
+            raise ConfigError(f"{name}: {err}")
+        values[name] = v
+    return cfg, values
+
+
+def flatten_section(params: dict, prefix: str = "") -> dict[str, Any]:
+    """A ``ros__parameters`` mapping as dotted names (how rcl hands them to a node)."""
+    out = {}
+    for k, v in params.items():
+        name = f"{prefix}{k}"
+        if isinstance(v, dict):
+            out.update(flatten_section(v, name + "."))
+        else:
+            out[name] = v
+    return out
+
+
+def check_parameter_file(doc: Any, path: str = "<yaml>", nodes=None) -> ScenarioConfig:
+    """The scenario of a user's parameter file, after checking every node section it has.
+
+    ``nodes``: the node names the run will start (default: this package's); a section for
+    another name is allowed (it is not ours to judge) unless it is a near-miss of one of ours.
+    """
+    cfg = ScenarioConfig.from_dict(scenario_section(doc, path))
+    sections = parameter_sections(doc, path)
+    ours = dict(NODE_PARAMETERS) if nodes is None else {n: NODE_PARAMETERS.get(n, {}) for n in nodes}
+    for node, params in sections.items():
+        if node == "/**":
+            continue                                   # the scenario: checked by scenario_section
+        if node not in ours:
+            near = difflib.get_close_matches(node, list(ours), n=1, cutoff=0.8)
+            if near:
+                raise ConfigError(f"{path}: section {node!r}: no such node (did you mean {near[0]!r}?)")
+            continue
+        try:
+            check_values(node, ours[node], flatten_section(params))
+        except ConfigError as exc:
+            raise ConfigError(f"{path}: {node}: {exc}") from None
+    return cfg
+
+
+# --- the parameter file of a run ------------------------------------------------------------
+
+def params_file_text(cfg: ScenarioConfig | None = None, node_values: dict[str, dict] | None = None,
+                     common: dict | None = None) -> str:
+    """A parameter file: ``/**`` = the scenario, then one section per node.
+
+    ``node_values`` overrides the nodes' defaults, e.g. ``{'plant_sim': {'mode': 'realtime'}}``;
+    ``common`` the ``graph_guard.*`` values, written into every node's section.
+    """
+    cfg = cfg or ScenarioConfig()
+    node_values = node_values or {}
+    shared = {name: p.default for name, p in COMMON_PARAMETERS.items()}
+    shared.update(common or {})
+    head = {"/**": {"ros__parameters": {"scenario": cfg.to_dict()}}}
+    sections = {}
+    for node, spec in NODE_PARAMETERS.items():
+        vals = {name: p.default for name, p in spec.items()}
+        vals.update(shared)
+        vals.update(node_values.get(node, {}))
+        if node != "plant_sim":
+            vals = {"use_sim_time": True, **vals}
+        sections[node] = {"ros__parameters": nest(vals)}
+    for node, vals in node_values.items():          # nodes of other packages (e.g. a PD controller)
+        if node not in sections:
+            sections[node] = {"ros__parameters": nest(vals)}
+    return dumps(head) + dumps(sections)
+
+
+def nest(flat: dict) -> dict:
+    """``{'guard.max_age_s': 0.5}`` -> ``{'guard': {'max_age_s': 0.5}}`` (how parameter files spell dotted names)."""
+    out: dict = {}
+    for name, v in flat.items():
+        cur = out
+        parts = name.split(".")
+        for part in parts[:-1]:
+            cur = cur.setdefault(part, {})
+        cur[parts[-1]] = v
+    return out
+
+
+SHIPPED_HEADER = ("# Generated by `python -m rvd.system.params` from rvd.config.ScenarioConfig (the paper scenario)\n"
+                  "# and the nodes' defaults in rvd/system/params.py; do not edit by hand.\n")
+
+if __name__ == "__main__":  # regenerate: python -m rvd.system.params > ros2_ws/src/rvd_ros/config/scenario.yaml
+    print(SHIPPED_HEADER + params_file_text(), end="")
