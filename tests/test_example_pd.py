@@ -29,17 +29,16 @@ import numpy as np
 import pytest
 import yaml
 
+from rvd_example_pd.pd_law import PDParams, TargetRates, pd_wrench
+
+from rvd.attitude import dcm_to_mrp, mrp_to_dcm, mrp_to_quat
+from rvd.config import ScenarioConfig
+from rvd.orbit import lvlh_dcm
+from rvd.plant import Plant, rk4_propagate
+from rvd.relative_dynamics import relative_derivative
+
 ROOT = Path(__file__).resolve().parents[1]
 PKG = ROOT / "ros2_ws" / "src" / "rvd_example_pd"
-sys.path.insert(0, str(PKG))
-
-from rvd_example_pd.pd_law import PDParams, TargetRates, pd_wrench  # noqa: E402
-
-from rvd.attitude import dcm_to_mrp, mrp_to_dcm, mrp_to_quat  # noqa: E402
-from rvd.config import ScenarioConfig  # noqa: E402
-from rvd.orbit import lvlh_dcm  # noqa: E402
-from rvd.plant import Plant, rk4_propagate  # noqa: E402
-from rvd.relative_dynamics import relative_derivative  # noqa: E402
 
 T = 0.1        # control period [s]
 DURATION = 200.0
@@ -253,12 +252,13 @@ def test_running_node_answers_with_the_estimate_stamp_and_holds_on_nan():
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
     assert os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE") == "LOCALHOST" and os.environ.get("ROS_DOMAIN_ID")
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(PKG), os.environ.get("PYTHONPATH", "")]))
+    ctx_domain = int(os.environ["ROS_DOMAIN_ID"])
+    env = dict(os.environ)
     proc = subprocess.Popen([sys.executable, "-m", "rvd_example_pd.pd_controller_node", "--ros-args",
                              "--params-file", str(PKG / "config" / "pd.yaml")],
                             env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     ctx = rclpy.Context()
-    rclpy.init(context=ctx)
+    rclpy.init(context=ctx, domain_id=ctx_domain)
     node = executor = None
     try:
         node = rclpy.create_node("test_pd_client", context=ctx)
@@ -326,6 +326,14 @@ def test_running_node_answers_with_the_estimate_stamp_and_holds_on_nan():
                                    rtol=1e-9, atol=1e-9)
             u_prev = u
             plant.step(u, T)
+        # hostile bytes on both inputs: refused, and the node still answers
+        for junk in (b"\x00\x01\x00\x00" + b"\xff" * 9, b"12345678", bytes(range(256)) * 40):
+            pub_est.publish(junk)
+            pub_tgt.publish(junk)
+        stamp_ns = 10 ** 9 * 8
+        pub_tgt.publish(_odometry(stamp_ns, "eci", "target_lvlh", *target_fields(plant)))
+        m = answer(stamp_ns, _odometry(stamp_ns, "target_lvlh", "pursuer_body", *estimate_fields(plant.x)))
+        assert m is not None and proc.poll() is None, "pd_controller stopped answering after hostile bytes"
     finally:
         if executor is not None:
             executor.shutdown()

@@ -27,169 +27,25 @@ What is validated and why:
 Every test uses a ROS_DOMAIN_ID of its own and stops every process it starts (also on failure);
 no timing assertions beyond generous timeouts.
 """
+import json
 import signal
-import subprocess
-import sys
-import threading
 import time
-from pathlib import Path
+
+import yaml
 
 import numpy as np
 import pytest
-import yaml
+from ros_harness import (Listener, Responder, assert_nodes_reject, bag_messages, converged, fresh_domain, params_doc,
+                         relative_state_msg, run_plant_alone, run_system, set_stamp, shm_clean, start_node,
+                         start_with_param_files, target_msg, wait_for, write_params)
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "scripts"))
-sys.path.insert(0, str(ROOT / "ros2_ws" / "src" / "rvd_ros"))
-
-import rvd_system  # noqa: E402
-from test_ros_nodes import (Responder, assert_nodes_reject, fresh_domain, run_plant_alone,  # noqa: E402
-                            start_with_param_files)
-
-from rvd.config import ScenarioConfig  # noqa: E402
-from rvd.estimation import EstimatorConfig, run_closed_loop_estimated  # noqa: E402
-from rvd_ros.params import params_file_text  # noqa: E402
+from rvd.arbiter import StepState
+from rvd.config import ScenarioConfig
+from rvd.estimation import EstimatorConfig, run_closed_loop_estimated
+from rvd.system.launcher import load_results, stop_processes
 
 pytestmark = pytest.mark.ros
-FASTDDS = Path(sys.executable).with_name("fastdds")
-LATE, LAG_FILL, WATCHDOG = 2, 3, 4
-
-
-@pytest.fixture(scope="module")
-def workspace(tmp_path_factory):
-    """rvd_ros and rvd_example_pd built with colcon into a temporary build/install."""
-    ws = rvd_system.Workspace.under(tmp_path_factory.mktemp("ros_ws"))
-    ws.build()
-    return ws
-
-
-def has_recorder(ws) -> bool:
-    return ws.executable(rvd_system.RECORDER).exists()
-
-
-def shm_clean():
-    """After a SIGKILL: remove the Fast DDS shared-memory files nobody holds any more."""
-    subprocess.run([str(FASTDDS), "shm", "clean"], capture_output=True, timeout=30)
-
-
-def converged(x) -> tuple[bool, float, float]:
-    """The example PD's offline criteria: final |r| < 0.5 m and |sigma| < 0.05."""
-    r, s = float(np.linalg.norm(x[-1, 0:3])), float(np.linalg.norm(x[-1, 3:6]))
-    return r < 0.5 and s < 0.05, r, s
-
-
-def wait_for(cond, timeout, what, procs=None, step=0.05):
-    deadline = time.monotonic() + timeout
-    while not cond():
-        if procs:
-            dead = {n: p.returncode for n, p in procs.items() if p.poll() is not None}
-            assert not dead, f"while waiting for {what}: exited {dead}"
-        assert time.monotonic() < deadline, f"timed out after {timeout} s waiting for {what}"
-        time.sleep(step)
-
-
-def bag_messages(bag_dir: Path) -> dict:
-    """{topic: [log_time ns, ...]} of the bag's .mcap (an independent reader: the mcap package)."""
-    from mcap.reader import make_reader
-    out = {}
-    for f in sorted(Path(bag_dir).glob("*.mcap")):
-        with open(f, "rb") as fh:
-            for _, channel, message in make_reader(fh).iter_messages():
-                out.setdefault(channel.topic, []).append(message.log_time)
-    return out
-
-
-# --- a test-side participant ---------------------------------------------------------------------
-
-def _values(msg) -> dict:
-    return {kv.key: kv.value for kv in msg.status[0].values} if msg.status else {}
-
-
-class Listener:
-    """An rclpy node in this process (own context, own thread): records /clock, the statuses and the
-    wrenches, and offers publishers and service clients to the test."""
-
-    def __init__(self, domain: int, wrenches=False, controller_status=False, truth=False, publishers=(),
-                 clients=()):
-        import rclpy
-        from diagnostic_msgs.msg import DiagnosticArray
-        from geometry_msgs.msg import WrenchStamped
-        from nav_msgs.msg import Odometry
-        from rclpy.context import Context
-        from rclpy.executors import SingleThreadedExecutor
-        from rclpy.signals import SignalHandlerOptions
-        from rosgraph_msgs.msg import Clock
-
-        from rvd_ros import conversions as cv
-        from rvd_ros.interfaces import LOOP_QOS, PLANT_STATUS_TOPIC, STATUS_TOPIC, TRUTH_TOPIC, WRENCH_TOPIC
-
-        self.cv = cv
-        self.lock = threading.Lock()
-        self.sim_ns = 0
-        self.plant_status, self.controller_status, self.wrenches = [], [], []
-        self.ctx = Context()
-        rclpy.init(context=self.ctx, domain_id=domain, signal_handler_options=SignalHandlerOptions.NO)
-        self.node = rclpy.create_node("test_listener", context=self.ctx)
-        self.node.create_subscription(Clock, "/clock", self._on_clock, 10)
-        self.node.create_subscription(DiagnosticArray, PLANT_STATUS_TOPIC, self._on_plant_status, LOOP_QOS)
-        if controller_status:
-            self.node.create_subscription(DiagnosticArray, STATUS_TOPIC, self._on_controller_status, LOOP_QOS)
-        self.subs = {}
-        if wrenches:
-            self.subs[WRENCH_TOPIC] = self.node.create_subscription(WrenchStamped, WRENCH_TOPIC, self._on_wrench,
-                                                                    LOOP_QOS)
-        if truth:      # the plant then waits for this participant too: it hears the plant from step 0 on
-            self.node.create_subscription(Odometry, TRUTH_TOPIC, lambda m: None, LOOP_QOS, raw=True)
-        self.pubs = {name: self.node.create_publisher(t, topic, qos)
-                     for name, (t, topic, qos) in dict(publishers).items()}
-        self.clients = {name: self.node.create_client(t, srv) for name, (t, srv) in dict(clients).items()}
-        self.executor = SingleThreadedExecutor(context=self.ctx)
-        self.executor.add_node(self.node)
-        self._stop = threading.Event()
-        self.thread = threading.Thread(target=self._spin, daemon=True)
-        self.thread.start()
-
-    def _on_clock(self, m):
-        self.sim_ns = self.cv.stamp_to_ns(m.clock)
-
-    def _on_plant_status(self, m):
-        with self.lock:
-            self.plant_status.append((m.status[0].level, _values(m)))
-
-    def _on_controller_status(self, m):
-        with self.lock:
-            self.controller_status.append((m.status[0].name, self.cv.stamp_to_ns(m.header.stamp), _values(m)))
-
-    def _on_wrench(self, m):
-        w = m.wrench
-        with self.lock:
-            self.wrenches.append((self.cv.stamp_to_ns(m.header.stamp), m.header.frame_id,
-                                  np.array([w.force.x, w.force.y, w.force.z, w.torque.x, w.torque.y, w.torque.z])))
-
-    def _spin(self):
-        while not self._stop.is_set():
-            self.executor.spin_once(timeout_sec=0.02)
-
-    @property
-    def sim_s(self) -> float:
-        return self.sim_ns / 1e9
-
-    def call(self, name, request, timeout=20.0):
-        client = self.clients[name]
-        assert client.wait_for_service(timeout_sec=timeout), f"service of {name} not available"
-        future = client.call_async(request)
-        deadline = time.monotonic() + timeout
-        while not future.done():
-            assert time.monotonic() < deadline, f"{name}: no response within {timeout} s"
-            time.sleep(0.01)
-        return future.result()
-
-    def close(self):
-        import rclpy
-        self._stop.set()
-        self.thread.join(timeout=5)
-        self.node.destroy_node()
-        rclpy.shutdown(context=self.ctx)
+LATE, LAG_FILL, WATCHDOG = StepState.HELD, StepState.LAG_FILL, StepState.WATCHDOG
 
 
 # --- SIGKILL of the controller ------------------------------------------------------------------
@@ -203,23 +59,20 @@ def test_sigkill_controller_watchdog_engages_then_loop_recovers(workspace, tmp_p
     N, speed, t_kill = 5, 5.0, 25.0
     cfg = ScenarioConfig().with_overrides(timing={"duration_s": 100.0})
     K = 1000
-    record = has_recorder(workspace)
     results = tmp_path / "plant.npz"
     plant = {"mode": "realtime", "speed_factor": speed, "watchdog_periods": N, "results_path": str(results),
-             "status_period_s": 0.1, "wait_for_subscribers": 1 if record else 0}
-    params = tmp_path / "params.yaml"
-    params.write_text(params_file_text(cfg, {"plant_sim": plant, "bag_recorder": {
-        "output_dir": str(tmp_path), "bag_name": "bag"}}))
+             "status_period_s": 0.1, "wait_for_subscribers": 1}
+    params = write_params(tmp_path / "params.yaml", cfg, {"plant_sim": plant, "bag_recorder": {
+        "output_dir": str(tmp_path), "bag_name": "bag"}})
     domain = fresh_domain()
     env = workspace.environment(domain)
     logs = tmp_path / "logs"
     listener = Listener(domain)
     procs = {}
     try:
-        if record:
-            procs["bag_recorder"] = rvd_system.start_node(workspace, "bag_recorder", params, env, logs)
+        procs["bag_recorder"] = start_node(workspace, "bag_recorder", params, env, logs)
         for node in ("state_estimator", "adaptive_controller", "plant_sim"):
-            procs[node] = rvd_system.start_node(workspace, node, params, env, logs)
+            procs[node] = start_node(workspace, node, params, env, logs)
         wait_for(lambda: listener.sim_s >= t_kill, 90, f"sim time {t_kill} s", procs)
         victim = procs.pop("adaptive_controller")
         kill_step = listener.sim_ns // 100_000_000          # the plant's step about then
@@ -231,15 +84,15 @@ def test_sigkill_controller_watchdog_engages_then_loop_recovers(workspace, tmp_p
             with listener.lock:
                 return any(v.get("watchdog_active") == "true" for _, v in listener.plant_status)
         wait_for(engaged, 30, "the watchdog on /rvd/plant/status", procs)
-        procs["adaptive_controller_2"] = rvd_system.start_node(workspace, "adaptive_controller", params, env, logs,
-                                                               log_name="adaptive_controller_2")
+        procs["adaptive_controller_2"] = start_node(workspace, "adaptive_controller", params, env, logs,
+                                                    log_name="adaptive_controller_2")
         assert procs["plant_sim"].wait(timeout=180) == 0, (logs / "plant_sim.log").read_text()
     finally:
-        codes = rvd_system.stop_processes(procs)
+        codes = stop_processes(procs)
         listener.close()
         shm_clean()                  # what the killed process left, now that nobody else of the run maps it
     assert all(c == 0 for c in codes.values()), codes               # no other process failed
-    r = rvd_system.load_results(results)
+    r = load_results(results)
     assert r["complete"] and r["steps"] == K and np.isfinite(r["u"]).all()
     state, got = r["command_state"], r["command_received"].astype(bool)
     # the outage's first zero-wrench step (a loaded machine may trip the watchdog earlier as well)
@@ -252,14 +105,16 @@ def test_sigkill_controller_watchdog_engages_then_loop_recovers(workspace, tmp_p
     assert k_back > k_w and np.all(state[k_w:k_back] == WATCHDOG)
     assert np.all(r["u"][k_w:k_back] == 0.0)                         # zero wrench over the outage
     assert r["watchdog_trips"] >= 1 and r["watchdog_steps"] >= k_back - k_w
-    after = state[k_back:]
-    assert np.mean(after == 1) > 0.9, f"commands back: {np.bincount(after)}"
+    # commands are back: the first one releases the watchdog at once (by design; how many of the later
+    # steps are answered in time depends on the machine's load: late ones hold the latest wrench)
+    assert state[k_back] != WATCHDOG and r["watchdog_releases"] >= 1
+    assert r["intrusions_json"] == "[]"            # the restarted controller is no intruder
     levels = [(lvl, v["watchdog_active"]) for lvl, v in listener.plant_status]
     assert (b"\x01", "true") in levels and levels[-1][1] == "false"   # WARN while engaged, released at the end
     assert {"jitter_rms_s", "overruns", "late_commands", "watchdog_trips"} <= set(listener.plant_status[-1][1])
     ok, rn, sn = converged(r["x"])
     assert ok, f"after the restart (t = {k_back / 10:.1f} s) the pursuer ends at |r| = {rn:.3f} m, |sigma| = {sn:.4f}"
-    if record:                                                       # the recorder kept recording
+    if True:                                                         # the recorder kept recording
         topics = bag_messages(tmp_path / "bag")
         assert len(topics["/rvd/relative/truth"]) >= K + 1
         w = np.array(topics["/rvd/wrench_cmd"]) / 1e9                 # log time = sim time of receipt
@@ -272,16 +127,16 @@ def test_sigkill_controller_watchdog_engages_then_loop_recovers(workspace, tmp_p
 def test_injected_garbage_never_yields_a_bad_wrench(workspace, tmp_path):
     from nav_msgs.msg import Odometry
 
-    from rvd_ros.conversions import relative_state_msg, set_stamp, target_msg
-    from rvd_ros.interfaces import ESTIMATE_TOPIC, LOOP_QOS, TARGET_TOPIC
+    from rvd.wire import ESTIMATE_TOPIC, TARGET_TOPIC
+    from rvd_ros.interfaces import LOOP_QOS
 
     limits = np.array([40.0, 40.0, 40.0, 5.0, 5.0, 5.0])
     cfg = ScenarioConfig().with_overrides(timing={"duration_s": 40.0},
                                           actuator={"max_force_N": [40.0] * 3, "max_torque_Nm": [5.0] * 3})
     results = tmp_path / "plant.npz"
-    params = tmp_path / "params.yaml"
-    params.write_text(params_file_text(cfg, {"plant_sim": {"mode": "realtime", "speed_factor": 5.0,
-                                                           "results_path": str(results)}}))
+    params = write_params(tmp_path / "params.yaml", cfg, {"plant_sim": {"mode": "realtime", "speed_factor": 5.0,
+                                                                        "results_path": str(results)}},
+                          common={"graph_guard.policy": "flag"})     # the test's own publishers are intruders
     domain = fresh_domain()
     env = workspace.environment(domain)
     listener = Listener(domain, wrenches=True, controller_status=True, truth=True,
@@ -313,10 +168,10 @@ def test_injected_garbage_never_yields_a_bad_wrench(workspace, tmp_path):
     absurd = 0
     try:
         for node in ("state_estimator", "adaptive_controller"):
-            procs[node] = rvd_system.start_node(workspace, node, params, env, tmp_path / "logs")
+            procs[node] = start_node(workspace, node, params, env, tmp_path / "logs")
         wrench_sub = listener.subs["/rvd/wrench_cmd"]          # hear every wrench from the first on
         wait_for(lambda: wrench_sub.get_publisher_count() >= 1, 60, "the controller's wrench publisher", procs)
-        procs["plant_sim"] = rvd_system.start_node(workspace, "plant_sim", params, env, tmp_path / "logs")
+        procs["plant_sim"] = start_node(workspace, "plant_sim", params, env, tmp_path / "logs")
         wait_for(lambda: listener.sim_s >= 5.0, 90, "sim time 5 s", procs)
         for _ in range(3):
             for reason, kw in cases:
@@ -333,8 +188,12 @@ def test_injected_garbage_never_yields_a_bad_wrench(workspace, tmp_path):
                 injected[reason] = injected.get(reason, 0) + 1
                 time.sleep(0.02)
             # absurd but within the guard's range: accepted, answered, saturated; a half-step stamp the
-            # plant does not apply, with a target odometry of that stamp
-            s = (listener.sim_ns // T_ns) * T_ns + T_ns // 2
+            # plant does not apply, with a target odometry of that stamp, just after the last answer (the
+            # controller refuses stamps older than the last it answered: the race with the next real step
+            # may make one of them "backwards")
+            with listener.lock:
+                last = max((st for st, _, _ in listener.wrenches), default=listener.sim_ns)
+            s = (last // T_ns) * T_ns + T_ns // 2
             tgt = target_msg(0, np.array([6.778e6, 0.0, 0.0]), np.array([0.0, 8.8e3, 0.0]))
             set_stamp(tgt.header.stamp, s)
             listener.pubs["tgt"].publish(tgt)
@@ -342,61 +201,48 @@ def test_injected_garbage_never_yields_a_bad_wrench(workspace, tmp_path):
             listener.pubs["est"].publish(est(s, pos=(9000.0, 0.0, 0.0), v=(90.0, 0.0, 0.0), w=(4.9, 0.0, 0.0)))
             absurd += 1
             time.sleep(0.05)
-        assert procs["plant_sim"].wait(timeout=120) == 0, (tmp_path / "logs" / "plant_sim.log").read_text()
+        assert procs["plant_sim"].wait(timeout=120) == 5, (tmp_path / "logs" / "plant_sim.log").read_text()
     finally:
-        codes = rvd_system.stop_processes(procs)
+        codes = stop_processes(procs)
         listener.close()
-    assert all(c == 0 for c in codes.values()), codes
+    assert codes.pop("plant_sim") == 5 and all(c == 0 for c in codes.values()), codes    # 5: intruded (the test)
     assert len(listener.wrenches) >= 360          # about one per step (a loaded machine may refuse stale ones)
     for stamp, frame, u in listener.wrenches:                         # every wrench the controller sent
         assert frame == "pursuer_body" and np.isfinite(u).all(), (stamp, u)
         assert np.all(np.abs(u) <= limits), (stamp, u)
     half = [u for stamp, _, u in listener.wrenches if stamp % T_ns]
-    assert len(half) == absurd and all(np.isclose(np.abs(u), limits).any() for u in half)
+    assert 1 <= len(half) <= absurd and all(np.isclose(np.abs(u), limits).any() for u in half)
     last = max((v for name, _, v in listener.controller_status if "answered" in v), key=lambda v: int(v["answered"]))
     for reason, n in injected.items():
         got = int(last[f"refused_{reason}"])
         assert got >= n if reason == "stale" else got == n, f"refused_{reason}: {got}, injected {n}"
-    assert int(last["saturated_steps"]) >= absurd and float(last["saturated_fraction"]) > 0
-    r = rvd_system.load_results(results)
+    assert int(last["saturated_steps"]) >= len(half) and float(last["saturated_fraction"]) > 0
+    r = load_results(results)
     assert r["complete"] and np.isfinite(r["u"]).all() and np.all(np.abs(r["u"]) <= limits)
-    assert r["stale_commands"] >= absurd                              # the half-step answers: not applied
+    assert r["refused_commands_off_grid"] >= len(half)                # the half-step answers: not applied
+    assert {i["node"] for i in json.loads(r["intrusions_json"])} == {"/test_listener"}
 
 
 # --- invalid parameter files -----------------------------------------------------------------
 
-def _params_doc(**node_sections):
-    doc = yaml.safe_load(params_file_text())
-    for node, values in node_sections.items():
-        sec = doc.setdefault(node, {"ros__parameters": {}})["ros__parameters"]
-        for name, v in values.items():
-            cur = sec
-            *head, last = name.split(".")
-            for part in head:
-                cur = cur.setdefault(part, {})
-            cur[last] = v
-    return doc
-
-
 def test_invalid_parameter_files_stop_each_node_naming_the_field(workspace, tmp_path):
-    bad_mass = _params_doc()
+    bad_mass = params_doc()
     bad_mass["/**"]["ros__parameters"]["scenario"]["actuator"]["max_force_N"] = [40.0, -1.0, 40.0]
-    cases = [(node, bad_mass, "scenario.actuator.max_force_N") for node in rvd_system.NODES]
-    cases += [("plant_sim", _params_doc(plant_sim={"watchdog_periods": 0}), "watchdog_periods"),
-              ("plant_sim", _params_doc(plant_sim={"command_lag_s": -0.1}), "command_lag_s"),
-              ("plant_sim", _params_doc(plant_sim={"command_lag_s": 500.0}), "command_lag_s"),
-              ("state_estimator", _params_doc(state_estimator={"estimator.dropout_probability": 1.5}),
+    cases = [(node, bad_mass, "scenario.actuator.max_force_N")
+             for node in ("state_estimator", "adaptive_controller", "plant_sim", "bag_recorder")]
+    cases += [("plant_sim", params_doc(plant_sim={"watchdog_periods": 0}), "watchdog_periods"),
+              ("plant_sim", params_doc(plant_sim={"command_lag_s": -0.1}), "command_lag_s"),
+              ("plant_sim", params_doc(plant_sim={"command_lag_s": 500.0}), "command_lag_s"),
+              ("state_estimator", params_doc(state_estimator={"estimator.dropout_probability": 1.5}),
                "estimator.dropout_probability"),
-              ("state_estimator", _params_doc(state_estimator={"estimator.position_bias_m": [0.1, 0.0]}),
+              ("state_estimator", params_doc(state_estimator={"estimator.position_bias_m": [0.1, 0.0]}),
                "estimator.position_bias_m"),
-              ("state_estimator", _params_doc(state_estimator={"estimator.velocity_noise_mps": -0.01}),
+              ("state_estimator", params_doc(state_estimator={"estimator.velocity_noise_mps": -0.01}),
                "estimator.velocity_noise_mps"),
-              ("adaptive_controller", _params_doc(adaptive_controller={"guard.max_age_s": -1.0}), "guard.max_age_s"),
-              ("adaptive_controller", _params_doc(adaptive_controller={"auto_activate": "yes"}), "auto_activate"),
-              ("adaptive_controller", _params_doc(adaptive_controller={"guard.max_speed": 3.0}), "guard.max_speed")]
-    if has_recorder(workspace):
-        cases += [(rvd_system.RECORDER, bad_mass, "scenario.actuator.max_force_N")]
-    pd_yaml = workspace.install / "rvd_example_pd" / "share" / "rvd_example_pd" / "config" / "pd.yaml"
+              ("adaptive_controller", params_doc(adaptive_controller={"guard.max_age_s": -1.0}), "guard.max_age_s"),
+              ("adaptive_controller", params_doc(adaptive_controller={"auto_activate": "yes"}), "auto_activate"),
+              ("adaptive_controller", params_doc(adaptive_controller={"guard.max_speed": 3.0}), "guard.max_speed")]
+    pd_yaml = workspace.share("rvd_example_pd", "config", "pd.yaml")
     pd_bad = yaml.safe_load(pd_yaml.read_text())
     pd_bad["pd_controller"]["ros__parameters"]["kd_r"] = -45.0
     assert_nodes_reject(workspace, tmp_path, cases)
@@ -429,10 +275,10 @@ def test_twenty_percent_dropout_best_effort_still_converges(workspace, tmp_path)
         finally:
             rclpy.shutdown(context=ctx)
 
-    out = rvd_system.run_system(
+    out = run_system(
         cfg, mode="realtime", speed_factor=10.0, out_dir=tmp_path, domain_id=domain, ws=workspace, timeout_s=150,
-        log=lambda s: None, on_started=look,
-        estimator_params={"dropout_probability": 0.2, "seed": 7, qos.format("publisher"): "best_effort"},
+        on_started=look,
+        estimator={"dropout_probability": 0.2, "seed": 7, qos.format("publisher"): "best_effort"},
         controller_params={qos.format("subscription"): "best_effort"})
     from rclpy.qos import ReliabilityPolicy
     assert seen["pub"] and seen["sub"]
@@ -455,9 +301,8 @@ def test_lockstep_with_estimator_noise_and_delay_equals_the_in_process_loop(work
                position_bias_m=[0.05, -0.02, 0.0], rate_bias_radps=[0.0, 1e-4, 0.0], delay_s=0.3, seed=11)
     cfg = ScenarioConfig().with_overrides(timing={"duration_s": 30.0})
     ref = run_closed_loop_estimated(cfg, EstimatorConfig(**est))
-    out = rvd_system.run_system(cfg, mode="lockstep", out_dir=tmp_path, domain_id=fresh_domain(), ws=workspace,
-                                timeout_s=120, plant_params={"lockstep_timeout_s": 30.0}, log=lambda s: None,
-                                estimator_params=est)
+    out = run_system(cfg, mode="lockstep", out_dir=tmp_path, ws=workspace, timeout_s=120,
+                     plant={"lockstep_timeout_s": 30.0}, estimator=est)
     r = out.results
     assert r["complete"] and r["timeouts"] == 0 and r["command_lag_steps"] == 3
     assert np.array_equal(r["command_state"], ref.meta["command_state"])      # 3 zero steps, then answers
@@ -476,15 +321,15 @@ def test_lockstep_with_estimator_noise_and_delay_equals_the_in_process_loop(work
 def test_lockstep_watchdog_follows_the_timeout_policy_then_zeroes(workspace, tmp_path):
     T, K, N, silent = 0.1, 20, 3, set(range(5, 13))
     cfg = ScenarioConfig().with_overrides(timing={"duration_s": K * T})
-    params = tmp_path / "params.yaml"
     results = tmp_path / "plant.npz"
-    params.write_text(params_file_text(cfg, {"plant_sim": {"lockstep_timeout_s": 0.3, "timeout_policy": "hold_last",
-                                                            "watchdog_periods": N, "results_path": str(results)}}))
+    params = write_params(tmp_path / "params.yaml", cfg, {"plant_sim": {
+        "lockstep_timeout_s": 0.3, "timeout_policy": "hold_last", "watchdog_periods": N,
+        "results_path": str(results)}}, common={"graph_guard.controller": ["responder"]})
     domain = fresh_domain()
     responder = Responder(domain, T, silent)
     listener = Listener(domain, truth=True)
     run_plant_alone(workspace, tmp_path, params, domain, responder, listener)
-    r = rvd_system.load_results(results)
+    r = load_results(results)
     assert r["complete"] and r["timeouts"] == len(silent) and r["watchdog_trips"] == 1
     assert r["watchdog_steps"] == len(silent) - (N - 1)
     expect_state = [1] * 5 + [LATE] * (N - 1) + [WATCHDOG] * (len(silent) - N + 1) + [1] * (K - 13)

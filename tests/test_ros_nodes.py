@@ -227,7 +227,7 @@ def test_sigint_to_launcher_stops_everything_cleanly(workspace, tmp_path):
             time.sleep(0.1)
         assert launcher.poll() is None, launcher.communicate()[0]
         time.sleep(1.0)
-        pids = json.loads((out / "pids.json").read_text())
+        pids = json.loads((out / "run.json").read_text())["pids"]
         assert all(_alive(p) for p in pids.values())
         shm = set().union(*(_mapped_shm(p) for p in pids.values()))
         assert shm, "the nodes map no Fast DDS shared memory: nothing to check"

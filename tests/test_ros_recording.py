@@ -35,8 +35,8 @@ What is validated and why:
   when it is composed with the plant (the whole process stops); ``compose`` refuses an unknown
   node name.
 
-Each test runs on a ROS_DOMAIN_ID of its own (100..199, skipping domains in use on this host) and
-stops every process it starts, also on failure. No assertion depends on the machine's speed
+Each test runs on a ROS_DOMAIN_ID of its own (leased: rvd.system.domain) and stops every process it
+starts, also on failure. No assertion depends on the machine's speed
 except the SIGKILL bound, which has a second of slack over the 1 s chunk interval.
 """
 import json
@@ -44,7 +44,6 @@ import os
 import re
 import signal
 import subprocess
-import sys
 import threading
 import time
 from pathlib import Path
@@ -52,44 +51,22 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from ros_harness import PY, ROOT, cli_env, fresh_domain, node_command, run_system, start_node, write_params
 from rosbags.highlevel import AnyReader
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "scripts"))
-sys.path.insert(0, str(ROOT / "ros2_ws" / "src" / "rvd_ros"))
-
-import rvd_system  # noqa: E402
-
-from rvd.config import ScenarioConfig  # noqa: E402
-from rvd.simulation import run_closed_loop  # noqa: E402
-from rvd.recording import message_schema  # noqa: E402
-from rvd.recording.repair import is_finalized, recover_records  # noqa: E402
-from rvd.recording.runs import odometry_to_state, scenario_from_yaml, wrench_to_array  # noqa: E402
-from rvd_ros.params import params_file_text  # noqa: E402
+from rvd.config import ScenarioConfig
+from rvd.recording import message_schema
+from rvd.recording.repair import is_finalized, recover_records
+from rvd.recording.runs import odometry_to_state, scenario_from_yaml, wrench_to_array
+from rvd.simulation import run_closed_loop
+from rvd.system.launcher import RunError, load_results, stop_processes
+from rvd.wire import (CLOCK_TOPIC as CLOCK, ESTIMATE_TOPIC as ESTIMATE, STATUS_TOPIC as STATUS,
+                      TARGET_TOPIC as TARGET, TOPIC_TYPES, TRUTH_TOPIC as TRUTH, WRENCH_TOPIC as WRENCH)
 
 pytestmark = pytest.mark.ros
-PY = sys.executable
-BIN = Path(sys.executable).parent
-_DOMAINS_TAKEN = {int(os.environ.get("ROS_DOMAIN_ID", "0"))}
-
-CLOCK, TARGET, TRUTH, ESTIMATE, WRENCH, STATUS = (
-    "/clock", "/rvd/target/odom", "/rvd/relative/truth", "/rvd/relative/estimate", "/rvd/wrench_cmd",
-    "/rvd/controller/status")
-TYPES = {CLOCK: "rosgraph_msgs/msg/Clock", TARGET: "nav_msgs/msg/Odometry", TRUTH: "nav_msgs/msg/Odometry",
-         ESTIMATE: "nav_msgs/msg/Odometry", WRENCH: "geometry_msgs/msg/WrenchStamped",
-         STATUS: "diagnostic_msgs/msg/DiagnosticArray"}
+BIN = Path(PY).parent
+TYPES = {t: TOPIC_TYPES[t] for t in (CLOCK, TARGET, TRUTH, ESTIMATE, WRENCH, STATUS)}
 DURATION_S = 60.0
-
-
-def fresh_domain() -> int:
-    """A ROS_DOMAIN_ID in 100..199 of this test alone (pid-derived, skipping domains in use here)."""
-    for i in range(100):
-        d = 100 + (os.getpid() * 13 + 37 * len(_DOMAINS_TAKEN) + 50 + i) % 100
-        if d in _DOMAINS_TAKEN or Path(f"/dev/shm/fastrtps_port{7411 + 250 * d}").exists():
-            continue
-        _DOMAINS_TAKEN.add(d)
-        return d
-    raise RuntimeError("no free ROS_DOMAIN_ID in 100..199")
 
 
 def ns(stamp) -> int:
@@ -114,23 +91,14 @@ def read_with_rosbags(path: Path) -> tuple[dict, dict]:
 
 
 @pytest.fixture(scope="module")
-def workspace(tmp_path_factory):
-    """rvd_ros built with colcon into a temporary build/install."""
-    ws = rvd_system.Workspace.under(tmp_path_factory.mktemp("ros_ws_rec"))
-    ws.build()
-    return ws
-
-
-@pytest.fixture(scope="module")
 def recorded(workspace, tmp_path_factory):
     """A lockstep run through the launcher's command line (records by default) and what it left."""
     out = tmp_path_factory.mktemp("rec") / "demo_run"
-    cmd = [PY, str(ROOT / "scripts" / "run_system.py"), "--duration", str(DURATION_S), "--out", str(out),
-           "--domain-id", str(fresh_domain()), "--workspace-base", str(workspace.install.parent),
-           "--lockstep-timeout", "30", "--timeout", "150"]
-    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=200)
+    cmd = [PY, "-m", "rvd.system.cli", "--duration", str(DURATION_S), "--out", str(out),
+           "--workspace-base", str(workspace.install.parent), "--lockstep-timeout", "30", "--timeout", "150"]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=200, env=cli_env())
     assert proc.returncode == 0, proc.stdout + proc.stderr
-    results = rvd_system.load_results(out / "plant_results.npz")
+    results = load_results(out / "plant_results.npz")
     answered, repeated = controller_counts((out / "logs" / "adaptive_controller.log").read_text())
     cfg = ScenarioConfig().with_overrides(timing={"duration_s": DURATION_S})
     return {"dir": out, "mcap": out / f"{out.name}_0.mcap", "results": results, "answered": answered,
@@ -147,7 +115,8 @@ def test_rosbags_reads_what_the_nodes_published(recorded, as_file):
     assert is_finalized(recorded["mcap"]) and (recorded["dir"] / "metadata.yaml").exists()
     conns, msgs = read_with_rosbags(recorded["mcap"] if as_file else recorded["dir"])
     assert set(TYPES) <= set(conns), sorted(conns)
-    step_msgs = int(r["handshake_publishes"]) + K          # step 0 once per handshake publish, then one per step
+    # step 0 once per handshake publish, then one per step, and a step again for each retransmission
+    step_msgs = int(r["handshake_publishes"]) + K + int(r["retransmissions"])
     expected = {CLOCK: step_msgs, TARGET: step_msgs, TRUTH: step_msgs, ESTIMATE: step_msgs,
                 WRENCH: recorded["answered"] + recorded["repeated"], STATUS: recorded["answered"]}
     assert recorded["answered"] == K + 1                   # every stamp, the final state's included
@@ -177,9 +146,9 @@ def test_rosbags_reads_what_the_nodes_published(recorded, as_file):
         values = {kv.key: kv.value for kv in m.status[0].values}
         status_h[ns(m.header.stamp) // T_ns] = float(values["h"])
     np.testing.assert_array_equal([status_h[k] for k in range(K)], h)
-    stamps = sorted(ns(m.clock) for _, m in msgs[CLOCK])
-    assert stamps == [0] * int(r["handshake_publishes"]) + [k * T_ns for k in range(1, K + 1)]
-    assert sorted(ns(m.header.stamp) for _, m in msgs[TARGET]) == stamps
+    stamps = sorted(set(ns(m.clock) for _, m in msgs[CLOCK]))
+    assert stamps == [k * T_ns for k in range(K + 1)]
+    assert sorted(set(ns(m.header.stamp) for _, m in msgs[TARGET])) == stamps
     # log time is the recorder's receive time on its simulated clock (it follows /clock)
     assert all(0 <= log_ns <= K * T_ns for v in msgs.values() for log_ns, _ in v)
     assert max(log_ns for log_ns, _ in msgs[TRUTH]) >= (K - 1) * T_ns
@@ -218,10 +187,10 @@ def test_bag_carries_rosbag2_metadata_schemas_and_the_run(recorded):
     assert scenario_from_yaml(records["scenario"]["yaml"]) == recorded["cfg"]
     assert records["scenario"]["yaml"] == recorded["results"]["scenario_yaml"]
     assert records["params_file_0"]["yaml"] == (recorded["dir"] / "params.yaml").read_text()
-    assert "run_system.py" in records["command_line"]["launch_command"]
+    assert records["command_line"]["launch_command"].startswith("demo.sh")
     assert "--duration" in records["command_line"]["launch_command"]
     argv = json.loads(records["command_line"]["argv"])      # recorded from inside the plant's process
-    assert Path(argv[0]).name == rvd_system.COMPOSE and argv[1:3] == ["plant_sim", "bag_recorder"], argv
+    assert Path(argv[0]).name == "compose" and argv[1:3] == ["plant_sim", "bag_recorder"], argv
     sw = records["software"]
     head = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "HEAD"], capture_output=True, text=True)
     assert sw["version"] and sw["git_commit"] in (head.stdout.strip(), "unknown")
@@ -264,31 +233,33 @@ def _wait_for_line(path: Path, text: str, proc, timeout_s: float = 60.0) -> None
 def test_bag_player_drives_a_fresh_controller(recorded, workspace, tmp_path):
     """/clock, target and estimate of the bag into a new adaptive_controller: the same wrenches."""
     cfg = scenario_from_yaml(recorded["results"]["scenario_yaml"])
-    params = tmp_path / "params.yaml"
     # the player paces /clock on the wall clock: a stalled test machine must not make estimates
-    # look stale to the controller's guard (0.5 s by default), so the guard's age limit is lifted
-    params.write_text(params_file_text(cfg, {
+    # look stale to the controller's guard (0.5 s by default), so the guard's age limit is lifted;
+    # the player stands in for the plant and the estimator (graph_guard roles, docs/interfaces.md)
+    params = write_params(tmp_path / "params.yaml", cfg, {
         "bag_recorder": {"topics": [WRENCH], "topic_regex": "", "last_topics": [], "output_dir": str(tmp_path),
                          "bag_name": "answers"},
-        "adaptive_controller": {"guard.max_age_s": 1e6}}))
+        "adaptive_controller": {"guard.max_age_s": 1e6}},
+        common={"graph_guard.plant": ["bag_player"], "graph_guard.estimator": ["bag_player"]})
     env = workspace.environment(fresh_domain())
     logs = tmp_path / "logs"
     procs = {}
     try:
-        procs["adaptive_controller"] = rvd_system.start_node(workspace, "adaptive_controller", params, env, logs)
-        procs["bag_recorder"] = rvd_system.start_node(workspace, "bag_recorder", params, env, logs)
+        procs["adaptive_controller"] = start_node(workspace, "adaptive_controller", params, env, logs)
+        procs["bag_recorder"] = start_node(workspace, "bag_recorder", params, env, logs)
         _wait_for_line(logs / "bag_recorder.log", "topics of `topics` subscribed and matched", procs["bag_recorder"])
         time.sleep(0.5)          # let the controller's writer see the recorder's reader as well
         player = subprocess.run(
-            [str(workspace.executable("bag_player")), str(recorded["dir"]), "--topics", CLOCK, TARGET, ESTIMATE,
+            [str(workspace.executable("rvd_ros", "bag_player")), str(recorded["dir"]), "--topics", CLOCK, TARGET, ESTIMATE,
              "--rate", "10", "--wait-for-subscribers"], env=env, capture_output=True, text=True, timeout=120)
         assert player.returncode == 0, player.stdout + player.stderr
-        n = int(recorded["results"]["handshake_publishes"]) + int(recorded["results"]["steps"])
+        rr = recorded["results"]
+        n = int(rr["handshake_publishes"]) + int(rr["steps"]) + int(rr["retransmissions"])
         assert f"played {3 * n} messages" in player.stderr, player.stderr
-        codes = rvd_system.stop_processes({"adaptive_controller": procs.pop("adaptive_controller")})
-        codes.update(rvd_system.stop_processes({"bag_recorder": procs.pop("bag_recorder")}))
+        codes = stop_processes({"adaptive_controller": procs.pop("adaptive_controller")})
+        codes.update(stop_processes({"bag_recorder": procs.pop("bag_recorder")}))
     finally:
-        rvd_system.stop_processes(procs)
+        stop_processes(procs)
     assert codes == {"adaptive_controller": 0, "bag_recorder": 0}
     _, new = read_with_rosbags(tmp_path / "answers")
     _, old = read_with_rosbags(recorded["mcap"])
@@ -310,7 +281,7 @@ def test_sigkill_of_the_recorder_mid_run(workspace, tmp_path, placement):
     cfg = ScenarioConfig().with_overrides(timing={"duration_s": 300.0})
     out = tmp_path / "killed"
     killed = {}
-    victim = rvd_system.RECORDER if placement == "standalone" else "plant_sim"
+    victim = "bag_recorder" if placement == "standalone" else "plant_sim"
 
     def kill_later(procs):
         def worker():
@@ -327,21 +298,20 @@ def test_sigkill_of_the_recorder_mid_run(workspace, tmp_path, placement):
 
     outcome = None
     try:
-        outcome = rvd_system.run_system(cfg, mode="lockstep", out_dir=out, domain_id=fresh_domain(), ws=workspace,
-                                        timeout_s=150, plant_params={"lockstep_timeout_s": 30.0}, log=lambda s: None,
-                                        record=True, recorder_placement=placement,
-                                        recorder_params={"use_sim_time": False, "max_chunk_interval_s": interval_s},
-                                        on_started=kill_later)
-    except rvd_system.RunError as exc:
+        outcome = run_system(cfg, mode="lockstep", out_dir=out, ws=workspace, timeout_s=150,
+                             plant={"lockstep_timeout_s": 30.0}, record=True, recorder_placement=placement,
+                             recorder={"use_sim_time": False, "max_chunk_interval_s": interval_s},
+                             on_started=kill_later)
+    except RunError as exc:
         assert placement == "composed" and "plant_sim exited with code -9" in str(exc), exc
     finally:
         subprocess.run([str(BIN / "fastdds"), "shm", "clean"], capture_output=True, timeout=60)
     assert "t_ns" in killed
     if placement == "standalone":
         r = outcome.results
-        assert outcome.exit_codes[rvd_system.RECORDER] == -signal.SIGKILL
+        assert outcome.exit_codes["bag_recorder"] == -signal.SIGKILL
         assert r["complete"] and r["timeouts"] == 0, "the loop must carry on without the recorder"
-        assert all(c == 0 for n, c in outcome.exit_codes.items() if n != rvd_system.RECORDER)
+        assert all(c == 0 for n, c in outcome.exit_codes.items() if n != "bag_recorder")
         x_ref, steps = r["x"], r["steps"]
     else:                                     # the plant died with it: its states are the in-process run's
         assert outcome is None and not (out / "plant_results.npz").exists()
@@ -361,10 +331,12 @@ def test_sigkill_of_the_recorder_mid_run(workspace, tmp_path, placement):
     truths = [decode(m.data) for m in rec.messages if m.channel_id == truth_id]
     ks = [ns(t.header.stamp) // 100_000_000 for t in truths]
     hs = ks.index(1) if 1 in ks else len(ks)
-    assert 0 < hs < len(ks) and ks == [0] * hs + list(range(1, len(ks) - hs + 1)), ks[:10]
+    distinct = sorted(set(ks))                     # a step may be published again (a retransmission)
+    assert 0 < hs < len(ks) and ks[:hs] == [0] * hs and distinct == list(range(len(distinct))), ks[:10]
+    assert ks == sorted(ks), "truth stamps out of order"
     if placement == "standalone":
         assert hs == int(r["handshake_publishes"])
-    assert len(ks) - hs < steps, "the kill came after the run: nothing tested"
+    assert len(distinct) - 1 < steps, "the kill came after the run: nothing tested"
     for k, t in zip(ks, truths):
         np.testing.assert_allclose(odometry_to_state(t), x_ref[k], rtol=0,
                                    atol=1e-12 * (1 + np.abs(x_ref[k]).max()), err_msg=f"k={k}")
@@ -378,26 +350,20 @@ def test_sigkill_of_the_recorder_mid_run(workspace, tmp_path, placement):
         assert sum(c.msgcount for c in reader.connections) == len(rec.messages)
 
 
-# --- the launch file's composed recorder -----------------------------------------------------------
+# --- the launch file ----------------------------------------------------------------------------------
 
 LAUNCH_STUBS = {      # just enough of launch / launch_ros to evaluate rendezvous.launch.py (not installable here)
     "launch/__init__.py": "class LaunchDescription(list):\n    pass\n",
     "launch/actions.py": "class _A:\n    def __init__(self, *a, **k):\n        self.a, self.k = a, k\n"
                          "DeclareLaunchArgument = EmitEvent = OpaqueFunction = RegisterEventHandler = _A\n",
-    "launch/conditions.py": ("class IfCondition:\n    def __init__(self, *a):\n        pass\n"
-                             "UnlessCondition = IfCondition\n"),
     "launch/event_handlers.py": "class OnProcessExit:\n    def __init__(self, **k):\n        pass\n",
     "launch/events.py": "class Shutdown:\n    def __init__(self, **k):\n        pass\n",
     "launch/substitutions.py": (
         "import json, os\nVALUES = json.loads(os.environ['LAUNCH_VALUES'])\n"
         "class LaunchConfiguration:\n    def __init__(self, name):\n        self.name = name\n"
-        "    def perform(self, context):\n        return VALUES[self.name]\n"
-        "class PythonExpression:\n    def __init__(self, parts):\n        self.parts = parts\n"
-        "    def perform(self, context):\n"
-        "        return str(eval(''.join(p if isinstance(p, str) else p.perform(context) for p in self.parts)))\n"),
+        "    def perform(self, context):\n        return VALUES[self.name]\n"),
     "launch_ros/__init__.py": "",
     "launch_ros/actions.py": "class Node:\n    def __init__(self, **k):\n        self.k = k\n",
-    "launch_ros/parameter_descriptions.py": "class ParameterValue:\n    def __init__(self, *a, **k):\n        pass\n",
     "ament_index_python/__init__.py": "",
     "ament_index_python/packages.py": "def get_package_share_directory(p):\n    return '/nonexistent/' + p\n",
 }
@@ -406,41 +372,45 @@ import importlib.util, json, sys
 spec = importlib.util.spec_from_file_location('rendezvous_launch', sys.argv[1])
 module = importlib.util.module_from_spec(spec)
 spec.loader.exec_module(module)
-composed = [a for a in module.generate_launch_description() if getattr(a, 'k', {}).get('function')]
-node, _ = composed[0].k['function'](None, *composed[0].k['args'])
-print(json.dumps(node.k))
+opaque = [a for a in module.generate_launch_description() if getattr(a, 'k', {}).get('function')]
+nodes = [a.k for a in opaque[0].k['function'](None) if 'executable' in getattr(a, 'k', {})]
+print(json.dumps(nodes))
 """
 
 
-def test_launch_file_composes_plant_and_recorder_with_its_arguments(workspace, tmp_path):
-    """recorder:=composed: the launch file's `compose plant_sim bag_recorder` gets the launch arguments.
+def test_launch_file_runs_the_run_description_with_its_arguments(workspace, tmp_path):
+    """The launch file's processes are rvd.system.description's; its arguments win over the shipped file.
 
     launch_ros is not installable here: the launch file is evaluated against stubs of launch's
-    API, then the command it describes runs for real, so that rcl's precedence between the
-    shipped parameter file and the launch file's own is what is tested."""
+    API, then the plant's command it describes runs for real (compose plant_sim bag_recorder), so
+    that what rcl reads from the generated parameter file is what is tested."""
     stubs = tmp_path / "stubs"
     for rel, text in LAUNCH_STUBS.items():
         (stubs / rel).parent.mkdir(parents=True, exist_ok=True)
         (stubs / rel).write_text(text)
-    shipped = workspace.share("config", "scenario.yaml")
+    shipped = workspace.share("rvd_ros", "config", "scenario.yaml")
     values = {"params_file": str(shipped), "gains": "30", "controller": "robust", "mode": "realtime",
               "command_lag_s": "0.0", "startup_timeout_s": "4.0", "output_dir": str(tmp_path / "bags"),
-              "bag_name": "launched", "record": "true", "recorder": "composed"}
+              "bag_name": "launched", "record": "true", "recorder": "composed", "auto_activate": "true",
+              "pd_params_file": "", "intrusion_policy": "stop"}
     launch_file = ROOT / "ros2_ws" / "src" / "rvd_ros" / "launch" / "rendezvous.launch.py"
     ev = subprocess.run([PY, "-c", EVALUATE_LAUNCH, str(launch_file)], capture_output=True, text=True, timeout=60,
                         env={**os.environ, "PYTHONPATH": str(stubs), "LAUNCH_VALUES": json.dumps(values)})
     assert ev.returncode == 0, ev.stderr
-    node = json.loads(ev.stdout)
-    assert (node["executable"], node["arguments"], "name" in node) == ("compose", ["plant_sim", "bag_recorder"], False)
-    assert node["parameters"][0] == str(shipped) and len(node["parameters"]) == 2
-    cmd = [str(workspace.executable(node["executable"])), *node["arguments"], "--ros-args", "-r", "__ns:=/"]
-    for f in node["parameters"]:             # as launch_ros passes parameter files: in order
-        cmd += ["--params-file", f]
+    nodes = json.loads(ev.stdout)
+    assert [(n["package"], n["executable"], n["arguments"]) for n in nodes] == [
+        ("rvd_ros", "state_estimator", []), ("rvd_ros", "adaptive_controller", []),
+        ("rvd_ros", "compose", ["plant_sim", "bag_recorder"])]
+    plant = nodes[-1]
+    generated = plant["parameters"][0]
+    assert all(n["parameters"][0] == generated for n in nodes)          # one parameter file for the run
+    cmd = [str(workspace.executable("rvd_ros", "compose")), *plant["arguments"], "--ros-args", "-r", "__ns:=/",
+           "--params-file", generated]
     try:
         run = subprocess.run(cmd, env=workspace.environment(fresh_domain()), capture_output=True, text=True,
                              timeout=60)
     finally:
-        Path(node["parameters"][1]).unlink(missing_ok=True)
+        Path(generated).unlink(missing_ok=True)
     log = run.stdout + run.stderr
     assert "[plant_sim]: realtime:" in log, log            # the shipped file says lockstep
     assert "startup_timeout_s = 4.0 s" in log, log         # no controller: the plant gives up after 4 s
@@ -466,19 +436,19 @@ def test_invalid_recorder_parameters_stop_it_naming_the_field(workspace, tmp_pat
     procs = {}
     try:
         for i, (values, _) in enumerate(cases):
-            f = tmp_path / f"bad{i}.yaml"
-            f.write_text(params_file_text(None, {"bag_recorder": {"output_dir": str(tmp_path / "bags"), **values}}))
-            for placement, cmd in (("standalone", rvd_system.node_command(workspace, "bag_recorder", f)),
-                                   ("composed", rvd_system.node_command(workspace, rvd_system.COMPOSE, f,
-                                                                        args=("plant_sim", "bag_recorder")))):
+            f = write_params(tmp_path / f"bad{i}.yaml", None,
+                             {"bag_recorder": {"output_dir": str(tmp_path / "bags"), **values}})
+            for placement, cmd in (("standalone", node_command(workspace, "bag_recorder", f)),
+                                   ("composed", node_command(workspace, "compose", f,
+                                                             args=("plant_sim", "bag_recorder")))):
                 procs[i, placement] = subprocess.Popen(cmd, env=env, text=True, stdout=subprocess.PIPE,
                                                        stderr=subprocess.PIPE)
-        procs["unknown"] = subprocess.Popen([str(workspace.executable(rvd_system.COMPOSE)), "plant_sim", "bag_rekorder",
+        procs["unknown"] = subprocess.Popen([str(workspace.executable("rvd_ros", "compose")), "plant_sim", "bag_rekorder",
                                              "--ros-args"], env=env, text=True, stdout=subprocess.PIPE,
                                             stderr=subprocess.PIPE)
         outputs = {key: p.communicate(timeout=60) for key, p in procs.items()}
     finally:
-        rvd_system.stop_processes({str(key): p for key, p in procs.items()})
+        stop_processes({str(key): p for key, p in procs.items()})
     for (i, placement), (out, err) in ((k, v) for k, v in outputs.items() if k != "unknown"):
         name = cases[i][1]
         code = procs[i, placement].returncode

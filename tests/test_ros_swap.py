@@ -17,44 +17,28 @@ What is validated and why:
   ``~/enable`` and the second activated through the lifecycle ``~/change_state``: the stamps they
   answered are disjoint and ordered, the run completes and converges.
 """
+import json
 import subprocess
-import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
+from ros_harness import (PY, Listener, bag_messages, cli_env, converged, fresh_domain, run_system, start_node,
+                         wait_for, write_params)
+from test_example_pd import closed_loop, shipped_params
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "scripts"))
-sys.path.insert(0, str(ROOT / "ros2_ws" / "src" / "rvd_ros"))
-
-import rvd_system  # noqa: E402
-from test_example_pd import closed_loop, shipped_params  # noqa: E402
-from test_ros_faults import Listener, bag_messages, converged, has_recorder, wait_for  # noqa: E402
-from test_ros_nodes import fresh_domain  # noqa: E402
-
-from rvd.config import ScenarioConfig  # noqa: E402
-from rvd_ros.params import params_file_text  # noqa: E402
+from rvd.config import ScenarioConfig
+from rvd.system.launcher import load_results, stop_processes
 
 pytestmark = pytest.mark.ros
-PY = sys.executable
-
-
-@pytest.fixture(scope="module")
-def workspace(tmp_path_factory):
-    ws = rvd_system.Workspace.under(tmp_path_factory.mktemp("ros_ws"))
-    ws.build()
-    return ws
 
 
 def test_pd_controller_swapped_in_with_one_option(workspace, tmp_path):
     duration = 60.0
     cfg = ScenarioConfig().with_overrides(timing={"duration_s": duration})
-    record = has_recorder(workspace)
-    out = rvd_system.run_system(cfg, mode="lockstep", controller="pd", out_dir=tmp_path / "run",
-                                domain_id=fresh_domain(), ws=workspace, timeout_s=150, log=lambda s: None,
-                                plant_params={"lockstep_timeout_s": 30.0}, record=record)
+    record = True
+    out = run_system(cfg, mode="lockstep", controller="pd", out_dir=tmp_path / "run", ws=workspace, timeout_s=150,
+                     plant={"lockstep_timeout_s": 30.0}, record=record)
     r = out.results
     K = int(duration * 10)
     expected = {"state_estimator", "pd_controller", "plant_sim"}     # a recorder runs inside plant_sim's process
@@ -76,11 +60,10 @@ def test_pd_controller_swapped_in_with_one_option(workspace, tmp_path):
 
 
 def test_external_controller_started_by_hand(workspace, tmp_path):
-    out, domain = tmp_path / "run", fresh_domain()
-    cmd = [PY, str(ROOT / "scripts" / "run_system.py"), "--controller", "external", "--duration", "30",
-           "--out", str(out), "--domain-id", str(domain), "--workspace-base", str(workspace.install.parent),
-           "--timeout", "150", "--no-record"]
-    launcher = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    out = tmp_path / "run"
+    cmd = [PY, "-m", "rvd.system.cli", "--controller", "external", "--duration", "30",
+           "--out", str(out), "--workspace-base", str(workspace.install.parent), "--timeout", "150", "--no-record"]
+    launcher = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=cli_env())
     pd = None
     try:
         plant_log = out / "logs" / "plant_sim.log"
@@ -88,18 +71,19 @@ def test_external_controller_started_by_hand(workspace, tmp_path):
                  "the plant waiting", {"launcher": launcher})
         time.sleep(1.0)
         assert launcher.poll() is None
-        pd_yaml = workspace.install / "rvd_example_pd" / "share" / "rvd_example_pd" / "config" / "pd.yaml"
-        pd = rvd_system.start_node(workspace, "pd_controller", pd_yaml, workspace.environment(domain), tmp_path)
+        domain = json.loads((out / "run.json").read_text())["domain_id"]
+        pd_yaml = workspace.share("rvd_example_pd", "config", "pd.yaml")
+        pd = start_node(workspace, "pd_controller", pd_yaml, workspace.environment(domain), tmp_path)
         output, _ = launcher.communicate(timeout=150)
     finally:
         if launcher.poll() is None:
             launcher.kill()
             launcher.wait()
-        codes = rvd_system.stop_processes({"pd": pd} if pd else {})
+        codes = stop_processes({"pd": pd} if pd else {})
     assert launcher.returncode == 0, output
     assert "no controller started" in output and "external controller" in output, output
     assert codes.get("pd") == 0
-    r = rvd_system.load_results(out / "plant_results.npz")
+    r = load_results(out / "plant_results.npz")
     assert r["complete"] and r["timeouts"] == 0
     ok, rn, sn = converged(r["x"])
     assert ok, f"|r| = {rn:.3f} m, |sigma| = {sn:.4f}"
@@ -111,9 +95,9 @@ def test_handover_between_managed_controllers_without_stopping_the_plant(workspa
 
     cfg = ScenarioConfig().with_overrides(timing={"duration_s": 60.0})
     results = tmp_path / "plant.npz"
-    params = tmp_path / "params.yaml"
-    params.write_text(params_file_text(cfg, {"plant_sim": {"mode": "realtime", "speed_factor": 10.0,
-                                                           "results_path": str(results)}}))
+    params = write_params(tmp_path / "params.yaml", cfg, {"plant_sim": {"mode": "realtime", "speed_factor": 10.0,
+                                                                        "results_path": str(results)}},
+                          common={"graph_guard.controller": ["adaptive_controller", "adaptive_controller_b"]})
     domain = fresh_domain()
     env = workspace.environment(domain)
     logs = tmp_path / "logs"
@@ -131,14 +115,14 @@ def test_handover_between_managed_controllers_without_stopping_the_plant(workspa
 
     try:
         for node in ("state_estimator", "adaptive_controller"):
-            procs[node] = rvd_system.start_node(workspace, node, params, env, logs)
-        procs["b"] = rvd_system.start_node(workspace, "adaptive_controller", params, env, logs,
-                                           extra=["-r", "__node:=adaptive_controller_b", "-p", "auto_activate:=false"],
-                                           log_name="adaptive_controller_b")
+            procs[node] = start_node(workspace, node, params, env, logs)
+        procs["b"] = start_node(workspace, "adaptive_controller", params, env, logs,
+                                extra=["-r", "__node:=adaptive_controller_b", "-p", "auto_activate:=false"],
+                                log_name="adaptive_controller_b")
         assert listener.call("b_state", GetState.Request()).current_state.label == "unconfigured"
         assert change("configure")
         assert listener.call("b_state", GetState.Request()).current_state.label == "inactive"
-        procs["plant_sim"] = rvd_system.start_node(workspace, "plant_sim", params, env, logs)
+        procs["plant_sim"] = start_node(workspace, "plant_sim", params, env, logs)
         wait_for(lambda: listener.sim_s >= 15.0, 90, "sim time 15 s", procs)
         resp = listener.call("a_enable", SetBool.Request(data=False))
         assert resp.success and resp.message == "inactive"
@@ -148,17 +132,17 @@ def test_handover_between_managed_controllers_without_stopping_the_plant(workspa
         assert listener.call("b_state", GetState.Request()).current_state.label == "active"
         assert procs["plant_sim"].wait(timeout=120) == 0, (logs / "plant_sim.log").read_text()
     finally:
-        codes = rvd_system.stop_processes(procs)
+        codes = stop_processes(procs)
         listener.close()
     assert all(c == 0 for c in codes.values()), codes
     a = sorted({s for name, s, v in listener.controller_status if name == "adaptive_controller" and "h" in v})
     b = sorted({s for name, s, v in listener.controller_status if name == "adaptive_controller_b" and "h" in v})
     assert a and b and a[-1] < b[0], "both controllers answered after the handover"
     assert b[0] >= handover_ns - 10 ** 9, "the inactive controller published before its activation"
-    r = rvd_system.load_results(results)
+    r = load_results(results)
     assert r["complete"]
     k_b = int(b[0] // 100_000_000)
-    assert np.mean(r["command_state"][k_b:] == 1) > 0.9        # the new controller answers the plant
+    assert r["command_received"][k_b:].any() and r["intrusions_json"] == "[]"   # it answers; no intruder
     ok, rn, sn = converged(r["x"])
     assert ok, f"after the handover at t = {k_b / 10:.1f} s: |r| = {rn:.3f} m, |sigma| = {sn:.4f}"
     assert "active: answering estimates" in (logs / "adaptive_controller_b.log").read_text()

@@ -38,14 +38,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import netns_hosts
+from ros_harness import LOOP_NODES, node_command, write_params
+
+from rvd.config import ScenarioConfig
+from rvd.simulation import run_closed_loop
+from rvd.system.launcher import load_results, stop_processes
+
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "scripts"))
-
-import netns_hosts  # noqa: E402
-import rvd_system  # noqa: E402
-
-from rvd.config import ScenarioConfig  # noqa: E402
-from rvd.simulation import run_closed_loop  # noqa: E402
 
 pytestmark = pytest.mark.ros
 
@@ -72,13 +72,6 @@ def hosts():
         errors = pair.close()
         assert not errors, f"network namespaces not removed: {errors}"
         assert not any(Path("/run/netns", n).exists() for n in pair.ns.values())
-
-
-@pytest.fixture
-def workspace(tmp_path):
-    ws = rvd_system.Workspace.under(tmp_path / "ros_ws")
-    ws.build()
-    return ws
 
 
 def own_domain() -> int:
@@ -112,7 +105,7 @@ def start_in(pair, side, ws, node, params, env, log_dir) -> subprocess.Popen:
     """``ip netns exec <ns> <install>/lib/rvd_ros/<node> --ros-args ...`` (ip execs the node: same pid)."""
     log_dir.mkdir(parents=True, exist_ok=True)
     with open(log_dir / f"{node}.log", "wb") as out:
-        return subprocess.Popen(pair.exec_prefix(side) + rvd_system.node_command(ws, node, params), env=env,
+        return subprocess.Popen(pair.exec_prefix(side) + node_command(ws, node, params), env=env,
                                 stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT,
                                 start_new_session=True, preexec_fn=_die_with_parent)
 
@@ -172,13 +165,14 @@ def test_plant_and_controller_on_two_hosts_match_in_process_loop(hosts, workspac
     results_path = tmp_path / "plant_results.npz"
     # a long lockstep timeout: a loaded machine must not turn a slow step into a timeout here; no discovery
     # within 30 s ends the plant with its own message (exit code 3)
-    params = rvd_system.write_params(cfg, tmp_path, {"mode": "lockstep", "results_path": str(results_path),
-                                                     "lockstep_timeout_s": 30.0, "startup_timeout_s": 30.0})
+    params = write_params(tmp_path / "params.yaml", cfg, {"plant_sim": {
+        "mode": "lockstep", "results_path": str(results_path), "lockstep_timeout_s": 30.0,
+        "startup_timeout_s": 30.0}})
     env = node_environment(workspace, own_domain())
     before = {side: pair.counters(side) for side in ("a", "b")}
     procs, shm, groups, failure = {}, set(), set(), None
     try:
-        for node in rvd_system.NODES:
+        for node in LOOP_NODES:
             procs[node] = start_in(pair, PLACEMENT[node], workspace, node, params, env, tmp_path / "logs")
         for node, p in procs.items():
             # every participant is inside its namespace (ip netns exec enters it, then execs the node)
@@ -201,7 +195,7 @@ def test_plant_and_controller_on_two_hosts_match_in_process_loop(hosts, workspac
             if procs["plant_sim"].returncode != 0:
                 failure = f"plant_sim exited with code {procs['plant_sim'].returncode}"
     finally:
-        codes = rvd_system.stop_processes(procs)
+        codes = stop_processes(procs)
     after = {side: pair.counters(side) for side in ("a", "b")}
     logs = "\n".join(f"--- {n}.log\n" + (tmp_path / "logs" / f"{n}.log").read_text(errors="replace")[-1500:]
                      for n in procs)
@@ -224,7 +218,7 @@ def test_plant_and_controller_on_two_hosts_match_in_process_loop(hosts, workspac
     assert d["a"]["rx_multicast"] == 0 and d["b"]["rx_multicast"] == 0, d       # unicast only
 
     # the run is the in-process loop
-    r = rvd_system.load_results(results_path)
+    r = load_results(results_path)
     assert r["complete"] and r["steps"] == K and r["x"].shape == (K + 1, 12)
     assert r["timeouts"] == 0 and np.all(r["command_state"] == 1)
     err = np.linalg.norm(r["x"][-1] - ref.x[-1]) / np.linalg.norm(ref.x[-1])

@@ -355,7 +355,7 @@ def run(desc: RunDescription, *, out_dir: Path | None = None, domain_id: int | d
                 f"  ROS_DOMAIN_ID={lease.domain_id} ./scripts/ros2run rvd_example_pd pd_controller --ros-args "
                 f"--params-file {pd_params} -p use_sim_time:=true")
         pids = {n: p.pid for n, p in procs.items()}
-        (out_dir / "pids.json").write_text(json.dumps(pids) + "\n")
+        (out_dir / "run.json").write_text(json.dumps({"domain_id": lease.domain_id, "pids": pids}) + "\n")
         if on_started:
             on_started(procs)
         plant = procs["plant_sim"]

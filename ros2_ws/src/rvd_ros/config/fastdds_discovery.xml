@@ -1,11 +1,14 @@
 <?xml version="1.0" encoding="UTF-8" ?>
 <!--
-  Fast DDS default participant profile used by scripts/run_system.py (through
-  FASTRTPS_DEFAULT_PROFILES_FILE, only when that is not set already): 30 initial
-  participant announcements 0.1 s apart instead of 5, so processes started a
-  second or two apart discover each other at once instead of at the next periodic
-  announcement (3 s). Nothing else changes; ROS_AUTOMATIC_DISCOVERY_RANGE and
-  ROS_DOMAIN_ID still apply.
+  Fast DDS default participant profile used by the launcher (rvd.system.launcher, through
+  FASTRTPS_DEFAULT_PROFILES_FILE, only when that is not set already):
+  * 30 initial participant announcements 0.1 s apart instead of 5, so processes started a
+    second or two apart discover each other at once instead of at the next periodic
+    announcement (3 s);
+  * a participant lease of 4 s announced every 1 s (Fast DDS: 20 s and 3 s), so a process
+    killed with SIGKILL leaves the ROS graph within 4 s: a restarted node of the same name is
+    then not taken for an impostor by the graph guard (rvd_ros.graph_guard).
+  ROS_AUTOMATIC_DISCOVERY_RANGE and ROS_DOMAIN_ID still apply.
 -->
 <dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <profiles>
@@ -13,6 +16,8 @@
       <rtps>
         <builtin>
           <discovery_config>
+            <leaseDuration><sec>4</sec></leaseDuration>
+            <leaseAnnouncement><sec>1</sec></leaseAnnouncement>
             <initialAnnouncements>
               <count>30</count>
               <period><nanosec>100000000</nanosec></period>

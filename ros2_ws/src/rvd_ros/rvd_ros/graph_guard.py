@@ -15,7 +15,9 @@ list means "the one that answers the start-up handshake": until the plant names 
 During discovery the graph may know an endpoint before the name of its node
 (``_NODE_NAME_UNKNOWN_``); such a publisher is judged once its name is known, or named an
 intruder of unknown name if it stays unknown for ``UNKNOWN_GRACE_S`` (a bare DDS participant
-publishing on a ROS topic has no ROS node name at all).
+publishing on a ROS topic has no ROS node name at all). A second publisher of an allowed node
+name is an impostor once both have been there ``DUPLICATE_GRACE_S`` (a node killed and started
+again is in the graph twice until its old participant's lease ends).
 """
 from __future__ import annotations
 
@@ -27,7 +29,10 @@ from rvd.wire import TOPIC_TYPES
 
 _TOPIC_ROLE = {topic: role for role, topics in ROLE_TOPICS.items() for topic in topics}
 _UNKNOWN = "_NODE_NAME_UNKNOWN_"
-UNKNOWN_GRACE_S = 1.0
+UNKNOWN_GRACE_S = 5.0             # a loaded machine can take seconds to tell a new node's name
+#: Two publishers of one node name are an impostor only if both last longer than a killed process
+#: stays in the graph (the participant lease of config/fastdds_discovery.xml, 4 s, and a margin).
+DUPLICATE_GRACE_S = 6.0
 
 
 @dataclass(frozen=True)
@@ -68,6 +73,7 @@ class GraphGuard:
         self.intrusions: list[Intrusion] = []
         self._seen: set[tuple[str, str]] = set()
         self._unknown_since: dict[str, float] = {}      # gid -> wall time its node name was first unknown
+        self._duplicate_since: dict[str, float] = {}    # gid -> wall time it was first a second one of its name
         self._on_intrusion = on_intrusion
         self.looks = 0
         if self.policy != "off":
@@ -110,7 +116,10 @@ class GraphGuard:
                 elif allowed and not _matches(fqn, allowed):
                     why = f"not a {role} of this run ({', '.join(allowed)})"
                 elif per_node[fqn] > 1:
-                    why = f"a second publisher of node {fqn} (two nodes of one name?)"
+                    first = self._duplicate_since.setdefault(gid, wall)
+                    if wall - first < DUPLICATE_GRACE_S:
+                        continue                      # maybe a restarted node whose old self has not left yet
+                    why = f"a second publisher of node {fqn} for {DUPLICATE_GRACE_S:g} s (two nodes of one name)"
                 elif not allowed and len(per_node) > 1:
                     why = f"a second {role} (this run has one: {next(iter(per_node))})"
                 if why and (topic, gid) not in self._seen:
