@@ -157,3 +157,44 @@ def divergence_reason(x, cfg) -> str | None:
     if not w <= cfg.max_rate_radps:
         return f"|omega| = {w:.3g} rad/s > {cfg.max_rate_radps:g} rad/s"
     return None
+
+
+class EstimateAdmission:
+    """The controller's rules for each estimate, before it computes (ROS-free; the node and the offline re-run).
+
+    First :class:`StateGuard` (finite, frames, fresh against ``now_ns``, in range, a unit
+    quaternion), then the stamps: the stamp answered last, with the same numbers, is a repeat
+    (the plant repeats a step: answer it again, compute nothing); with other numbers it is a
+    ``conflict``; an older stamp is ``backwards`` (both evidence of a second source, refused).
+    :meth:`admit` returns ``"new"``, ``"repeat"`` or the refusal reason (counted in
+    :attr:`refusals`); :meth:`answered` records the stamp answered; :meth:`reset` is a new run.
+    """
+
+    def __init__(self, cfg: GuardConfig | None = None):
+        from .refusals import Refusals
+        self.guard = StateGuard(cfg)
+        self.refusals = Refusals()
+        self.reset()
+
+    def reset(self) -> None:
+        self.last_stamp = -1
+        self.last_fields = None
+
+    def admit(self, stamp_ns: int, frame_id: str, child_frame_id: str, fields, now_ns: int | None) -> str:
+        """``fields``: the 13 numbers (position, quaternion xyzw, linear, angular)."""
+        reason = self.guard.check(fields[0:3], fields[3:7], fields[7:10], fields[10:13], stamp_ns, now_ns,
+                                  frame_id, child_frame_id)
+        if reason is None:
+            if stamp_ns == self.last_stamp:
+                if tuple(fields) == self.last_fields:
+                    return "repeat"
+                reason = "conflict"
+            elif stamp_ns < self.last_stamp:
+                reason = "backwards"
+            else:
+                return "new"
+        self.refusals.count(reason)
+        return reason
+
+    def answered(self, stamp_ns: int, fields) -> None:
+        self.last_stamp, self.last_fields = int(stamp_ns), tuple(fields)

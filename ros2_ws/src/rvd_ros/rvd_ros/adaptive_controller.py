@@ -44,7 +44,7 @@ from rvd.codec import WireError, WrenchEncoder, decode_odometry, decode_target
 from rvd.config import ConfigError
 from rvd.orbit import KeplerOrbit, TargetState
 from rvd.refusals import Refusals
-from rvd.safety import StateGuard, saturate
+from rvd.safety import EstimateAdmission, StateGuard, saturate
 from rvd.system.params import CONTROLLER_PARAMETERS, guard_config
 from rvd.wire import (ESTIMATE_TOPIC, STATUS_TOPIC, TARGET_TOPIC, WRENCH_TOPIC, ns_to_seconds,
                       relative_state_fields, relative_state_from_fields)
@@ -76,7 +76,7 @@ class AdaptiveController(LifecycleNode):
         super().__init__('adaptive_controller')
         self.cfg, p = read_parameters(self, CONTROLLER_PARAMETERS)
         self.exit_code = None
-        self.guard = StateGuard(guard_config(p))
+        self.admission = EstimateAdmission(guard_config(p))
         self.limits = self.cfg.actuator.limits()
         self.ctrl = make_controller(self.cfg)
         self.mu = float(self.cfg.orbit.mu_m3ps2)
@@ -91,8 +91,9 @@ class AdaptiveController(LifecycleNode):
         self._subs = []
         self._pub_wrench = self._pub_status = None
         self._configure_error = ''
-        self.estimate_refusals = Refusals()
+        self.decode_refusals = Refusals()
         self.target_refusals = Refusals()
+        self._log_limit = Refusals()
         self.answered = self.repeated = self.missed = self.unanswered_no_target = 0
         self.saturated_steps = self.non_finite_outputs = 0
         self._t_refusal_status = 0.0
@@ -135,8 +136,7 @@ class AdaptiveController(LifecycleNode):
     def _forget_run(self) -> None:
         """A new run: Ŵ = 0, Θ̂ = 0, no stamp answered yet, nothing pending."""
         self.ctrl.reset()
-        self._last_stamp = -1
-        self._last_fields = None
+        self.admission.reset()
         self._last_wrench = b''
         self._pending.clear()
 
@@ -266,44 +266,39 @@ class AdaptiveController(LifecycleNode):
         try:
             stamp, frame, child, v = decode_odometry(data)
         except WireError as exc:
-            self._refuse(exc.reason, f'undecodable estimate refused: {exc}')
+            self.decode_refusals.count(exc.reason)
+            self._refused(exc.reason, f'undecodable estimate refused: {exc}')
             return
-        now = self.get_clock().now().nanoseconds
-        reason = self.guard.check(v[0:3], v[3:7], v[7:10], v[10:13], stamp, now, frame, child)
-        if reason is not None:
-            self._refuse(reason, f'estimate t = {ns_to_seconds(stamp)} s refused: {reason}')
-            return
-        if stamp == self._last_stamp:
-            if v != self._last_fields:
-                self._refuse('conflict', f'a second, different estimate for t = {ns_to_seconds(stamp)} s '
-                                         '(a second source?): refused')
-                return
+        verdict = self.admission.admit(stamp, frame, child, v, self.get_clock().now().nanoseconds)
+        if verdict == 'repeat':
             self.repeated += 1
             self._pub_wrench.publish(self._last_wrench)
             return
-        if stamp < self._last_stamp:
-            self._refuse('backwards', f'estimate stamp {ns_to_seconds(stamp)} s is before the last one answered '
-                                      f'({ns_to_seconds(self._last_stamp)} s): refused (a new run is announced by '
-                                      '~/reset or a lifecycle activation)')
+        if verdict != 'new':
+            self._refused(verdict, f'estimate t = {ns_to_seconds(stamp)} s refused: {verdict}'
+                          + {'conflict': ' (a second, different estimate of the stamp answered last: a second source?)',
+                             'backwards': ' (older than the last one answered; a new run is announced by ~/reset '
+                                          'or a lifecycle activation)'}.get(verdict, ''))
             return
         known = self._pending.get(stamp)
         if known is not None:
-            if v != known[0]:
-                self._refuse('conflict', f'a second, different estimate for t = {ns_to_seconds(stamp)} s: refused')
+            if tuple(v) != known[0]:
+                self.admission.refusals.count('conflict')
+                self._refused('conflict', f'a second, different estimate for t = {ns_to_seconds(stamp)} s: refused')
             return
         x = relative_state_from_fields(v[0:3], v[3:7], v[7:10], v[10:13])
         tgt = self._targets.get(stamp)
         if tgt is not None:
             self._answer(stamp, v, x, tgt)
             return
-        self._pending[stamp] = (v, x)
+        self._pending[stamp] = (tuple(v), x)
         while len(self._pending) > PENDING_ESTIMATES:
             self._pending.popitem(last=False)
             self.unanswered_no_target += 1
 
-    def _refuse(self, reason: str, text: str) -> None:
-        """Count, log at a limited rate, publish a refusal status."""
-        if self.estimate_refusals.count(reason, text):
+    def _refused(self, reason: str, text: str) -> None:
+        """Log at a limited rate (one line per reason every 5 s) and publish a refusal status."""
+        if self._log_limit.count(reason):
             self.get_logger().warning(text)
         self._publish_refusal()
 
@@ -325,11 +320,13 @@ class AdaptiveController(LifecycleNode):
             self.ctrl.reset()
         data = self._wrench.encode(stamp, u)
         self._pub_wrench.publish(data)
-        if self._last_stamp >= 0:
-            gap, rem = divmod(stamp - self._last_stamp, self.T_ns)
+        last = self.admission.last_stamp
+        if last >= 0:
+            gap, rem = divmod(stamp - last, self.T_ns)
             if rem == 0 and gap > 1:
                 self.missed += gap - 1
-        self._last_stamp, self._last_fields, self._last_wrench = stamp, fields, data
+        self.admission.answered(stamp, fields)
+        self._last_wrench = data
         self.answered += 1
         if self._publish_status:
             st = self._status
@@ -345,8 +342,9 @@ class AdaptiveController(LifecycleNode):
 
     # --- status -----------------------------------------------------------------
     def counters(self) -> dict:
-        g = self.guard
-        refused = {f'refused_{r}': self.estimate_refusals.counts.get(r, 0) for r in ESTIMATE_REASONS}
+        g = self.admission.guard
+        counts = self.admission.refusals.counts + self.decode_refusals.counts
+        refused = {f'refused_{r}': counts.get(r, 0) for r in ESTIMATE_REASONS}
         target = {f'refused_target_{r}': self.target_refusals.counts.get(r, 0) for r in TARGET_REASONS}
         return {'answered': self.answered, 'repeated': self.repeated, 'accepted': g.accepted, **refused,
                 'refused_total': sum(refused.values()), 'missed_estimates': self.missed,

@@ -74,24 +74,38 @@ class GraphGuard:
         self._seen: set[tuple[str, str]] = set()
         self._unknown_since: dict[str, float] = {}      # gid -> wall time its node name was first unknown
         self._duplicate_since: dict[str, float] = {}    # gid -> wall time it was first a second one of its name
+        self._adopt = False                             # the plant waits to learn its controller's name
         self._on_intrusion = on_intrusion
         self.looks = 0
         if self.policy != "off":
             self._timer = node.create_timer(values["graph_guard.period_s"], self.look, clock=_steady())
 
-    def adopt_controller(self, name: str) -> None:
-        """The plant learnt the controller at the handshake: from now on only it may publish its topics."""
-        if not self.roles["controller"]:
-            self.roles["controller"] = [name]
+    def adopt_controller(self) -> str | None:
+        """The plant's handshake was answered: the one node publishing the controller's topic is the controller.
 
-    def controller_publishers(self) -> list[str]:
-        """Fully qualified names of the nodes publishing the controller's first topic now."""
+        Returns its name once the graph knows it (until then the at-most-one rule stands and a
+        later look adopts it); None when the role was named already or several publish.
+        """
+        self._adopt = not self.roles["controller"]
+        return self._try_adopt()
+
+    def _try_adopt(self) -> str | None:
+        if not self._adopt:
+            return None
         topic = ROLE_TOPICS["controller"][0]
-        return sorted({_fqn(i.node_namespace, i.node_name) for i in self.node.get_publishers_info_by_topic(topic)})
+        infos = self.node.get_publishers_info_by_topic(topic)
+        names = {_fqn(i.node_namespace, i.node_name) for i in infos}
+        if len(names) != 1 or any(i.node_name == _UNKNOWN for i in infos):
+            return None                               # not yet known, or not one: the guard's rules decide
+        self._adopt = False
+        self.roles["controller"] = [names.pop()]
+        self.node.get_logger().info(f"the controller of this run: {self.roles['controller'][0]}")
+        return self.roles["controller"][0]
 
     def look(self) -> list[Intrusion]:
         """One look at the graph; the new intrusions (also reported to ``on_intrusion``)."""
         self.looks += 1
+        self._try_adopt()
         new = []
         now = self._time_s()
         wall = time.monotonic()

@@ -207,11 +207,7 @@ class PlantSim(Node):
     def _start_running(self) -> None:
         self._phase = 'running'
         self._t_run = time.monotonic()
-        if not self.guard.roles['controller']:      # external: the one that answered the handshake is the controller
-            pubs = self.guard.controller_publishers()
-            if len(pubs) == 1:
-                self.guard.adopt_controller(pubs[0])
-                self.get_logger().info(f'the controller of this run: {pubs[0]}')
+        self.guard.adopt_controller()              # external: the one that answered the handshake is the controller
         self.get_logger().info(f'loop closed after {self._t_run - self._t_start:.2f} s '
                                f'({self.counters["handshake_publishes"]} publishes of step 0)')
         self._startup_timer.cancel()
