@@ -8,18 +8,19 @@ ARG DEBIAN_FRONTEND=noninteractive
 RUN apt-get update \
  && apt-get install -y --no-install-recommends \
         python3-pip python3-numpy python3-scipy python3-yaml python3-matplotlib \
-        python3-colcon-common-extensions \
+        python3-colcon-common-extensions ros-jazzy-sros2 \
  && rm -rf /var/lib/apt/lists/*
 
 # Same versions as pyproject.toml (numba 0.68.1 accepts the apt numpy, >= 1.22).
 RUN pip3 install --no-cache-dir --break-system-packages \
-        numba==0.68.1 mcap==1.6.0 mcap-ros2-support==0.6.0 zstandard==0.26.0 lz4==4.4.5
+        numba==0.68.1 mcap==1.6.0 mcap-ros2-support==0.6.0 zstandard==0.26.0 lz4==4.4.5 tqdm==4.70.1
 
 # Only what the image needs (no .venv, no local build/, install/, log/, runs/).
 WORKDIR /ws
 COPY pyproject.toml README.md /ws/
 COPY src /ws/src
 COPY ros2_ws/src /ws/ros2_ws/src
+COPY docker/security /ws/docker/security
 
 # The ROS-free library; its dependencies are the apt/pip packages above.
 RUN pip3 install --no-cache-dir --break-system-packages --no-deps /ws

@@ -210,9 +210,14 @@ def test_service_params_file_exists_where_the_image_has_it(service):
         assert "use_sim_time:=true" in pairs, f"{service}: needs -p use_sim_time:=true"
 
 
+def node_services():
+    """The services that run a node (``ros2 run``), without the one-shot keystore maker."""
+    return {n: s for n, s in services().items() if str(s.get("command", "")).lstrip().startswith("ros2 run")}
+
+
 def test_one_domain_and_a_discovery_range_that_reaches_the_other_containers():
     domains, ranges = set(), set()
-    for name, svc in services().items():
+    for name, svc in node_services().items():
         env = svc.get("environment", {})
         if isinstance(env, list):
             env = dict(e.split("=", 1) for e in env)
@@ -228,7 +233,7 @@ def test_one_domain_and_a_discovery_range_that_reaches_the_other_containers():
 
 
 def test_each_controller_profile_runs_exactly_one_controller():
-    svcs = services()
+    svcs = node_services()
     for name in ALWAYS_ON:
         assert not svcs[name].get("profiles"), f"{name} must run in every profile"
     for profile, controller in CONTROLLER_PROFILES.items():
@@ -267,6 +272,112 @@ def test_compose_builds_the_image_from_the_repository():
     assert len({s.get("image") for s in services().values()}) == 1
 
 
+@pytest.mark.parametrize("profile,controller", [("adaptive", "adaptive"), ("pd", "pd")])
+def test_compose_runs_the_processes_of_the_run_description(profile, controller):
+    """Each profile's node services are exactly RunDescription(...).processes() (standalone recorder)."""
+    from rvd.config import ScenarioConfig
+    from rvd.system.description import RunDescription
+
+    desc = RunDescription(ScenarioConfig(), controller=controller, record=True, recorder_placement="standalone")
+    expected = {(p.package, p.executable, p.args) for p in desc.processes()}
+    active = {n for n, s in node_services().items() if not s.get("profiles") or profile in s["profiles"]}
+    got = {(pkg, exe, ()) for pkg, exe, _ in (ros2_run(n) for n in active)}
+    assert got == expected, (profile, got ^ expected)
+
+
+# --- DDS-Security (SROS2) ------------------------------------------------------------------------
+
+POLICY = DOCKER / "security" / "policy.xml"
+INTERFACES = ROOT / "docs" / "interfaces.md"
+NODE_ENCLAVE = {"plant_sim": "/rvd/plant_sim", "state_estimator": "/rvd/state_estimator",
+                "adaptive_controller": "/rvd/adaptive_controller", "pd_controller": "/rvd/pd_controller",
+                "bag_recorder": "/rvd/bag_recorder"}
+
+
+def policy_permissions():
+    """{enclave: {'publish': set, 'subscribe': set, 'reply': set, 'nodes': set}} of security/policy.xml."""
+    import xml.etree.ElementTree as ET
+    root = ET.parse(POLICY).getroot()
+    assert root.tag == "policy" and root.get("version") == "0.2.0"
+    out = {}
+    for enclave in root.find("enclaves"):
+        perms = out.setdefault(enclave.get("path"), {"publish": set(), "subscribe": set(), "reply": set(),
+                                                     "nodes": set()})
+        for profile in enclave.iter("profile"):
+            assert profile.get("ns") == "/", profile.get("node")
+            perms["nodes"].add(profile.get("node"))
+            for topics in profile.findall("topics"):
+                for kind in ("publish", "subscribe"):
+                    if topics.get(kind) == "ALLOW":
+                        perms[kind] |= {t.text for t in topics.findall("topic")}
+                    assert topics.get(kind) in (None, "ALLOW"), "the policy only allows"
+            for svcs in profile.findall("services"):
+                if svcs.get("reply") == "ALLOW":
+                    perms["reply"] |= {t.text for t in svcs.findall("service")}
+    return out
+
+
+def documented_topics():
+    """{topic: publisher node} from the QoS table of docs/interfaces.md."""
+    rows = re.findall(r"^\| `(/[^`]+)` \| [^|]+ \| ([a-z_]+) \|", INTERFACES.read_text(), re.M)
+    assert rows, "no topic table in docs/interfaces.md"
+    return dict(rows)
+
+
+def _allowed(patterns, topic):
+    import fnmatch
+    return any(fnmatch.fnmatchcase(topic, p) for p in patterns)
+
+
+def test_security_policy_covers_every_documented_topic_with_its_publisher_only():
+    perms = policy_permissions()
+    topics = documented_topics()
+    from rvd.wire import TOPIC_TYPES
+    assert set(topics) == set(TOPIC_TYPES), "docs/interfaces.md and rvd.wire list different topics"
+    for topic, publisher in topics.items():
+        owners = {e for e, p in perms.items() if _allowed(p["publish"], topic)}
+        allowed = {NODE_ENCLAVE[publisher]} | ({NODE_ENCLAVE["pd_controller"]} if publisher == "adaptive_controller"
+                                               else set())
+        assert owners == allowed, f"{topic}: published by {sorted(owners)}, documented {sorted(allowed)}"
+        assert _allowed(perms["/rvd/bag_recorder"]["subscribe"], topic), f"the recorder cannot record {topic}"
+    assert {e for e, p in perms.items() if "/rvd/wrench_cmd" in p["publish"]} == \
+        {"/rvd/adaptive_controller", "/rvd/pd_controller"}
+    for topic in ("/clock", "/rvd/relative/truth"):
+        assert {e for e, p in perms.items() if topic in p["publish"]} == {"/rvd/plant_sim"}, topic
+
+
+def test_security_policy_lets_each_node_take_its_inputs_and_serve_its_services():
+    perms = policy_permissions()
+    inputs = {"plant_sim": {"/rvd/wrench_cmd", "/rvd/controller/status", "/rvd/estimator/status"},
+              "state_estimator": {"/rvd/relative/truth", "/clock"},
+              "adaptive_controller": {"/rvd/relative/estimate", "/rvd/target/odom", "/clock"},
+              "pd_controller": {"/rvd/relative/estimate", "/rvd/target/odom", "/clock"}}
+    for node, topics in inputs.items():
+        p = perms[NODE_ENCLAVE[node]]
+        assert node in p["nodes"] and topics <= p["subscribe"], (node, topics - p["subscribe"])
+        assert {"/rosout", "/parameter_events"} <= p["publish"] and "~/get_parameters" in p["reply"], node
+    assert {"~/enable", "~/reset", "~/change_state"} <= perms["/rvd/adaptive_controller"]["reply"]
+    assert "~/reset" in perms["/rvd/state_estimator"]["reply"]
+    assert {"bag_recorder", "bag_recorder_io"} <= perms["/rvd/bag_recorder"]["nodes"]
+
+
+def test_compose_enables_security_with_one_setting_and_an_enclave_per_node():
+    perms = policy_permissions()
+    for name, svc in node_services().items():
+        _, exe, args = ros2_run(name)
+        ros_args = args[args.index("--ros-args") + 1:]
+        enclave = ros_args[ros_args.index("--enclave") + 1]
+        assert enclave == NODE_ENCLAVE[name] and enclave in perms, (name, enclave)
+        env = svc["environment"]
+        assert env["ROS_SECURITY_ENABLE"] == "${RVD_SECURITY:-false}" and env["ROS_SECURITY_STRATEGY"] == "Enforce"
+        assert env["ROS_SECURITY_KEYSTORE"] == "/keystore"
+        assert any(str(v).startswith("keystore:") for v in svc["volumes"]), name
+        assert svc["depends_on"]["keystore"]["condition"] == "service_completed_successfully", name
+    keystore = services()["keystore"]["command"]
+    assert "ros2 security generate_artifacts -k /keystore -p /ws/docker/security/policy.xml" in keystore
+    assert image_path_to_repo("/ws/docker/security/policy.xml") == POLICY
+
+
 # --- Dockerfile ----------------------------------------------------------------------------
 
 def test_dockerfile_from_ros_jazzy():
@@ -296,8 +407,11 @@ def test_dockerfile_dependencies_match_pyproject():
         pins[name.strip().lower()] = ver.strip()
     pip = " ".join(_pip_installs())
     assert _pip_installs() and all("--break-system-packages" in a for a in _pip_installs())
-    for name in ("numba", "mcap", "mcap-ros2-support", "zstandard", "lz4"):
-        assert f"{name}=={pins[name]}" in pip.split(), f"{name} must be pinned as in pyproject.toml ({pins[name]})"
+    from_apt = {"numpy": "python3-numpy", "scipy": "python3-scipy", "pyyaml": "python3-yaml",
+                "matplotlib": "python3-matplotlib"}
+    for name in pins:             # every dependency of the library: from apt, or pinned as in pyproject.toml
+        if name not in from_apt:
+            assert f"{name}=={pins[name]}" in pip.split(), f"{name} must be pinned as in pyproject.toml ({pins[name]})"
     apt = " ".join(a for i, a in dockerfile_instructions() if i == "RUN" and "apt-get install" in a)
     for pkg in ("python3-numpy", "python3-scipy", "python3-yaml", "python3-matplotlib"):
         assert pkg in apt.split(), pkg

@@ -184,6 +184,10 @@ def main(argv=None) -> int:
     if args.json:
         write_json(args.json, outcome.metrics)
     code = outcome.exit_code()
+    if desc.record and not (outcome.out_dir / "metadata.yaml").exists():
+        log(f"demo.sh: the bag in {outcome.out_dir} was not finalized (the recording stopped: see the lines above); "
+            f"what it holds: rvd-bag repair {outcome.out_dir}")
+        code = code or exitcodes.FAILURE
     if code:
         bad = {n: c for n, c in outcome.exit_codes.items() if c}
         log(f"demo.sh: exit {code} ({exitcodes.NAMES[code]})" + (f"; nodes exited with {bad}" if bad else ""))

@@ -437,8 +437,15 @@ def summary_lines(outcome: RunOutcome) -> list[str]:
              f"{r.get('watchdog_trips', 0)} trips ({r.get('watchdog_steps', 0)} zero-wrench steps)"]
     refused = {k[len("refused_commands_"):]: int(v) for k, v in r.items()
                if k.startswith("refused_commands_") and k != "refused_commands_total" and int(v)}
-    if refused:
-        lines.append("wrenches refused: " + ", ".join(f"{k} {v}" for k, v in sorted(refused.items())))
+    status = {k[len("refused_status_"):]: int(v) for k, v in r.items()
+              if k.startswith("refused_status_") and k != "refused_status_total" and int(v)}
+    if refused or status:
+        lines.append("plant refused: " + ", ".join([f"wrench {k} {v}" for k, v in sorted(refused.items())]
+                                                  + [f"status {k} {v}" for k, v in sorted(status.items())]))
+    for role, values in json.loads(str(r.get("peers_json", "{}"))).items():
+        counts = {k: v for k, v in values.items() if k != "refused_total" and v not in ("0", "0.0", "")}
+        if counts:
+            lines.append(f"{role} counted: " + ", ".join(f"{k} {v}" for k, v in sorted(counts.items())))
     if r["mode"] == "realtime" and "jitter_rms_s" in r:
         lines.append(f"timer period jitter rms {r['jitter_rms_s'] * 1e3:.2f} ms, max {r['jitter_max_s'] * 1e3:.2f} ms; "
                      f"overruns {r['overruns']}, late {r['late_commands']}")

@@ -48,8 +48,8 @@ from rvd.plant import Plant
 from rvd.refusals import Refusals
 from rvd.safety import divergence_reason, lag_steps
 from rvd.system.params import PLANT_PARAMETERS
-from rvd.wire import (CLOCK_TOPIC, PLANT_STATUS_TOPIC, STATUS_TOPIC, TARGET_TOPIC, TRUTH_TOPIC, WRENCH_TOPIC,
-                      ns_to_seconds, seconds_to_ns)
+from rvd.wire import (CLOCK_TOPIC, ESTIMATOR_STATUS_TOPIC, PLANT_STATUS_TOPIC, STATUS_TOPIC, TARGET_TOPIC,
+                      TRUTH_TOPIC, WRENCH_TOPIC, ns_to_seconds, seconds_to_ns)
 
 from .graph_guard import GraphGuard
 from .interfaces import CLOCK_QOS, LOOP_QOS
@@ -101,6 +101,7 @@ class PlantSim(Node):
         self._code = exitcodes.OK
         self.status_refusals = Refusals()
         self.counters = dict(handshake_publishes=0, retransmissions=0, statuses_received=0)
+        self.peers: dict[str, dict] = {}                      # the latest counters of the estimator and controller
         self.diverged = ''
         self.end_reason = ''
         self._sent_ns = 0                         # first publish of the current step (wall, perf counter)
@@ -126,6 +127,8 @@ class PlantSim(Node):
                                                     guarded(self, self._on_wrench, 'wrench'), LOOP_QOS, raw=True)
         self.create_subscription(DiagnosticArray, STATUS_TOPIC, guarded(self, self._on_status, 'controller status'),
                                  LOOP_QOS, raw=True)
+        self.create_subscription(DiagnosticArray, ESTIMATOR_STATUS_TOPIC,
+                                 guarded(self, self._on_estimator_status, 'estimator status'), LOOP_QOS, raw=True)
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._startup_timer = self.create_timer(0.05, self._on_startup_tick, clock=self._steady)
         self._run_timer = None
@@ -265,6 +268,7 @@ class PlantSim(Node):
                 self.get_logger().warning(f'controller status refused: {exc}')
             return
         if 'h' not in values:                                 # a refusal status of the controller: counters only
+            self._keep_peer('controller', values)
             return
         i, rem = divmod(stamp, self.T_ns)
         if rem or not 0 <= i <= self.K:
@@ -281,9 +285,29 @@ class PlantSim(Node):
         if not (np.isnan(h) or 0.0 <= h <= 1.0):
             self.status_refusals.count('out_of_range')
             return
+        if self._status_seen[i]:                              # one status per stamp: the first one counts
+            same = h == self.h[i] or (np.isnan(h) and np.isnan(self.h[i]))
+            if not same:
+                self.status_refusals.count('conflict')
+            return
+        self._keep_peer('controller', values)
         self.h[i], self.compute_s[i] = h, c
         self._status_seen[i] = True
         self.counters['statuses_received'] += 1
+
+    def _on_estimator_status(self, data) -> None:
+        try:
+            _, values = decode_diagnostic_values(data)
+        except WireError as exc:
+            self.status_refusals.count(exc.reason)
+            return
+        self._keep_peer('estimator', values)
+
+    def _keep_peer(self, role: str, values: dict) -> None:
+        """The refusal and intrusion counters a peer reports (for the run's summary: every refusal counted)."""
+        self.peers[role] = {k: v for k, v in values.items()
+                            if k.startswith('refused_') or k in ('intrusions', 'callback_errors', 'missed_estimates',
+                                                                 'dropped', 'unanswered_no_target')}
 
     def _on_lockstep_timer(self) -> None:
         """lockstep: retransmit the step while its wrench is late; the timeout policy once it is overdue."""
@@ -428,6 +452,7 @@ class PlantSim(Node):
                    end_reason=self.end_reason or 'interrupted', diverged=self.diverged,
                    diverged_at_s=n * self.T_ns / 1e9 if self.diverged else float('nan'),
                    intrusions_json=json.dumps([i.as_dict() for i in self.guard.intrusions]),
+                   peers_json=json.dumps(self.peers),
                    scenario_yaml=self.cfg.to_yaml())
         out.update(a.values())
         out.update(self.counters)

@@ -1,0 +1,343 @@
+"""Hostile inputs with real processes over DDS: poison on every input, intruders, floods, domains, cold starts.
+
+What is validated and why (issue "nothing on the wire can crash, corrupt or hijack a run"):
+
+* poison on every input of every node (truncated, random, oversized, wrongly typed, wrong frames,
+  NaN, stamped in the past or the future, a non-number h), lockstep with the intrusion policy
+  ``flag``: no node dies, every refusal is counted on the statuses and in the run's summary, the
+  run ends in the state of the clean in-process loop (1e-9), flagged (exit 5);
+* a rogue wrench publisher, a spoofed estimate publisher and a second ``/clock``, each a node of
+  another name: flagged by the plant's graph guard within a second of appearing (measured from
+  the moment the rogue publisher exists), never a crash, never a controller reset; with the
+  default policy ``stop`` the run ends at once with the zero wrench (exit 5); with ``flag`` it
+  runs to its end, marked, the conflicting wrenches counted;
+* domains: a busy explicit ``--domain-id`` is refused with a clear line (exit 2), ids Fast DDS
+  cannot open are refused (exit 2), two launchers started at the same instant lease different
+  domains;
+* an estimate flood from another process cannot starve the lockstep loop: it runs to its end,
+  the floods' refusals are counted;
+* cold start: the controller started 12 s after the rest (longer than the recorder used to
+  wait): the bag still holds every message from step 0.
+"""
+import json
+import os
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+from ros_harness import (PY, Participant, cli_env, fresh_domain, relative_state_msg, run_system, set_stamp,
+                         start_node, wait_for, wrench_msg, write_params)
+
+from rvd import exitcodes
+from rvd.cdr import OdometryWriter
+from rvd.codec import RelativeStateEncoder, WrenchEncoder
+from rvd.config import ScenarioConfig
+from rvd.simulation import run_closed_loop
+from rvd.system.launcher import load_results, stop_processes
+from rvd.wire import (CLOCK_TOPIC, ESTIMATE_TOPIC, STATUS_TOPIC, TARGET_TOPIC, TRUTH_TOPIC, WRENCH_TOPIC,
+                      relative_state_fields)
+
+pytestmark = pytest.mark.ros
+T_NS = 100_000_000
+
+
+class Injector(Participant):
+    """A participant of another name: raw publishers on loop topics, and the plant's /clock to stamp with."""
+
+    def __init__(self, domain, name, topics):
+        super().__init__(domain, name)
+        from diagnostic_msgs.msg import DiagnosticArray
+        from geometry_msgs.msg import WrenchStamped
+        from nav_msgs.msg import Odometry
+        from rosgraph_msgs.msg import Clock
+
+        from rvd_ros.interfaces import LOOP_QOS
+        types = {CLOCK_TOPIC: Clock, TARGET_TOPIC: Odometry, TRUTH_TOPIC: Odometry, ESTIMATE_TOPIC: Odometry,
+                 WRENCH_TOPIC: WrenchStamped, STATUS_TOPIC: DiagnosticArray}
+        self.sim_ns = 0
+        self.node.create_subscription(Clock, CLOCK_TOPIC, self._on_clock, 10)
+        self.created_s = {}
+        self.pubs = {}
+        for t in topics:
+            self.pubs[t] = self.node.create_publisher(types[t], t, LOOP_QOS)
+            self.created_s[t] = time.monotonic()
+        self.start()
+
+    def _on_clock(self, m):
+        self.sim_ns = max(self.sim_ns, m.clock.sec * 10**9 + m.clock.nanosec) if m.clock.sec < 10**5 else self.sim_ns
+
+    def matched(self) -> bool:
+        return all(p.get_subscription_count() >= 1 for p in self.pubs.values())
+
+
+def status_bytes(stamp, values) -> bytes:
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+    from rclpy.serialization import serialize_message
+    msg = DiagnosticArray()
+    set_stamp(msg.header.stamp, stamp)
+    msg.status = [DiagnosticStatus(name="poison", values=[KeyValue(key=k, value=v) for k, v in values.items()])]
+    return serialize_message(msg)
+
+
+def poisons(now_ns: int) -> dict:
+    """topic -> [(what it is, bytes)]: nothing a node of the run may take."""
+    rng = np.random.default_rng(now_ns % 2**32)
+    x = np.array([20.0, 10.0, -10.0, -0.3, -0.4, 0.2, 0.5, -0.5, 0.1, 0.0, 0.0, 0.0])
+    fields = relative_state_fields(x)
+    wrong_frame = OdometryWriter("map", "base_link").encode(now_ns, *fields)
+    nan_state = OdometryWriter("target_lvlh", "pursuer_body").encode(now_ns, fields[0], fields[1],
+                                                                    [np.nan, 0.0, 0.0], fields[3])
+    common = [("truncated", b"\x00\x01\x00\x00" + b"\x00" * 4), ("random", rng.bytes(200)),
+              ("oversized", b"\x00\x01\x00\x00" + b"\x00" * 120_000)]
+    state = common + [("wrong_frame", wrong_frame), ("nan", nan_state),
+                      ("past", RelativeStateEncoder().encode(0, x * 1.01)),
+                      ("future", RelativeStateEncoder().encode(now_ns + 100 * 10**9, x))]
+    return {
+        WRENCH_TOPIC: common + [("nan", WrenchEncoder().encode(now_ns, [np.nan] * 6)),
+                                ("past", WrenchEncoder().encode(0, np.full(6, 7.0))),
+                                ("future", WrenchEncoder().encode(now_ns + 100 * 10**9, np.ones(6))),
+                                ("off_grid", WrenchEncoder().encode(now_ns + 1, np.ones(6))),
+                                ("typed_as_odometry", RelativeStateEncoder().encode(now_ns, x))],
+        STATUS_TOPIC: common + [("h_oops", status_bytes(now_ns, {"h": "oops"})),
+                                ("h_12_bytes", b"\x00\x01\x00\x00" + b"\x00" * 8)],
+        TRUTH_TOPIC: state,
+        ESTIMATE_TOPIC: state,
+        TARGET_TOPIC: common + [("wrong_frame", wrong_frame), ("past", RelativeStateEncoder().encode(0, x))],
+        CLOCK_TOPIC: [("truncated", b"\x00\x01"), ("random", rng.bytes(40))],
+    }
+
+
+def test_poison_on_every_input_changes_nothing(workspace, tmp_path):
+    cfg = ScenarioConfig().with_overrides(timing={"duration_s": 100.0})
+    ref = run_closed_loop(cfg)
+    domain = fresh_domain()
+    topics = [WRENCH_TOPIC, STATUS_TOPIC, TRUTH_TOPIC, ESTIMATE_TOPIC, TARGET_TOPIC, CLOCK_TOPIC]
+    injector = Injector(domain, "poisoner", topics)
+    sent = {t: {} for t in topics}
+    stop = threading.Event()
+
+    def inject(procs):
+        def worker():
+            deadline = time.monotonic() + 60
+            while not injector.matched() and time.monotonic() < deadline:
+                time.sleep(0.05)
+            while not stop.is_set() and procs["plant_sim"].poll() is None:
+                for topic, items in poisons(injector.sim_ns).items():
+                    for what, data in items:
+                        injector.pubs[topic].publish(data)
+                        sent[topic][what] = sent[topic].get(what, 0) + 1
+                time.sleep(0.01)
+        threading.Thread(target=worker, daemon=True).start()
+
+    try:
+        out = run_system(cfg, out_dir=tmp_path / "run", domain_id=domain, ws=workspace, timeout_s=240, record=True,
+                         guard_policy="flag", plant={"lockstep_timeout_s": 30.0}, on_started=inject)
+    finally:
+        stop.set()
+        injector.close()
+    r = out.results
+    assert all(c == 0 for n, c in out.exit_codes.items() if n != "plant_sim"), out.exit_codes   # no node died
+    assert out.exit_codes["plant_sim"] == exitcodes.INTRUDED and out.exit_code() == exitcodes.INTRUDED
+    assert r["complete"] and r["callback_errors"] == 0
+    rounds = sent[WRENCH_TOPIC].get("nan", 0)
+    assert rounds >= 20, f"only {rounds} rounds of poison reached the run"
+    err = np.abs(r["x"] - ref.x).max() / np.abs(ref.x).max()
+    assert err <= 1e-9, f"the poisoned run differs from the clean in-process loop by {err:.2e}"
+    np.testing.assert_allclose(r["h"], ref.h, rtol=0, atol=1e-12)
+    # every refusal counted: the plant's own, and the estimator's and controller's from their statuses
+    peers = json.loads(r["peers_json"])
+    plant_refused = int(r["refused_commands_total"]) + int(r["refused_status_total"])
+    est_refused = int(peers["estimator"]["refused_truth_total"])
+    ctl_refused = int(peers["controller"]["refused_total"]) + int(peers["controller"]["rejected_targets"])
+    n = {t: sum(v.values()) for t, v in sent.items()}
+    print(f"\npoison sent {n}; refused: plant {plant_refused}, estimator {est_refused}, controller {ctl_refused}")
+    assert plant_refused >= 0.9 * (n[WRENCH_TOPIC] + n[STATUS_TOPIC])
+    assert est_refused >= 0.9 * n[TRUTH_TOPIC]
+    assert ctl_refused >= 0.9 * (n[ESTIMATE_TOPIC] + n[TARGET_TOPIC])
+    for reason in ("malformed", "oversized", "non_finite", "off_grid", "future"):
+        assert int(r.get(f"refused_commands_{reason}", 0)) > 0, reason
+    for reason in ("malformed", "bad_value"):
+        assert int(r.get(f"refused_status_{reason}", 0)) > 0, reason
+    for reason in ("malformed", "oversized", "wrong_frame", "non_finite", "backwards"):
+        assert int(peers["estimator"].get(f"refused_truth_{reason}", 0)) > 0, reason
+    for reason in ("malformed", "oversized", "wrong_frame", "non_finite", "stale", "future"):
+        assert int(peers["controller"].get(f"refused_{reason}", 0)) > 0, reason
+    # the poisoned bag goes through the offline tools
+    bag = out.bag
+    rerun = subprocess.run([str(os.path.join(os.path.dirname(PY), "rvd-replay")), str(bag), "--rerun-controller",
+                            "--tolerance", "1e-9"], capture_output=True, text=True, timeout=300)
+    assert rerun.returncode == 0, rerun.stdout + rerun.stderr
+    report = subprocess.run([str(os.path.join(os.path.dirname(PY), "rvd-report")), str(bag), "--out",
+                             str(tmp_path / "report")], capture_output=True, text=True, timeout=300)
+    assert report.returncode == 0, report.stdout + report.stderr
+
+
+def _plant_status_intruded(listener_status):
+    return [t for t, v in listener_status if int(v.get("intrusions", 0)) > 0]
+
+
+@pytest.mark.parametrize("kind", ["wrench", "estimate", "clock"])
+def test_rogue_publishers_are_flagged_within_a_second_and_stop_the_run(workspace, tmp_path, kind):
+    """Default policy (stop): the plant ends the run on the intrusion, exit 5, the rogue named; nothing resets."""
+    cfg = ScenarioConfig().with_overrides(timing={"duration_s": 200.0})
+    domain = fresh_domain()
+    seen = {}
+    rogue = {}
+
+    def appear(procs):
+        def worker():
+            from diagnostic_msgs.msg import DiagnosticArray
+            from rvd_ros.interfaces import LOOP_QOS
+            watcher = Participant(domain, "watcher")
+            watcher.node.create_subscription(
+                DiagnosticArray, "/rvd/plant/status",
+                lambda m: seen.setdefault("t", time.monotonic()) if any(
+                    kv.key == "intrusions" and kv.value != "0" for kv in m.status[0].values) else None, LOOP_QOS)
+            watcher.start()
+            rogue["watcher"] = watcher
+            plant_log = tmp_path / "run" / "logs" / "plant_sim.log"
+            wait_for(lambda: plant_log.exists() and "loop closed" in plant_log.read_text(), 60, "the loop")
+            time.sleep(0.5)
+            topic = {"wrench": WRENCH_TOPIC, "estimate": ESTIMATE_TOPIC, "clock": CLOCK_TOPIC}[kind]
+            rogue["node"] = Injector(domain, f"rogue_{kind}", [topic])
+            rogue["t"] = rogue["node"].created_s[topic]
+            data = {"wrench": WrenchEncoder().encode(0, np.full(6, 1e3)),
+                    "estimate": RelativeStateEncoder().encode(0, np.r_[500.0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0]),
+                    "clock": b"\x00\x01\x00\x00" + (10**6).to_bytes(4, "little") + b"\x00" * 4}[kind]
+            while procs["plant_sim"].poll() is None:
+                rogue["node"].pubs[topic].publish(data)
+                time.sleep(0.02)
+        threading.Thread(target=worker, daemon=True).start()
+
+    try:
+        out = run_system(cfg, out_dir=tmp_path / "run", domain_id=domain, ws=workspace, timeout_s=120,
+                         on_started=appear)
+    finally:
+        for p in rogue.values():
+            if isinstance(p, Participant):
+                p.close()
+    r = out.results
+    assert out.exit_codes["plant_sim"] == exitcodes.INTRUDED and out.exit_code() == exitcodes.INTRUDED
+    assert all(c == 0 for n, c in out.exit_codes.items() if n != "plant_sim"), out.exit_codes
+    intrusions = json.loads(r["intrusions_json"])
+    assert intrusions and intrusions[0]["node"] == f"/rogue_{kind}", intrusions
+    assert r["end_reason"] == "intrusion" and not r["complete"]
+    latency = seen["t"] - rogue["t"]
+    print(f"\n{kind}: flagged {latency:.3f} s after the rogue publisher was created; run ended at step {r['steps']}")
+    assert latency < 1.0, f"flagged after {latency:.2f} s"
+    assert "reset" not in out.logs["adaptive_controller"].read_text()
+
+
+def test_rogue_wrench_with_policy_flag_goes_on_flagged(workspace, tmp_path):
+    cfg = ScenarioConfig().with_overrides(timing={"duration_s": 60.0})
+    domain = fresh_domain()
+    rogue = Injector(domain, "rogue_wrench", [WRENCH_TOPIC])
+    stop = threading.Event()
+
+    def copy_stamps(procs):
+        def worker():
+            while not stop.is_set() and procs["plant_sim"].poll() is None:
+                k = rogue.sim_ns // T_NS
+                rogue.pubs[WRENCH_TOPIC].publish(WrenchEncoder().encode(k * T_NS, np.full(6, 3.0)))
+                time.sleep(0.002)
+        threading.Thread(target=worker, daemon=True).start()
+
+    try:
+        out = run_system(cfg, out_dir=tmp_path / "run", domain_id=domain, ws=workspace, timeout_s=120,
+                         guard_policy="flag", plant={"lockstep_timeout_s": 30.0}, on_started=copy_stamps)
+    finally:
+        stop.set()
+        rogue.close()
+    r = out.results
+    assert r["complete"] and out.exit_code() == exitcodes.INTRUDED
+    assert json.loads(r["intrusions_json"])[0]["node"] == "/rogue_wrench"
+    refused = sum(int(r.get(f"refused_commands_{k}", 0)) for k in ("conflict", "duplicate", "stale", "future"))
+    assert refused > 0, "the rogue's wrenches were never refused"
+    assert "reset" not in out.logs["adaptive_controller"].read_text()
+
+
+def test_estimate_flood_cannot_starve_the_loop(workspace, tmp_path):
+    """A flood of estimates (another process, as fast as it can publish): the lockstep run still ends."""
+    cfg = ScenarioConfig().with_overrides(timing={"duration_s": 20.0})
+    domain = fresh_domain()
+    flood = ("import os, sys, time, rclpy\nfrom nav_msgs.msg import Odometry\nfrom rvd.codec import "
+             "RelativeStateEncoder\nfrom rvd_ros.interfaces import LOOP_QOS\nimport numpy as np\n"
+             "rclpy.init(domain_id=int(sys.argv[1]))\nn = rclpy.create_node('flooder')\n"
+             "p = n.create_publisher(Odometry, '/rvd/relative/estimate', LOOP_QOS)\n"
+             "data = RelativeStateEncoder().encode(0, np.r_[1.0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0])\n"
+             "end = time.monotonic() + float(sys.argv[2]); sent = 0\n"
+             "while time.monotonic() < end:\n    p.publish(data); sent += 1\nprint(sent)\n")
+    state = {}
+
+    def start_flood(procs):
+        state["proc"] = subprocess.Popen([PY, "-c", flood, str(domain), "15"], stdout=subprocess.PIPE, text=True,
+                                         env=workspace.environment(domain))
+    try:
+        out = run_system(cfg, out_dir=tmp_path / "run", domain_id=domain, ws=workspace, timeout_s=240,
+                         guard_policy="flag", plant={"lockstep_timeout_s": 2.0}, on_started=start_flood)
+    finally:
+        if "proc" in state:
+            sent = state["proc"].communicate(timeout=60)[0].strip()
+    r = out.results
+    peers = json.loads(r["peers_json"])
+    print(f"\nflood: {sent} estimates sent; loop {r['steps']} steps in {r['loop_wall_s']:.1f} s, "
+          f"retransmissions {r['retransmissions']}, timeouts {r['timeouts']}, "
+          f"controller refused {peers['controller']['refused_total']}")
+    assert r["complete"] and out.exit_code() == exitcodes.INTRUDED
+    assert int(peers["controller"]["refused_total"]) > 0
+
+
+def test_domain_rules_of_the_launcher(workspace, tmp_path):
+    busy = fresh_domain()
+    squatter = Participant(busy, "squatter").start()
+    try:
+        cmd = [PY, "-m", "rvd.system.cli", "--duration", "2", "--no-record", "--workspace-base",
+               str(workspace.install.parent)]
+        for extra, needle in (([f"--domain-id={busy}"], "already has DDS participants"),
+                              (["--domain-id=500"], "must be in 0..232"), (["--domain-id=-3"], "must be in 0..232")):
+            p = subprocess.run(cmd + ["--out", str(tmp_path / "x")] + extra, capture_output=True, text=True,
+                               timeout=60, env=cli_env())
+            assert p.returncode == exitcodes.USAGE and needle in p.stderr and "Traceback" not in p.stderr, p.stderr
+    finally:
+        squatter.close()
+    # two runs started at the same instant: two domains
+    procs = [subprocess.Popen(cmd + ["--out", str(tmp_path / f"run{i}")], stdout=subprocess.PIPE,
+                              stderr=subprocess.STDOUT, text=True, env=cli_env()) for i in range(2)]
+    outs = [p.communicate(timeout=120)[0] for p in procs]
+    assert all(p.returncode == 0 for p in procs), outs
+    ids = [json.loads((tmp_path / f"run{i}" / "run.json").read_text())["domain_id"] for i in range(2)]
+    assert ids[0] != ids[1], ids
+
+
+def test_cold_start_the_bag_holds_every_message_from_step_0(workspace, tmp_path):
+    """The controller starts 12 s after the plant and the recorder: the plant waits, the bag is complete."""
+    from rosbags.highlevel import AnyReader
+
+    cfg = ScenarioConfig().with_overrides(timing={"duration_s": 10.0})
+    domain = fresh_domain()
+    env = workspace.environment(domain)
+    params = write_params(tmp_path / "params.yaml", cfg, {
+        "plant_sim": {"results_path": str(tmp_path / "r.npz"), "wait_for_subscribers": 1},
+        "bag_recorder": {"output_dir": str(tmp_path), "bag_name": "bag"}})
+    procs = {}
+    try:
+        procs["state_estimator"] = start_node(workspace, "state_estimator", params, env, tmp_path / "logs")
+        procs["plant_sim"] = start_node(workspace, "compose", params, env, tmp_path / "logs", log_name="plant_sim",
+                                        args=("plant_sim", "bag_recorder"))
+        time.sleep(12.0)
+        assert procs["plant_sim"].poll() is None
+        procs["adaptive_controller"] = start_node(workspace, "adaptive_controller", params, env, tmp_path / "logs")
+        assert procs["plant_sim"].wait(timeout=120) == 0, (tmp_path / "logs" / "plant_sim.log").read_text()
+    finally:
+        stop_processes(procs)
+    r = load_results(tmp_path / "r.npz")
+    K = 100
+    with AnyReader([tmp_path / "bag" / "bag_0.mcap"]) as reader:
+        counts = {c.topic: c.msgcount for c in reader.connections}
+    steps = int(r["handshake_publishes"]) + K + int(r["retransmissions"])
+    assert counts[WRENCH_TOPIC] >= K + 1 and counts[TRUTH_TOPIC] == steps, counts
+    assert counts[ESTIMATE_TOPIC] == steps and counts[STATUS_TOPIC] == K + 1, counts
+    assert sys.platform.startswith("linux")
