@@ -1,8 +1,13 @@
 """Shared fixtures. DDS stays on this host for every test process; each DDS test leases a domain of its own."""
 import os
+from pathlib import Path
 
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 os.environ.setdefault("RVD_PROGRESS", "0")
+# the test's own participants announce themselves like the nodes do (30 x 0.1 s at start: a node started
+# later still hears them at once; Fast DDS's default would wait for its next announcement, 3 s)
+os.environ.setdefault("FASTRTPS_DEFAULT_PROFILES_FILE", str(Path(__file__).resolve().parents[1] / "ros2_ws" / "src"
+                                                            / "rvd_ros" / "config" / "fastdds_discovery.xml"))
 
 import pytest  # noqa: E402
 from hypothesis import settings  # noqa: E402

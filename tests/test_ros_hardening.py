@@ -192,10 +192,13 @@ def test_rogue_publishers_are_flagged_within_a_second_and_stop_the_run(workspace
             from diagnostic_msgs.msg import DiagnosticArray
             from rvd_ros.interfaces import LOOP_QOS
             watcher = Participant(domain, "watcher")
-            watcher.node.create_subscription(
-                DiagnosticArray, "/rvd/plant/status",
-                lambda m: seen.setdefault("t", time.monotonic()) if any(
-                    kv.key == "intrusions" and kv.value != "0" for kv in m.status[0].values) else None, LOOP_QOS)
+
+            def on_status(m):
+                values = {kv.key: kv.value for kv in m.status[0].values}
+                seen.setdefault("statuses", []).append(values.get("intrusions"))
+                if values.get("intrusions", "0") != "0":
+                    seen.setdefault("t", time.monotonic())
+            watcher.node.create_subscription(DiagnosticArray, "/rvd/plant/status", on_status, LOOP_QOS)
             watcher.start()
             rogue["watcher"] = watcher
             plant_log = tmp_path / "run" / "logs" / "plant_sim.log"
@@ -225,6 +228,7 @@ def test_rogue_publishers_are_flagged_within_a_second_and_stop_the_run(workspace
     intrusions = json.loads(r["intrusions_json"])
     assert intrusions and intrusions[0]["node"] == f"/rogue_{kind}", intrusions
     assert r["end_reason"] == "intrusion" and not r["complete"]
+    assert "t" in seen, f"no plant status named the intrusion: {seen}"
     latency = seen["t"] - rogue["t"]
     print(f"\n{kind}: flagged {latency:.3f} s after the rogue publisher was created; run ended at step {r['steps']}")
     assert latency < 1.0, f"flagged after {latency:.2f} s"
@@ -252,7 +256,10 @@ def test_rogue_wrench_with_policy_flag_goes_on_flagged(workspace, tmp_path):
         stop.set()
         rogue.close()
     r = out.results
-    assert r["complete"] and out.exit_code() == exitcodes.INTRUDED
+    # the race decides which of the two wrenches of a stamp is applied (no message names its sender): the
+    # rogue's 3 N m may spin the pursuer up until the run ends diverged; either way the run is flagged,
+    # every second wrench of a stamp refused and counted, and the controller never reset
+    assert out.exit_code() == exitcodes.INTRUDED and r["end_reason"] in ("completed", "diverged"), r["end_reason"]
     assert json.loads(r["intrusions_json"])[0]["node"] == "/rogue_wrench"
     refused = sum(int(r.get(f"refused_commands_{k}", 0)) for k in ("conflict", "duplicate", "stale", "future"))
     assert refused > 0, "the rogue's wrenches were never refused"
@@ -291,7 +298,10 @@ def test_estimate_flood_cannot_starve_the_loop(workspace, tmp_path):
 
 
 def test_domain_rules_of_the_launcher(workspace, tmp_path):
-    busy = fresh_domain()
+    from rvd.system import domain as domains
+    lease = domains.lease()                  # a domain no rvd run holds, with someone else's participant on it
+    busy = lease.domain_id
+    lease.release()
     squatter = Participant(busy, "squatter").start()
     try:
         cmd = [PY, "-m", "rvd.system.cli", "--duration", "2", "--no-record", "--workspace-base",

@@ -59,11 +59,9 @@ class StateGuard:
         if frame_id != c.expected_frame_id or child_frame_id != c.expected_child_frame_id:
             return "wrong_frame"
         if now_ns is not None and now_ns > 0:
-            age = (now_ns - stamp_ns) * 1e-9
-            if age > c.max_age_s:
-                return "stale"
-            if age < -c.max_age_s:
-                return "future"
+            reason = stamp_age_reason(stamp_ns, now_ns, c.max_age_s, c.max_age_s)
+            if reason:
+                return reason
         if abs(math.sqrt(sum(a * a for a in vals[3:7])) - 1.0) > c.quaternion_norm_tol:
             return "bad_quaternion"
         if (math.sqrt(sum(a * a for a in vals[0:3])) > c.max_position_m
@@ -71,6 +69,16 @@ class StateGuard:
                 or math.sqrt(sum(a * a for a in vals[10:13])) > c.max_rate_radps):
             return "out_of_range"
         return None
+
+
+def stamp_age_reason(stamp_ns: int, now_ns: int, max_age_s: float, max_future_s: float) -> str | None:
+    """``stale`` when a stamp is older than max_age_s against now, ``future`` when ahead by more than max_future_s."""
+    age = (now_ns - stamp_ns) * 1e-9
+    if age > max_age_s:
+        return "stale"
+    if age < -max_future_s:
+        return "future"
+    return None
 
 
 def saturate(u: np.ndarray, limits: np.ndarray):

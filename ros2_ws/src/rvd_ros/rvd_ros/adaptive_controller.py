@@ -44,7 +44,7 @@ from rvd.codec import WireError, WrenchEncoder, decode_odometry, decode_target
 from rvd.config import ConfigError
 from rvd.orbit import KeplerOrbit, TargetState
 from rvd.refusals import Refusals
-from rvd.safety import EstimateAdmission, StateGuard, saturate
+from rvd.safety import EstimateAdmission, StateGuard, saturate, stamp_age_reason
 from rvd.system.params import CONTROLLER_PARAMETERS, guard_config
 from rvd.wire import (ESTIMATE_TOPIC, STATUS_TOPIC, TARGET_TOPIC, WRENCH_TOPIC, ns_to_seconds,
                       relative_state_fields, relative_state_from_fields)
@@ -60,7 +60,8 @@ PENDING_ESTIMATES = 16       # accepted estimates waiting for the target of thei
 STEP_KEYS = tuple(DIAG_FIELDS) + ('compute_time_s',)
 ESTIMATE_REASONS = StateGuard.REASONS + ('malformed', 'oversized', 'unsupported_encoding', 'conflict', 'backwards')
 TARGET_REASONS = ('malformed', 'oversized', 'unsupported_encoding', 'wrong_frame', 'non_finite', 'not_an_orbit',
-                  'conflict', 'backwards')
+                  'conflict', 'backwards', 'future')
+TARGET_MAX_FUTURE_S = 1.0    # a target further ahead of the node's clock is another source's (it would block the real ones)
 COUNTER_KEYS = (('answered', 'repeated', 'accepted') + tuple(f'refused_{r}' for r in ESTIMATE_REASONS)
                 + ('refused_total', 'missed_estimates', 'unanswered_no_target')
                 + tuple(f'refused_target_{r}' for r in TARGET_REASONS)
@@ -239,6 +240,10 @@ class AdaptiveController(LifecycleNode):
             stamp, tgt = decode_target(data, self.mu)
         except WireError as exc:
             self._refuse_target(exc.reason, str(exc))
+            return
+        now = self.get_clock().now().nanoseconds
+        if stamp_age_reason(stamp, now, float('inf'), TARGET_MAX_FUTURE_S):
+            self._refuse_target('future', f'target stamped {ns_to_seconds(stamp)} s, ahead of the clock')
             return
         known = self._targets.get(stamp)
         if known is not None:

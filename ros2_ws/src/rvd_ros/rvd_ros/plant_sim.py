@@ -274,6 +274,9 @@ class PlantSim(Node):
         if rem or not 0 <= i <= self.K:
             self.status_refusals.count('off_grid')
             return
+        if i > self.k:                                        # a step not reached yet: not the controller's
+            self.status_refusals.count('future')
+            return
         try:
             h = float(values['h'])
             c = float(values.get('compute_time_s', 'nan'))

@@ -12,7 +12,8 @@ published, with its own stamp, right after the truth of the first stamp >= t_k +
 published.
 
 Every truth message is checked first (decodable, frames ``target_lvlh`` / ``pursuer_body``,
-finite, a rotation). The same stamp again with the same bytes (the plant's start-up handshake,
+finite, a rotation, not stamped more than 1 s ahead of the node's /clock). The same stamp again with
+the same bytes (the plant's start-up handshake,
 a retransmission) republishes what that stamp released, without drawing new noise; the same
 stamp with other bytes (a second truth source) or an older stamp is refused and counted — no
 message resets the model: ``~/reset`` (std_srvs/Trigger) does, for a new run of the plant.
@@ -38,6 +39,7 @@ from rvd.wire import relative_state_from_fields
 from rvd.config import ConfigError
 from rvd.estimation import EstimatorModel
 from rvd.refusals import Refusals
+from rvd.safety import stamp_age_reason
 from rvd.system.params import ESTIMATOR_PARAMETERS, estimator_config
 from rvd.wire import ESTIMATE_TOPIC, ESTIMATOR_STATUS_TOPIC, TRUTH_TOPIC, ns_to_seconds
 
@@ -46,6 +48,11 @@ from .interfaces import LOOP_QOS
 from .params import read_parameters
 from .runtime import callback_errors, guarded, log, run
 from .status import ERROR, OK, WARN, status_message
+
+
+#: A truth stamped further ahead of the node's (sim) clock than this is refused: the plant publishes /clock
+#: of a step before its truth, so only another source can be ahead (it would make every real truth "backwards").
+MAX_FUTURE_S = 1.0
 
 
 class StateEstimator(Node):
@@ -84,6 +91,10 @@ class StateEstimator(Node):
             self._refuse(exc.reason, str(exc))
             return
         data = bytes(data)
+        if stamp_age_reason(stamp, self.get_clock().now().nanoseconds, float("inf"), MAX_FUTURE_S):
+            self._refuse('future', f'truth stamped {ns_to_seconds(stamp)} s, ahead of the clock '
+                                   f'({ns_to_seconds(self.get_clock().now().nanoseconds)} s)')
+            return
         if stamp == self._last_stamp:
             if data != self._last_bytes:
                 self._refuse('conflict', f'a second, different truth for t = {ns_to_seconds(stamp)} s (a second '
