@@ -20,7 +20,9 @@ What a bag looks like, and where the layout comes from (ros2/rosbag2, read for J
   ``rosbag2_bagfile_information``. MCAP chunk compression is internal to the storage plugin, so
   ``compression_format``/``compression_mode`` stay empty (they describe rosbag2-level compression).
 
-YAML is emitted in yaml-cpp's block style (sequences under a key indented by two).
+YAML (``metadata.yaml``, the ``rosbag2`` record, ``offered_qos_profiles``) is written with PyYAML
+in yaml-cpp's block layout (:mod:`rvd.recording.metadata_yaml`). The data section carries a CRC
+(DataEnd), every chunk and the summary too, so ``rvd-bag check`` can verify all of it.
 
 Crash safety: the open chunk is closed and everything is flushed to the OS (``write`` +
 ``flush``, no ``fsync`` unless ``fsync=True``) at least every ``max_chunk_interval_s`` of
@@ -31,9 +33,7 @@ log time may be simulated. After SIGKILL the file is readable up to the last fin
 """
 from __future__ import annotations
 
-import json
 import os
-import re
 import threading
 import time
 from collections.abc import Mapping, Sequence
@@ -45,6 +45,7 @@ from typing import Any
 from mcap.writer import CompressionType, Writer
 
 from rvd import __version__ as _RVD_VERSION
+from rvd.recording.metadata_yaml import METADATA_FILE, dump_yaml, write_metadata_yaml
 from rvd.recording.schemas import SCHEMA_ENCODING, canonical_type_name, message_schema
 
 try:
@@ -59,14 +60,9 @@ METADATA_VERSION = 9
 ROS_DISTRO = "jazzy"
 ROSBAG2_RECORD = "rosbag2"
 ROSBAG2_RECORD_KEY = "serialized_metadata"
-METADATA_FILE = "metadata.yaml"
 DEFAULT_CHUNK_SIZE = 768 * 1024  # [B] libmcap's (and so rosbag2's) default chunk size
 
 INFINITE_DURATION = {"sec": 9223372036, "nsec": 854775807}  # RMW_DURATION_INFINITE
-QOS_KEYS = (
-    "history", "depth", "reliability", "durability", "deadline", "lifespan", "liveliness",
-    "liveliness_lease_duration", "avoid_ros_namespace_conventions",
-)
 # Version <= 8 integer enums (rmw_qos_*_policy_e) -> version 9 strings.
 _QOS_INT_NAMES = {
     "history": ("system_default", "keep_last", "keep_all", "unknown"),
@@ -131,78 +127,8 @@ def normalize_qos(profile: Mapping[str, Any]) -> dict[str, Any]:
 
 
 def dump_qos_profiles(profiles: Sequence[Mapping[str, Any]]) -> str:
-    """The channel-metadata ``offered_qos_profiles`` text (yaml-cpp ``YAML::Dump`` layout)."""
+    """The channel-metadata ``offered_qos_profiles`` text (a YAML list, yaml-cpp's layout)."""
     return dump_yaml([normalize_qos(p) for p in profiles])
-
-
-# --------------------------------------------------------------------------- YAML (yaml-cpp style)
-
-_PLAIN_RE = re.compile(r"[A-Za-z_/.][A-Za-z0-9_./\-]*")
-_RESERVED = {"true", "false", "yes", "no", "on", "off", "null", "y", "n", "~"}
-
-
-def _scalar(value: Any) -> str:
-    if value is None:
-        return "~"
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, (int, float)):
-        return repr(value)
-    text = str(value)
-    if _PLAIN_RE.fullmatch(text) and text.lower() not in _RESERVED:
-        return text
-    return json.dumps(text)  # a JSON string is a valid YAML double-quoted scalar
-
-
-def _inline_empty(value: Any) -> str:
-    if isinstance(value, Mapping):
-        return "{}"
-    if isinstance(value, (list, tuple)):
-        return "[]"
-    return _scalar(value)
-
-
-def _is_block(value: Any) -> bool:
-    return isinstance(value, (Mapping, list, tuple)) and len(value) > 0
-
-
-def _emit_map(mapping: Mapping[str, Any], indent: int) -> list[str]:
-    pad = " " * indent
-    lines: list[str] = []
-    for raw_key, value in mapping.items():
-        key = _scalar(str(raw_key))
-        if isinstance(value, Mapping) and value:
-            lines.append(f"{pad}{key}:")
-            lines.extend(_emit_map(value, indent + 2))
-        elif isinstance(value, (list, tuple)) and value:
-            lines.append(f"{pad}{key}:")
-            lines.extend(_emit_seq(value, indent + 2))
-        else:
-            lines.append(f"{pad}{key}: {_inline_empty(value)}")
-    return lines
-
-
-def _emit_seq(items: Sequence[Any], indent: int) -> list[str]:
-    pad = " " * indent
-    lines: list[str] = []
-    for item in items:
-        if _is_block(item):
-            sub = _emit_map(item, indent + 2) if isinstance(item, Mapping) \
-                else _emit_seq(item, indent + 2)
-            sub[0] = f"{pad}- {sub[0].lstrip()}"
-            lines.extend(sub)
-        else:
-            lines.append(f"{pad}- {_inline_empty(item)}")
-    return lines
-
-
-def dump_yaml(value: Any) -> str:
-    """Block-style YAML as yaml-cpp emits it, without a trailing newline."""
-    if isinstance(value, Mapping) and value:
-        return "\n".join(_emit_map(value, 0))
-    if isinstance(value, (list, tuple)) and value:
-        return "\n".join(_emit_seq(value, 0))
-    return _inline_empty(value)
 
 
 # --------------------------------------------------------------------------- metadata
@@ -260,25 +186,29 @@ def bag_metadata(
     }
 
 
-def metadata_yaml_text(metadata: Mapping[str, Any]) -> str:
-    """Text of ``metadata.yaml`` for a BagMetadata mapping."""
-    return dump_yaml({"rosbag2_bagfile_information": metadata}) + "\n"
-
-
-def write_metadata_yaml(bag_dir: Path, metadata: Mapping[str, Any]) -> Path:
-    """Write ``<bag_dir>/metadata.yaml`` atomically (temporary file, then rename)."""
-    path = Path(bag_dir) / METADATA_FILE
-    tmp = path.with_name(f".{METADATA_FILE}.tmp")
-    tmp.write_text(metadata_yaml_text(metadata), encoding="utf-8")
-    os.replace(tmp, path)
-    return path
-
-
 # --------------------------------------------------------------------------- writer
+
+def _check_target(bag_dir: Path, allow_other_files: bool) -> None:
+    """Refuse a target that is a file, holds a bag, or (unless allowed) holds anything."""
+    if not bag_dir.exists():
+        return
+    if not bag_dir.is_dir():
+        raise NotADirectoryError(f"bag directory {bag_dir} is not a directory")
+    held = sorted(p.name for p in bag_dir.iterdir() if p.name == METADATA_FILE or p.suffix == ".mcap")
+    if held:
+        raise FileExistsError(f"bag directory {bag_dir} already holds a bag ({', '.join(held)})")
+    if not allow_other_files and any(bag_dir.iterdir()):
+        raise FileExistsError(f"bag directory {bag_dir} exists and is not empty")
+
+
 
 class BagWriter:
     """Write a rosbag2 directory ``<bag_dir>/`` holding ``<name>_0.mcap`` and ``metadata.yaml``.
 
+    ``bag_dir`` is the target: created if missing, else it must be empty, or, with
+    ``allow_other_files``, hold no bag (no ``metadata.yaml`` and no ``.mcap``) among its other
+    files (a run directory with its logs and parameter file). The file is
+    ``<bag_dir>/<file_name>`` (default ``<bag_dir name>_0.mcap``) and is never overwritten.
     ``metadata`` is written at once as MCAP metadata records (name -> {key: value}).
     ``qos_by_topic`` gives the offered QoS list of topics added without one; otherwise a
     reliable, volatile, keep-last-10 profile is recorded. Thread-safe.
@@ -290,13 +220,12 @@ class BagWriter:
         metadata: Mapping[str, Mapping[str, str]] | None = None,
         qos_by_topic: Mapping[str, Sequence[Mapping[str, Any]]] | None = None,
         custom_data: Mapping[str, str] | None = None, file_name: str | None = None,
-        fsync: bool = False, background_flush: bool = True,
+        fsync: bool = False, background_flush: bool = True, allow_other_files: bool = False,
     ) -> None:
         if compression not in _COMPRESSION:
             raise ValueError(f"compression must be one of zstd, lz4, none, not {compression!r}")
         self.bag_dir = Path(bag_dir)
-        if self.bag_dir.exists() and any(self.bag_dir.iterdir()):
-            raise FileExistsError(f"bag directory {self.bag_dir} exists and is not empty")
+        _check_target(self.bag_dir, allow_other_files)
         self.bag_dir.mkdir(parents=True, exist_ok=True)
         self.file_name = file_name or f"{self.bag_dir.resolve().name}_0.mcap"
         self.path = self.bag_dir / self.file_name
@@ -313,9 +242,9 @@ class BagWriter:
         self._end_ns = 0
         self._dirty = False
         self._closed = False
-        self._stream = open(self.path, "wb")
+        self._stream = open(self.path, "xb")
         self._writer = Writer(self._stream, chunk_size=chunk_size,
-                              compression=_COMPRESSION[compression])
+                              compression=_COMPRESSION[compression], enable_data_crcs=True)
         self._writer.start(profile=PROFILE, library=LIBRARY)
         self._flush_locked()
         for name, data in (metadata or {}).items():
@@ -415,21 +344,36 @@ class BagWriter:
             return self._metadata_locked()
 
     def close(self) -> dict[str, Any]:
-        """Finish the file (rosbag2 record, summary, indexes, statistics), write metadata.yaml."""
+        """Finish the file (rosbag2 record, summary, indexes, statistics), write metadata.yaml.
+
+        The file is closed even when finishing it fails (a full disk): the error propagates.
+        """
         with self._lock:
             if self._closed:
                 return self._metadata_locked()
             self._closed = True
         self._stop_thread()
         meta = self._metadata_locked()
-        self._writer.add_metadata(ROSBAG2_RECORD, {ROSBAG2_RECORD_KEY: dump_yaml(meta)})
-        self._writer.finish()
-        self._stream.flush()
-        if self._fsync:
-            os.fsync(self._stream.fileno())
-        self._stream.close()
+        try:
+            self._writer.add_metadata(ROSBAG2_RECORD, {ROSBAG2_RECORD_KEY: dump_yaml(meta)})
+            self._writer.finish()
+            self._stream.flush()
+            if self._fsync:
+                os.fsync(self._stream.fileno())
+        finally:
+            self._stream.close()
         write_metadata_yaml(self.bag_dir, meta)
         return meta
+
+    def abort(self) -> None:
+        """Stop writing and close the file as it is (no summary, no metadata.yaml): after an error."""
+        with self._lock:
+            self._closed = True
+        self._stop_thread()
+        try:
+            self._stream.close()
+        except OSError:
+            pass
 
     def __enter__(self) -> BagWriter:
         return self
@@ -493,5 +437,5 @@ class BagWriter:
 __all__ = [
     "BagWriter", "INFINITE_DURATION", "LIBRARY", "METADATA_FILE", "METADATA_VERSION",
     "ROSBAG2_RECORD", "ROSBAG2_RECORD_KEY", "TopicRecord", "bag_metadata", "dump_qos_profiles",
-    "dump_yaml", "metadata_yaml_text", "normalize_qos", "qos_profile", "write_metadata_yaml",
+    "normalize_qos", "qos_profile",
 ]
