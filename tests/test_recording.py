@@ -565,6 +565,7 @@ def test_cli_info_and_repair(tmp_path, capsys):
     assert bag_main(["info", "--json", str(mcap_path_of(bag))]) == 0
     info = json.loads(capsys.readouterr().out)
     assert info["message_count"] == sum(n for _, _, n in TOPICS.values())
-    assert bag_main(["repair", str(bag)]) == 0
-    assert json.loads(capsys.readouterr().out)["messages"] == info["message_count"]
+    assert bag_main(["repair", "--json", str(bag)]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["messages"] == info["message_count"] and result["action"] == "nothing"
     assert bag_main(["info", str(tmp_path / "missing")]) == 1

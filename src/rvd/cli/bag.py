@@ -1,84 +1,60 @@
-"""``rvd-bag``: inspect and repair rosbag2 MCAP bags without ROS.
+"""``rvd-bag``: inspect, check and repair rosbag2 MCAP bags without ROS.
 
-    rvd-bag info BAG [--json]   topics, types, counts, duration, metadata record names
-    rvd-bag repair BAG          finalize a bag whose writer was killed (rewrites it in place)
+    rvd-bag info BAG [--json]              topics, types, counts, duration, metadata record names
+    rvd-bag check BAG [--json]             verify records, CRCs, summary and metadata.yaml
+    rvd-bag repair BAG [--out DIR] [--json]
+                                           rebuild what is damaged, keeping every readable message
 
-BAG is a bag directory or its .mcap file.
+BAG is a bag directory or its .mcap file. ``check`` exits 0 when the bag is clean, 1 when it
+found problems (each named with its file, offset, record, topic, expected and found values).
+``repair`` writes nothing for a clean bag; otherwise it writes the repaired bag beside the
+original, verifies it, and only then puts it in place, keeping the original files as
+``<name>.orig`` (never deleted); ``--out DIR`` writes a new bag directory instead and leaves the
+input untouched. See docs/recordings.md.
 """
 from __future__ import annotations
 
 import argparse
 import json
 import sys
-from collections import Counter
-from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
-from mcap.reader import make_reader
+from rvd import exitcodes
+from rvd.recording.check import CheckReport
+from rvd.recording.reading import BagReader
+from rvd.recording.repair import RepairError, RepairResult, repair_bag
+from rvd.recording.scan import FileScan
 
-from rvd.recording.repair import is_finalized, mcap_files, recover_records, repair_bag
+MAX_PRINTED = 40  # problems printed by ``check`` without --json (all are in the JSON)
 
 
-def _summary_info(mcap_path: Path) -> dict[str, Any] | None:
-    """Summary of a finalized .mcap file from its summary section (None if it has none)."""
-    with open(mcap_path, "rb") as handle:
-        reader = make_reader(handle)
-        summary = reader.get_summary()
-        if summary is None or summary.statistics is None:
-            return None
-        names = [m.name for m in reader.iter_metadata()]
-    stats = summary.statistics
-    topics = [{"topic": c.topic,
-               "type": summary.schemas[c.schema_id].name if c.schema_id in summary.schemas else "",
-               "count": stats.channel_message_counts.get(cid, 0)}
-              for cid, c in sorted(summary.channels.items())]
-    compressions = {ci.compression for ci in summary.chunk_indexes}
+def _file_info(scan: FileScan, report_file) -> dict[str, Any]:
+    channels, schemas = scan.all_channels(), scan.all_schemas()
+    counts = scan.message_counts()
+    topics = [{"topic": c.topic, "type": schemas[c.schema_id].name if c.schema_id in schemas else "",
+               "count": counts.get(cid, 0)} for cid, c in sorted(channels.items())]
+    compressions = sorted({c.layout.compression or "none" for c in scan.chunks})
     return {
-        "file": str(mcap_path), "size_bytes": mcap_path.stat().st_size, "finalized": True,
-        "compression": ",".join(sorted(c or "none" for c in compressions)) or "none",
-        "chunks": stats.chunk_count, "message_count": stats.message_count,
-        "start_ns": stats.message_start_time, "end_ns": stats.message_end_time,
-        "topics": topics, "metadata_records": names,
-    }
-
-
-def _file_info(mcap_path: Path) -> dict[str, Any]:
-    """Summary of one .mcap file: from its summary if finalized, else a scan of its records."""
-    if is_finalized(mcap_path):
-        info = _summary_info(mcap_path)
-        if info is not None:
-            return info
-    rec = recover_records(mcap_path)
-    counts = Counter(m.channel_id for m in rec.messages)
-    times = [m.log_time for m in rec.messages]
-    topics = []
-    for cid, channel in sorted(rec.channels.items()):
-        schema = rec.schemas.get(channel.schema_id)
-        topics.append({"topic": channel.topic, "type": schema.name if schema else "",
-                       "count": counts.get(cid, 0)})
-    return {
-        "file": str(mcap_path),
-        "size_bytes": rec.file_size,
-        "finalized": rec.finalized,
-        "compression": rec.compression or "none",
-        "chunks": rec.chunks,
-        "message_count": len(rec.messages),
-        "start_ns": min(times) if times else 0,
-        "end_ns": max(times) if times else 0,
-        "topics": topics,
-        "metadata_records": [m.name for m in rec.metadata],
+        "file": str(scan.path), "size_bytes": scan.size, "finalized": scan.finished,
+        "compression": ",".join(compressions) or "none", "chunks": len(scan.chunks),
+        "message_count": report_file.messages, "start_ns": report_file.start_ns or 0,
+        "end_ns": report_file.end_ns or 0, "topics": topics,
+        "metadata_records": [m.record.name for m in scan.metadata],
     }
 
 
 def bag_info(path: str | Path) -> dict[str, Any]:
-    """Per-file summaries of a bag (directory or .mcap file)."""
-    files = [_file_info(p) for p in mcap_files(path)]
+    """Per-file summaries of a bag (directory or .mcap file) and its integrity."""
+    reader = BagReader(path)
+    report = reader.check()
+    files = [_file_info(s, f) for s, f in zip(reader.scans, report.files)]
     start = min((f["start_ns"] for f in files if f["message_count"]), default=0)
     end = max((f["end_ns"] for f in files if f["message_count"]), default=0)
-    return {"bag": str(path), "files": files,
-            "message_count": sum(f["message_count"] for f in files),
-            "duration_s": (end - start) * 1e-9, "start_ns": start}
+    return {"bag": str(path), "files": files, "message_count": sum(f["message_count"] for f in files),
+            "duration_s": (end - start) * 1e-9, "start_ns": start, "ok": report.ok,
+            "problems": len(report.problems),
+            "first_problem": report.problems[0].text if report.problems else ""}
 
 
 def _print_info(info: dict[str, Any]) -> None:
@@ -93,6 +69,81 @@ def _print_info(info: dict[str, Any]) -> None:
         for t in f["topics"]:
             print(f"  {t['topic']:<{width}}  {t['type']:<40} {t['count']:>9}")
         print(f"  metadata records: {', '.join(f['metadata_records']) or '(none)'}")
+    if info["ok"]:
+        print("integrity: OK (rvd-bag check: no problem)")
+    else:
+        print(f"integrity: DAMAGED, {info['problems']} problem(s), first: {info['first_problem']}")
+        print(f"           (rvd-bag check {info['bag']} lists them; rvd-bag repair {info['bag']} repairs)")
+
+
+def print_check(report: CheckReport, limit: int | None = MAX_PRINTED) -> None:
+    """The check report as lines on stdout."""
+    print(f"bag: {report.bag}")
+    for f in report.files:
+        state = "finished" if f.finished else "NOT FINISHED"
+        print(f"file: {f.path} ({f.size} B, {state}): {f.chunks} chunks ({f.chunks_ok} verified), "
+              f"{f.messages} messages ({f.verified_messages} verified)")
+    for note in report.notes:
+        print(f"note: {note}")
+    shown = report.problems if limit is None else report.problems[:limit]
+    for p in shown:
+        print(f"problem [{p.code}]: {p.text}")
+    if len(shown) < len(report.problems):
+        print(f"... {len(report.problems) - len(shown)} more problem(s) (--json lists all)")
+    if report.ok:
+        print("result: OK")
+    else:
+        print(f"result: DAMAGED ({len(report.problems)} problem(s)); rvd-bag repair {report.bag} "
+              "rebuilds it without losing a readable message")
+
+
+def _print_repair(result: RepairResult) -> None:
+    if result.action == "nothing":
+        print(f"nothing to repair: {result.path} is clean ({result.messages} messages); no file written")
+        return
+    for text in result.problems[:10]:
+        print(f"found: {text}")
+    if len(result.problems) > 10:
+        print(f"found: ... {len(result.problems) - 10} more problem(s)")
+    if result.action == "metadata":
+        print(f"rebuilt metadata.yaml from the .mcap, which is unchanged ({result.messages} messages)")
+    else:
+        lost = ", ".join(f"{t} {n}" for t, n in result.lost.items()) or "none"
+        print(f"rewrote {result.path}: {result.messages} messages kept ({result.unverified} unverified: "
+              f"from chunks that failed their CRC or were damaged), lost: {lost}")
+    for backup in result.backups:
+        print(f"kept the original as {backup}")
+
+
+def open_checked(bag: str | Path, allow_damaged: bool, prog: str) -> BagReader | None:
+    """The bag opened and checked for rvd-report and rvd-replay: None (after one line on stderr)
+    when it is damaged and ``allow_damaged`` is not set; otherwise the reader, with a warning
+    when it is damaged. Raises FileNotFoundError when there is no bag."""
+    reader = BagReader(bag)
+    report = reader.check()
+    for note in report.notes:
+        if "repaired" in note:
+            print(f"{prog}: note: {note}", file=sys.stderr)
+    if report.ok:
+        return reader
+    first = report.problems[0].text
+    count = len(report.problems)
+    if not allow_damaged:
+        print(f"{prog}: {bag}: damaged bag, {count} problem(s), first: {first} (rvd-bag check {bag} "
+              f"lists them; rvd-bag repair {bag} repairs it; --allow-damaged goes on with what is readable)",
+              file=sys.stderr)
+        return None
+    print(f"{prog}: warning: {bag}: damaged bag, {count} problem(s), first: {first}; going on with "
+          "what is readable (--allow-damaged), the skipped messages are counted below", file=sys.stderr)
+    return reader
+
+
+def print_skipped(prog: str, bag: str | Path, lines: list[str]) -> None:
+    """The messages a reader skipped, one warning line per topic and reason, on stderr."""
+    if lines:
+        print(f"{prog}: warning: {bag}: {len(lines)} kind(s) of message skipped:", file=sys.stderr)
+        for line in lines:
+            print(f"{prog}:   {line}", file=sys.stderr)
 
 
 def _cmd_info(args: argparse.Namespace) -> int:
@@ -101,25 +152,48 @@ def _cmd_info(args: argparse.Namespace) -> int:
         print(json.dumps(info, indent=2))
     else:
         _print_info(info)
-    return 0
+    return exitcodes.OK
+
+
+def _cmd_check(args: argparse.Namespace) -> int:
+    report = BagReader(args.bag).check()
+    if args.json:
+        print(json.dumps(report.as_dict(), indent=2))
+    else:
+        print_check(report)
+    return exitcodes.OK if report.ok else exitcodes.FAILURE
 
 
 def _cmd_repair(args: argparse.Namespace) -> int:
-    result = repair_bag(args.bag)
-    out = {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(result).items()}
-    print(json.dumps(out, indent=2))
-    return 0
+    try:
+        result = repair_bag(args.bag, args.out)
+    except RepairError as exc:
+        print(f"rvd-bag: repair: {exc}", file=sys.stderr)
+        return exitcodes.USAGE if exc.usage else exitcodes.FAILURE
+    if args.json:
+        print(json.dumps(result.as_dict(), indent=2))
+    else:
+        _print_repair(result)
+    return exitcodes.OK
 
 
 def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="rvd-bag", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="rvd-bag", description=__doc__.splitlines()[0],
+                                     formatter_class=argparse.RawDescriptionHelpFormatter,
+                                     epilog="\n".join(__doc__.splitlines()[2:]))
     sub = parser.add_subparsers(dest="command", required=True)
     info = sub.add_parser("info", help="topics, counts, duration, metadata record names")
     info.add_argument("bag", help="bag directory or .mcap file")
     info.add_argument("--json", action="store_true", help="print JSON")
     info.set_defaults(func=_cmd_info)
-    repair = sub.add_parser("repair", help="finalize a bag whose writer was killed")
+    check = sub.add_parser("check", help="verify records, CRCs, summary and metadata.yaml (exit 1: damaged)")
+    check.add_argument("bag", help="bag directory or .mcap file")
+    check.add_argument("--json", action="store_true", help="print the report as JSON")
+    check.set_defaults(func=_cmd_check)
+    repair = sub.add_parser("repair", help="rebuild a damaged or unfinished bag, keeping the original")
     repair.add_argument("bag", help="bag directory or .mcap file")
+    repair.add_argument("--out", type=Path, help="write the repaired bag as this new directory instead")
+    repair.add_argument("--json", action="store_true", help="print the result as JSON")
     repair.set_defaults(func=_cmd_repair)
     return parser
 
@@ -129,9 +203,9 @@ def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
         return args.func(args)
-    except (FileNotFoundError, ValueError) as exc:
+    except (FileNotFoundError, NotADirectoryError, PermissionError) as exc:
         print(f"rvd-bag: {exc}", file=sys.stderr)
-        return 1
+        return exitcodes.FAILURE
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -1,331 +1,409 @@
-"""Read rosbag2 MCAP bags, and repair bags whose writer was killed.
+"""Repairing a bag without ever having less readable data than before.
 
-A killed ``BagWriter`` leaves ``<bag>/<name>_0.mcap`` without summary and footer (maybe with a
-partial record at the end) and no ``metadata.yaml``. ``recover_records`` walks the file record
-by record, keeps every record whose full length is on disk (chunks only if they decompress and
-their CRC matches) and stops at the first incomplete or corrupt one. ``repair_bag`` rewrites what
-was recovered into a fresh, finalized file with ``BagWriter`` and replaces the original.
+:func:`repair_bag` first checks the bag (:func:`rvd.recording.check.check_bag`):
+
+* clean: nothing is written (the files stay byte-identical);
+* only ``metadata.yaml`` is wrong (missing, unreadable, stale): a new one is built from the
+  .mcap, which stays byte-identical (what ``ros2 bag reindex`` does);
+* the .mcap is damaged or unfinished: every record the resynchronising scan found
+  (:mod:`rvd.recording.scan`) is written into a new finalized .mcap: every intact chunk,
+  including those after a damaged one; the readable records of a chunk that fails its CRC or
+  is cut short (kept unverified, and counted); schemas and channels from the summary where the
+  data section lost them. An ``rvd_repair`` metadata record in the new file says what was done.
+
+The new bag is written into a staging directory beside the original, then checked (it must be
+clean and hold every message written). Only then is it moved into place: the original .mcap
+and ``metadata.yaml`` stay beside it as ``<name>.orig`` (hard links, so no copy of the data is
+needed), never deleted. With ``out_dir`` the repaired bag becomes a new directory and the
+input is not touched at all. Any failure (a full disk included) removes the staging directory
+and leaves the original exactly as it was.
 """
 from __future__ import annotations
 
-import heapq
-import io
-import mmap
+import errno
+import json
 import os
 import shutil
-import struct
-from collections.abc import Iterator
+import time
+from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import NamedTuple
 
-import yaml
-from mcap.data_stream import ReadDataStream
-from mcap.opcode import Opcode
-from mcap.reader import make_reader
-from mcap.records import Channel, Chunk, McapRecord, Message, Metadata, Schema
-from mcap.stream_reader import breakup_chunk
+from mcap.records import Channel, Message, Metadata, Schema
 
-from rvd.recording.bag_writer import METADATA_FILE, ROSBAG2_RECORD, ROSBAG2_RECORD_KEY, BagWriter
+from rvd import __version__ as _RVD_VERSION
+from rvd.recording.bag_files import mcap_files
+from rvd.recording.bag_writer import (
+    DEFAULT_CHUNK_SIZE,
+    ROSBAG2_RECORD,
+    ROSBAG2_RECORD_KEY,
+    BagWriter,
+    TopicRecord,
+    bag_metadata,
+)
+from rvd.recording.check import REPAIR_RECORD, CheckReport, check_bag, compare_bag_info
+from rvd.recording.chunks import OK
+from rvd.recording.metadata_yaml import METADATA_FILE, read_bag_info, read_yaml_text, write_metadata_yaml
+from rvd.recording.reading import (  # noqa: F401 (bag_player imports these three from here)
+    BagReader,
+    is_finalized,
+    offered_qos,
+    read_bag_messages,
+)
+from rvd.recording.scan import FileScan, chunk_records, mapped
+from rvd.yamlio import YamlError
 
-MAGIC = b"\x89MCAP0\r\n"
-_RECORD_HEADER = 9  # [B] opcode (1) + length (8)
+STAGING_PREFIX = ".rvd-repair-"
+BACKUP_SUFFIX = ".orig"
+_DISK_FULL = (errno.ENOSPC, errno.EDQUOT, errno.EFBIG)
 
 
-class BagMessage(NamedTuple):
-    """One recorded message."""
+class RepairError(Exception):
+    """A repair that could not be done; the original bag is untouched. ``usage``: a bad request."""
 
-    topic: str
-    type_name: str
-    data: bytes
-    log_time_ns: int
-    publish_time_ns: int
+    def __init__(self, text: str, usage: bool = False):
+        super().__init__(text)
+        self.usage = usage
+
+
+@dataclass
+class RepairResult:
+    """What :func:`repair_bag` found and did."""
+
+    path: Path  # the bag's .mcap now (in place, or in out_dir)
+    action: str  # "nothing", "metadata" (metadata.yaml rebuilt) or "rewritten"
+    messages: int  # messages in the repaired file
+    unverified: int  # of them, from chunks that failed their CRC or were damaged
+    lost: dict[str, int]  # per topic, messages seen but not recoverable
+    topics: int
+    schemas: int
+    metadata_records: int  # user metadata records kept (not the rosbag2 one)
+    chunks_recovered: int
+    bytes_dropped: int  # [B] of the input not in any readable record
+    was_finalized: bool
+    problems: list[str] = field(default_factory=list)  # what the check found before
+    backups: list[Path] = field(default_factory=list)  # the originals, kept
+
+    def as_dict(self) -> dict:
+        out = {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(self).items()}
+        out["backups"] = [str(p) for p in self.backups]
+        return out
 
 
 @dataclass
 class Recovered:
-    """Everything readable from an MCAP file, in file order."""
+    """Everything readable from one .mcap file, verified or not, in file order."""
 
-    schemas: dict[int, Schema] = field(default_factory=dict)
-    channels: dict[int, Channel] = field(default_factory=dict)
-    messages: list[Message] = field(default_factory=list)
-    metadata: list[Metadata] = field(default_factory=list)
-    chunks: int = 0
-    compression: str = ""
-    finalized: bool = False  # a footer was found
-    bytes_read: int = 0  # [B] end of the last good record
-    file_size: int = 0  # [B]
-
-
-@dataclass(frozen=True)
-class RepairResult:
-    """What ``repair_bag`` found and wrote."""
-
-    path: Path
-    messages: int
-    topics: int
-    schemas: int
-    metadata_records: int
-    chunks_recovered: int
-    bytes_dropped: int  # [B] incomplete tail of the original file
-    was_finalized: bool
-
-
-# --------------------------------------------------------------------------- paths
-
-def mcap_files(path: str | os.PathLike[str]) -> list[Path]:
-    """The .mcap file(s) of a bag directory (per metadata.yaml if present) or the file itself."""
-    path = Path(path)
-    if path.is_file():
-        return [path]
-    if not path.is_dir():
-        raise FileNotFoundError(f"no bag at {path}")
-    meta_path = path / METADATA_FILE
-    if meta_path.is_file():
-        info = yaml.safe_load(meta_path.read_text(encoding="utf-8")) or {}
-        names = info.get("rosbag2_bagfile_information", {}).get("relative_file_paths", [])
-        files = [path / Path(n).name for n in names]
-        if files and all(f.is_file() for f in files):
-            return files
-    files = sorted(path.glob("*.mcap"))
-    if not files:
-        raise FileNotFoundError(f"no .mcap file in {path}")
-    return files
-
-
-def _bag_dir_and_file(path: str | os.PathLike[str]) -> tuple[Path, Path]:
-    files = mcap_files(path)
-    if len(files) != 1:
-        raise ValueError(f"{path} holds {len(files)} .mcap files; repair one file at a time")
-    return files[0].parent, files[0]
-
-
-# --------------------------------------------------------------------------- recovery
-
-def _iter_complete(view: memoryview) -> Iterator[tuple[int, memoryview, int]]:
-    """(opcode, body, end offset) of every record fully present after the magic."""
-    pos, size = len(MAGIC), len(view)
-    while pos + _RECORD_HEADER <= size:
-        opcode = view[pos]
-        (length,) = struct.unpack_from("<Q", view, pos + 1)
-        end = pos + _RECORD_HEADER + length
-        if end > size:
-            return
-        yield opcode, view[pos + _RECORD_HEADER:end], end
-        pos = end
-
-
-def _stream(body: memoryview) -> ReadDataStream:
-    return ReadDataStream(io.BytesIO(body))
-
-
-def _absorb(record: McapRecord, out: Recovered) -> None:
-    if isinstance(record, Schema):
-        out.schemas.setdefault(record.id, record)
-    elif isinstance(record, Channel):
-        out.channels.setdefault(record.id, record)
-    elif isinstance(record, Message):
-        out.messages.append(record)
-    elif isinstance(record, Metadata):
-        out.metadata.append(record)
-
-
-def _read_record(opcode: int, body: memoryview, out: Recovered) -> bool:
-    """Parse one data-section record into ``out``; False at the end of the data section."""
-    if opcode in (Opcode.DATA_END, Opcode.FOOTER):
-        return False
-    if opcode == Opcode.CHUNK:
-        chunk = Chunk.read(_stream(body))
-        records = breakup_chunk(chunk, validate_crc=True)
-        out.chunks += 1
-        out.compression = out.compression or chunk.compression
-        for record in records:
-            _absorb(record, out)
-    elif opcode == Opcode.SCHEMA:
-        _absorb(Schema.read(_stream(body)), out)
-    elif opcode == Opcode.CHANNEL:
-        _absorb(Channel.read(_stream(body)), out)
-    elif opcode == Opcode.MESSAGE:
-        _absorb(Message.read(_stream(body), len(body)), out)
-    elif opcode == Opcode.METADATA:
-        _absorb(Metadata.read(_stream(body)), out)
-    return True
+    schemas: dict[int, Schema]
+    channels: dict[int, Channel]
+    messages: list[Message]
+    metadata: list[Metadata]
+    chunks: int
+    compression: str
+    finalized: bool
+    bytes_read: int
+    file_size: int
 
 
 def recover_records(mcap_path: str | os.PathLike[str]) -> Recovered:
-    """Every complete, valid record of a (possibly truncated) MCAP file."""
-    out = Recovered()
-    with open(mcap_path, "rb") as handle:
-        out.file_size = os.fstat(handle.fileno()).st_size
-        if out.file_size < len(MAGIC) or handle.read(len(MAGIC)) != MAGIC:
-            raise ValueError(f"{mcap_path} is not an MCAP file")
-        out.bytes_read = len(MAGIC)
-        if out.file_size == len(MAGIC):
-            return out
-        with mmap.mmap(handle.fileno(), 0, access=mmap.ACCESS_READ) as mapped:
-            view = memoryview(mapped)
+    """Every readable record of a (possibly damaged or unfinished) .mcap file."""
+    scan = BagReader(mcap_path).scans[0]
+    return Recovered(scan.all_schemas(), scan.all_channels(), list(_messages(scan)),
+                     [m.record for m in scan.metadata], len(scan.chunks), _compression(scan),
+                     scan.finished, scan.readable_bytes, scan.size)
+
+
+# --------------------------------------------------------------------------- reading what is there
+
+def _messages(scan: FileScan):
+    """Every parsed message, chunk by chunk in file order, then those outside chunks."""
+    with mapped(scan.path) as (buf, _):
+        for chunk in scan.chunks:
+            for record in chunk_records(buf, chunk):
+                if isinstance(record, Message):
+                    yield record
+    yield from scan.loose_messages
+    yield from scan.salvaged_messages
+
+
+def _compression(scan: FileScan) -> str:
+    names = Counter(c.layout.compression for c in scan.chunks)
+    return names.most_common(1)[0][0] if names else ""
+
+
+def _old_bag_info(scan: FileScan) -> dict:
+    """The previous ``rosbag2`` record's mapping, if it is readable (else {})."""
+    for entry in reversed(scan.metadata):
+        if entry.record.name == ROSBAG2_RECORD and ROSBAG2_RECORD_KEY in entry.record.metadata:
             try:
-                _walk(view, out)
-            finally:
-                view.release()
-    return out
-
-
-def _walk(view: memoryview, out: Recovered) -> None:
-    for opcode, body, end in _iter_complete(view):
-        try:
-            more = _read_record(opcode, body, out)
-        except Exception:  # corrupt tail (bad CRC, bad compression, garbage): stop here
-            return
-        finally:
-            body.release()
-        out.bytes_read = end
-        if not more:  # end of the data section: the file is finished if it has a footer
-            out.finalized = _has_footer(view)
-            return
-
-
-def _has_footer(view: memoryview) -> bool:
-    size = len(view)
-    if size < 2 * len(MAGIC) + 29 or bytes(view[size - len(MAGIC):]) != MAGIC:
-        return False
-    return view[size - len(MAGIC) - 29] == Opcode.FOOTER
-
-
-# --------------------------------------------------------------------------- reading
-
-def is_finalized(mcap_path: str | os.PathLike[str]) -> bool:
-    """True if the file ends with a footer and the closing magic (its writer finished)."""
-    with open(mcap_path, "rb") as handle:
-        size = os.fstat(handle.fileno()).st_size
-        if size < 2 * len(MAGIC) + 29:
-            return False
-        handle.seek(size - len(MAGIC) - 29)
-        tail = handle.read()
-    return tail[-len(MAGIC):] == MAGIC and tail[0] == Opcode.FOOTER
-
-
-def _file_messages(mcap_path: Path) -> Iterator[BagMessage]:
-    """Messages of one file in log-time order (index-based when finalized, else recovered)."""
-    if is_finalized(mcap_path):
-        with open(mcap_path, "rb") as handle:
-            reader = make_reader(handle)
-            for schema, channel, msg in reader.iter_messages(log_time_order=True):
-                yield BagMessage(channel.topic, schema.name if schema else "", bytes(msg.data),
-                                 msg.log_time, msg.publish_time)
-        return
-    rec = recover_records(mcap_path)
-    names = {cid: rec.schemas[c.schema_id].name if c.schema_id in rec.schemas else ""
-             for cid, c in rec.channels.items()}
-    for msg in sorted(rec.messages, key=lambda m: m.log_time):
-        channel = rec.channels.get(msg.channel_id)
-        if channel is not None:
-            yield BagMessage(channel.topic, names[msg.channel_id], bytes(msg.data),
-                             msg.log_time, msg.publish_time)
-
-
-def read_bag_messages(path: str | os.PathLike[str]) -> Iterator[BagMessage]:
-    """Yield (topic, type_name, cdr_bytes, log_time_ns, publish_time_ns) in log-time order.
-
-    ``path`` is a bag directory or an .mcap file; an unfinished file is read up to its last
-    complete chunk.
-    """
-    files = mcap_files(path)
-    if len(files) == 1:
-        yield from _file_messages(files[0])
-    else:
-        yield from heapq.merge(*(_file_messages(f) for f in files), key=lambda m: m.log_time_ns)
-
-
-def read_bag_metadata(path: str | os.PathLike[str]) -> dict[str, dict[str, str]]:
-    """MCAP metadata records by name (the ``rosbag2`` record included)."""
-    result: dict[str, dict[str, str]] = {}
-    for mcap_path in mcap_files(path):
-        if is_finalized(mcap_path):
-            with open(mcap_path, "rb") as handle:
-                records = list(make_reader(handle).iter_metadata())
-        else:
-            records = recover_records(mcap_path).metadata
-        for record in records:
-            result[record.name] = dict(record.metadata)
-    return result
-
-
-# --------------------------------------------------------------------------- repair
-
-def _qos_list(channel: Channel) -> list[dict]:
-    text = channel.metadata.get("offered_qos_profiles", "")
-    loaded = yaml.safe_load(text) if text else []
-    return list(loaded) if isinstance(loaded, list) else []
-
-
-def _old_custom_data(rec: Recovered) -> dict[str, str]:
-    """``custom_data`` of a previous ``rosbag2`` record (a finished bag), else empty."""
-    for record in rec.metadata:
-        if record.name == ROSBAG2_RECORD:
-            text = record.metadata.get(ROSBAG2_RECORD_KEY, "")
-            custom = (yaml.safe_load(text) or {}).get("custom_data") if text else None
-            if isinstance(custom, dict):
-                return {str(k): str(v) for k, v in custom.items()}
+                doc = read_yaml_text(entry.record.metadata[ROSBAG2_RECORD_KEY], "the rosbag2 record")
+            except YamlError:
+                return {}
+            return doc if isinstance(doc, dict) else {}
     return {}
 
 
-def _rewrite(rec: Recovered, out_dir: Path, file_name: str) -> tuple[int, int]:
-    """Write the recovered records as a finalized bag in ``out_dir``; return (topics, schemas)."""
-    compression = rec.compression or "none"
-    user_meta = {m.name: dict(m.metadata) for m in rec.metadata if m.name != ROSBAG2_RECORD}
-    writer = BagWriter(out_dir, compression=compression, max_chunk_interval_s=None,
-                       metadata=user_meta, custom_data=_old_custom_data(rec),
-                       file_name=file_name, background_flush=False)
+def _custom_data(scan: FileScan) -> dict[str, str]:
+    custom = _old_bag_info(scan).get("custom_data")
+    return {str(k): str(v) for k, v in custom.items()} if isinstance(custom, dict) else {}
+
+
+def _topic_records(scan: FileScan) -> list[TopicRecord]:
+    schemas, counts = scan.all_schemas(), scan.message_counts()
+    out = []
+    for cid, channel in sorted(scan.all_channels().items()):
+        schema = schemas.get(channel.schema_id)
+        out.append(TopicRecord(channel.topic, schema.name if schema else "", cid, offered_qos(channel),
+                               channel.metadata.get("topic_type_hash", ""), counts.get(cid, 0)))
+    return out
+
+
+def metadata_from_scan(scan: FileScan, file_name: str) -> dict:
+    """The BagMetadata (metadata.yaml content) of a clean .mcap file, from its records."""
+    times = [t for c in scan.chunks for t in (c.first_ns, c.last_ns) if t is not None]
+    times += [m.log_time for m in scan.loose_messages]
+    meta = bag_metadata(_topic_records(scan), file_name, min(times, default=0), max(times, default=0),
+                        _custom_data(scan) or None)
+    distro = _old_bag_info(scan).get("ros_distro")
+    if isinstance(distro, str) and distro:
+        meta["ros_distro"] = distro
+    return meta
+
+
+# --------------------------------------------------------------------------- writing
+
+@dataclass
+class _Written:
+    messages: int = 0
+    unverified: int = 0
+    topics: int = 0
+    schemas: int = 0
+    metadata_records: int = 0
+    lost: Counter = field(default_factory=Counter)
+
+
+def _repair_record(scan: FileScan, report: CheckReport, done: _Written) -> dict[str, str]:
+    lost = dict(sorted(done.lost.items()))
+    summary = (f"{done.messages} messages kept ({done.unverified} unverified: from chunks that failed "
+               f"their CRC or were damaged), {sum(lost.values())} lost")
+    return {
+        "tool": f"rvd-bag repair (rvd {_RVD_VERSION})",
+        "time_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "source": scan.path.name, "source_bytes": str(scan.size), "summary": summary,
+        "unverified_messages": str(done.unverified), "lost_messages": json.dumps(lost),
+        "problems": "\n".join(p.text for p in report.problems[:100]),
+    }
+
+
+def _write_rebuilt(scan: FileScan, report: CheckReport, stage: Path, file_name: str) -> _Written:
+    """Write every readable record of ``scan`` as a finalized bag in ``stage``."""
+    done = _Written()
+    user_meta = [m.record for m in scan.metadata if m.record.name != ROSBAG2_RECORD]
+    sizes = [c.layout.uncompressed_size for c in scan.chunks if c.status == OK]
+    writer = BagWriter(stage, compression=_compression(scan) or "none", file_name=file_name,
+                       chunk_size=max(sizes, default=DEFAULT_CHUNK_SIZE), max_chunk_interval_s=None,
+                       background_flush=False, custom_data=_custom_data(scan))
     try:
-        topic_of: dict[int, str] = {}
-        for cid, channel in rec.channels.items():
-            schema = rec.schemas.get(channel.schema_id)
-            if schema is None:
-                continue
-            extra = {k: v for k, v in channel.metadata.items()
-                     if k not in ("offered_qos_profiles", "topic_type_hash")}
-            writer.add_topic(channel.topic, schema.name, _qos_list(channel),
-                             schema_text=schema.data.decode("utf-8"),
+        for record in user_meta:
+            writer.add_metadata(record.name, record.metadata)
+        topic_of = _add_topics(writer, scan, done)
+        unverified_chunks = {c.offset for c in scan.chunks if c.status != OK}
+        with mapped(scan.path) as (buf, _):
+            for chunk in scan.chunks:
+                for record in chunk_records(buf, chunk):
+                    if isinstance(record, Message):
+                        _write_message(writer, topic_of, record, done, chunk.offset in unverified_chunks)
+        for record in scan.loose_messages:
+            _write_message(writer, topic_of, record, done, False)
+        for record in scan.salvaged_messages:
+            _write_message(writer, topic_of, record, done, True)
+        for chunk in scan.chunks:  # what was seen in the message indexes but did not parse
+            for cid, n in chunk.lost_counts().items():
+                done.lost[topic_of.get(cid, f"channel {cid}")] += max(0, n - chunk.counts.get(cid, 0))
+        done.metadata_records = len(user_meta)
+        writer.add_metadata(REPAIR_RECORD, _repair_record(scan, report, done))
+    except BaseException:
+        writer.abort()
+        raise
+    writer.close()
+    return done
+
+
+def _add_topics(writer: BagWriter, scan: FileScan, done: _Written) -> dict[int, str]:
+    schemas = scan.all_schemas()
+    topic_of: dict[int, str] = {}
+    used_schemas = set()
+    for cid, channel in sorted(scan.all_channels().items()):
+        schema = schemas.get(channel.schema_id)
+        if schema is None:
+            continue
+        extra = {k: v for k, v in channel.metadata.items()
+                 if k not in ("offered_qos_profiles", "topic_type_hash")}
+        try:
+            writer.add_topic(channel.topic, schema.name, offered_qos(channel),
+                             schema_text=schema.data.decode("utf-8", errors="replace"),
                              type_hash=channel.metadata.get("topic_type_hash", ""),
                              schema_encoding=schema.encoding, channel_metadata=extra)
-            topic_of[cid] = channel.topic
-        for msg in rec.messages:
-            topic = topic_of.get(msg.channel_id)
-            if topic is not None:
-                writer.write(topic, msg.data, msg.log_time, msg.publish_time, msg.sequence)
-    finally:
-        writer.close()
-    return len(topic_of), len({c.schema_id for c in rec.channels.values()
-                               if c.schema_id in rec.schemas})
+        except ValueError:  # a second type on one topic, or not a ROS type name
+            continue
+        topic_of[cid] = channel.topic
+        used_schemas.add(schema.name)
+    done.topics, done.schemas = len(set(topic_of.values())), len(used_schemas)
+    return topic_of
 
 
-def repair_bag(path: str | os.PathLike[str]) -> RepairResult:
-    """Rewrite a (killed) bag's readable records into a finalized .mcap plus metadata.yaml.
+def _write_message(writer: BagWriter, topic_of: dict[int, str], msg: Message, done: _Written,
+                   unverified: bool) -> None:
+    topic = topic_of.get(msg.channel_id)
+    if topic is None:
+        done.lost[f"channel {msg.channel_id}"] += 1
+        return
+    writer.write(topic, msg.data, msg.log_time, msg.publish_time, msg.sequence)
+    done.messages += 1
+    done.unverified += unverified
 
-    ``path`` is the bag directory or its .mcap file. The original file is replaced.
-    """
-    bag_dir, mcap_path = _bag_dir_and_file(path)
-    rec = recover_records(mcap_path)
-    tmp_dir = bag_dir / f".repair-{os.getpid()}-{mcap_path.stem}"
-    if tmp_dir.exists():
-        shutil.rmtree(tmp_dir)
+
+# --------------------------------------------------------------------------- placing the result
+
+def _unique(path: Path) -> Path:
+    candidate, i = path, 1
+    while candidate.exists():
+        candidate = path.with_name(f"{path.name}.{i}")
+        i += 1
+    return candidate
+
+
+def _keep_original(path: Path) -> Path:
+    """Keep ``path`` as ``<path>.orig`` (a hard link; a rename where links are refused)."""
+    backup = _unique(path.with_name(path.name + BACKUP_SUFFIX))
     try:
-        topics, schemas = _rewrite(rec, tmp_dir, mcap_path.name)
-        os.replace(tmp_dir / mcap_path.name, mcap_path)
-        os.replace(tmp_dir / METADATA_FILE, bag_dir / METADATA_FILE)
+        os.link(path, backup)
+    except OSError:
+        os.rename(path, backup)
+    return backup
+
+
+def _fsync_dir(path: Path) -> None:
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
     finally:
-        shutil.rmtree(tmp_dir, ignore_errors=True)
-    user_records = sum(1 for m in rec.metadata if m.name != ROSBAG2_RECORD)
-    return RepairResult(
-        path=mcap_path, messages=len(rec.messages), topics=topics, schemas=schemas,
-        metadata_records=user_records, chunks_recovered=rec.chunks,
-        bytes_dropped=rec.file_size - rec.bytes_read if not rec.finalized else 0,
-        was_finalized=rec.finalized,
-    )
+        os.close(fd)
 
 
-__all__ = [
-    "BagMessage", "Recovered", "RepairResult", "is_finalized", "mcap_files", "read_bag_messages",
-    "read_bag_metadata", "recover_records", "repair_bag",
-]
+def _verify(stage: Path, expected: int) -> None:
+    report = check_bag(stage)
+    reader = BagReader(stage)
+    count = sum(1 for _ in reader.messages())
+    if not report.ok or count != expected or reader.losses:
+        first = report.problems[0].text if report.problems else f"{count} messages read back"
+        raise RepairError(f"the repaired bag did not verify ({first}; {expected} written); "
+                          "the original is untouched")
+
+
+def _verify_metadata(stage: Path, scan: FileScan) -> None:
+    info = read_bag_info(stage)
+    problems: list = []
+    if info is None:
+        raise RepairError(f"the rebuilt {METADATA_FILE} was not written; the original is untouched")
+    compare_bag_info(info, [scan], problems, None)
+    if problems:
+        raise RepairError(f"the rebuilt {METADATA_FILE} did not verify ({problems[0].text}); "
+                          "the original is untouched")
+
+
+def _install(stage: Path, mcap_path: Path, bag_dir: Path) -> list[Path]:
+    backups = [_keep_original(mcap_path)]
+    os.replace(stage / mcap_path.name, mcap_path)
+    if (bag_dir / METADATA_FILE).exists():
+        backups.append(_keep_original(bag_dir / METADATA_FILE))
+    os.replace(stage / METADATA_FILE, bag_dir / METADATA_FILE)
+    _fsync_dir(bag_dir)
+    return backups
+
+
+def _out_dir_ok(out_dir: Path) -> None:
+    if out_dir.exists() and (not out_dir.is_dir() or any(out_dir.iterdir())):
+        raise RepairError(f"--out {out_dir}: exists and is not an empty directory", usage=True)
+
+
+def _disk_error(exc: OSError, where: Path, needed: int) -> RepairError:
+    if exc.errno in _DISK_FULL:
+        return RepairError(f"no space left on the device of {where} for the repaired bag (about "
+                           f"{needed / 1e6:.1f} MB needed); the original is untouched (free space, "
+                           "or write the repaired bag elsewhere with --out DIR)")
+    return RepairError(f"cannot write the repaired bag in {where}: {exc.strerror or exc}; "
+                       "the original is untouched")
+
+
+# --------------------------------------------------------------------------- the repair
+
+def repair_bag(path: str | os.PathLike[str], out_dir: str | os.PathLike[str] | None = None) -> RepairResult:
+    """Repair a bag (directory or .mcap file); see the module docstring for what it promises.
+
+    Raises FileNotFoundError when there is no bag at ``path`` and :class:`RepairError` when
+    the repair cannot be done (the original is then untouched).
+    """
+    files = mcap_files(path)
+    if len(files) != 1:
+        raise RepairError(f"{path} holds {len(files)} .mcap files; repair them one at a time", usage=True)
+    mcap_path = files[0]
+    bag_dir = mcap_path.parent
+    out = Path(out_dir) if out_dir is not None else None
+    if out is not None:
+        _out_dir_ok(out)
+    reader = BagReader(path)
+    scan, report = reader.scans[0], reader.check()
+    result = RepairResult(
+        path=mcap_path, action="nothing", messages=sum(scan.message_counts().values()), unverified=0,
+        lost={}, topics=len({c.topic for c in scan.all_channels().values()}),
+        schemas=len(scan.all_schemas()),
+        metadata_records=sum(m.record.name != ROSBAG2_RECORD for m in scan.metadata),
+        chunks_recovered=len(scan.chunks), bytes_dropped=scan.size - scan.readable_bytes,
+        was_finalized=scan.finished, problems=[p.text for p in report.problems])
+    if report.ok:
+        return result
+    mcap_damaged = any(p.record != METADATA_FILE for p in report.problems)
+    target = out if out is not None else bag_dir
+    file_name = f"{out.name}_0.mcap" if out is not None else mcap_path.name
+    stage = target.parent / f"{STAGING_PREFIX}{os.getpid()}-{target.name}" if out is not None \
+        else bag_dir / f"{STAGING_PREFIX}{os.getpid()}"
+    shutil.rmtree(stage, ignore_errors=True)
+    try:
+        stage.mkdir(parents=True)
+        if mcap_damaged:
+            done = _write_rebuilt(scan, report, stage, file_name)
+            result.action, result.messages, result.unverified = "rewritten", done.messages, done.unverified
+            result.lost, result.topics, result.schemas = dict(done.lost), done.topics, done.schemas
+            result.metadata_records = done.metadata_records
+        else:
+            if out is not None:
+                shutil.copyfile(mcap_path, stage / file_name)
+            write_metadata_yaml(stage, metadata_from_scan(scan, file_name))
+            _verify_metadata(stage, scan)
+            result.action = "metadata"
+        if mcap_damaged or out is not None:
+            _verify(stage, result.messages)
+        if out is not None:
+            os.replace(stage, out)
+            result.path = out / file_name
+        elif mcap_damaged:
+            result.backups = _install(stage, mcap_path, bag_dir)
+        else:
+            if (bag_dir / METADATA_FILE).exists():
+                result.backups.append(_keep_original(bag_dir / METADATA_FILE))
+            os.replace(stage / METADATA_FILE, bag_dir / METADATA_FILE)
+            _fsync_dir(bag_dir)
+    except OSError as exc:
+        raise _disk_error(exc, stage, scan.size) from None
+    finally:
+        shutil.rmtree(stage, ignore_errors=True)
+    return result
+
+
+__all__ = ["Recovered", "RepairError", "RepairResult", "metadata_from_scan", "recover_records", "repair_bag"]
