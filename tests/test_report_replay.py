@@ -33,12 +33,6 @@ from rvd.metrics import compute_metrics, format_table
 from rvd.orbit import KeplerOrbit, TargetState, lvlh_rates_from_eci
 from rvd.recording import BagWriter
 from rvd.recording.runs import (
-    TOPIC_CLOCK,
-    TOPIC_ESTIMATE,
-    TOPIC_STATUS,
-    TOPIC_TARGET,
-    TOPIC_TRUTH,
-    TOPIC_WRENCH,
     load_run,
     odometry_to_state,
     odometry_to_target,
@@ -46,6 +40,12 @@ from rvd.recording.runs import (
     state_to_odometry,
 )
 from rvd.simulation import run_closed_loop
+from rvd.wire import CLOCK_TOPIC as TOPIC_CLOCK
+from rvd.wire import ESTIMATE_TOPIC as TOPIC_ESTIMATE
+from rvd.wire import STATUS_TOPIC as TOPIC_STATUS
+from rvd.wire import TARGET_TOPIC as TOPIC_TARGET
+from rvd.wire import TRUTH_TOPIC as TOPIC_TRUTH
+from rvd.wire import WRENCH_TOPIC as TOPIC_WRENCH
 
 NOISE = np.array([1e-3] * 3 + [1e-4] * 3 + [1e-4] * 3 + [1e-5] * 3)  # estimate noise (1 sigma)
 LATENCY_NS = 2_000_000  # [ns] wrench and status received 2 ms after the estimate

@@ -1,8 +1,13 @@
 """``rvd-replay``: re-run the controller on a recorded bag, or republish the bag onto DDS.
 
     rvd-replay BAG --rerun-controller [--controller VARIANT] [--config FILE]
-                   [--json PATH] [--tolerance X]
-    rvd-replay BAG [--rate R] [--start-offset S] [--topics T [T ...]] [--loop]
+                   [--json PATH] [--tolerance X] [--allow-damaged]
+    rvd-replay BAG [--rate R] [--start-offset S] [--topics T [T ...]] [--loop] [--allow-damaged]
+
+Either way the bag is checked first (``rvd-bag check``): a damaged bag stops with one line and
+exit code 1 unless ``--allow-damaged`` is given (then a warning, and what is skipped is
+counted). Recorded messages that cannot be used (undecodable, no stamp, non-finite values) are
+skipped and counted.
 
 ``--rerun-controller`` (offline, no ROS): the recorded ``/rvd/relative/estimate`` and
 ``/rvd/target/odom`` messages, paired by stamp and in stamp order, go through a fresh controller
@@ -30,20 +35,12 @@ from pathlib import Path
 
 import numpy as np
 
+from .. import exitcodes
 from ..config import VARIANTS, ConfigError, load_scenario
-from ..recording.runs import (
-    TOPIC_ESTIMATE,
-    TOPIC_TARGET,
-    TOPIC_WRENCH,
-    WRENCH_AXES,
-    bag_scenario,
-    by_stamp,
-    ns_to_seconds,
-    odometry_to_state,
-    odometry_to_target,
-    read_stamped,
-    wrench_to_array,
-)
+from ..recording.losses import Losses
+from ..recording.runs import WRENCH_AXES, bag_scenario, by_stamp, read_stamped
+from ..wire import ESTIMATE_TOPIC, TARGET_TOPIC, WRENCH_TOPIC, ns_to_seconds, target_from_fields
+from .bag import open_checked, print_skipped
 
 PACKAGE = "rvd_ros"
 PLAYER = "bag_player"
@@ -58,14 +55,16 @@ def rerun_controller(bag, cfg, variant: str | None = None) -> dict:
     Estimates are taken in stamp order; each is paired with the target of the same stamp (or,
     if there is none, the last earlier target; estimates before any target are skipped).
     Returns a dict with the per-axis maximum absolute difference, the number of steps compared
-    (estimates with a recorded wrench of the same stamp) and the counts of the other cases.
+    (estimates with a recorded wrench of the same stamp), the counts of the other cases and the
+    skipped messages per topic and reason. ``bag``: a path or an open BagReader.
     """
     from ..backstepping import make_controller
 
-    msgs = read_stamped(bag, (TOPIC_ESTIMATE, TOPIC_TARGET, TOPIC_WRENCH))
-    estimates = by_stamp(msgs[TOPIC_ESTIMATE])
-    targets = by_stamp(msgs[TOPIC_TARGET])
-    wrenches = by_stamp(msgs[TOPIC_WRENCH])
+    losses = Losses()
+    msgs = read_stamped(bag, (ESTIMATE_TOPIC, TARGET_TOPIC, WRENCH_TOPIC), losses)
+    estimates = by_stamp(msgs[ESTIMATE_TOPIC])
+    targets = by_stamp(msgs[TARGET_TOPIC])
+    wrenches = by_stamp(msgs[WRENCH_TOPIC])
     target_stamps = np.array(list(targets), dtype=np.int64)
     target_msgs = list(targets.values())
     mu = cfg.orbit.mu_m3ps2
@@ -81,20 +80,19 @@ def rerun_controller(bag, cfg, variant: str | None = None) -> dict:
             continue
         if target_stamps[i] != stamp:
             target_held += 1
-        u = ctrl.compute(ns_to_seconds(stamp), odometry_to_state(est.msg),
-                         odometry_to_target(target_msgs[i].msg, mu))
+        u = ctrl.compute(ns_to_seconds(stamp), est.value, target_from_fields(*target_msgs[i].value, mu))
         rec = wrenches.get(stamp)
         if rec is None:
             unanswered += 1
             continue
-        diff = np.abs(np.asarray(u, float) - wrench_to_array(rec.msg))
+        diff = np.abs(np.asarray(u, float) - rec.value)
         diff[np.isnan(diff)] = np.inf
         if diff.max() > max_diff.max():
             worst_t = ns_to_seconds(stamp)
         max_diff = np.maximum(max_diff, diff)
         steps += 1
     return {
-        "bag": str(bag),
+        "bag": str(getattr(bag, "path", bag)),
         "controller": ctrl.variant,
         "steps": steps,
         "estimates": len(estimates),
@@ -104,6 +102,9 @@ def rerun_controller(bag, cfg, variant: str | None = None) -> dict:
         "max_abs_diff": {a: float(d) for a, d in zip(WRENCH_AXES, max_diff)},
         "max": float(max_diff.max()) if steps else math.nan,
         "worst_t_s": worst_t,
+        "skipped": losses.by_topic(),
+        "skipped_total": losses.total,
+        "skipped_lines": losses.lines(),
     }
 
 
@@ -129,27 +130,31 @@ def _cmd_rerun(args, extra: list[str]) -> int:
     if extra:
         print(f"rvd-replay: unrecognized arguments with --rerun-controller: {' '.join(extra)}",
               file=sys.stderr)
-        return 2
+        return exitcodes.USAGE
     try:
+        reader = open_checked(args.bag, args.allow_damaged, "rvd-replay")
+        if reader is None:
+            return exitcodes.FAILURE
         if args.config is not None:
             cfg = load_scenario(args.config)
         else:
-            cfg = bag_scenario(args.bag)
+            cfg = bag_scenario(reader)
             if cfg is None:
                 print(f"rvd-replay: {args.bag} has no 'scenario' metadata record; "
                       "give the scenario with --config FILE", file=sys.stderr)
-                return 2
+                return exitcodes.USAGE
     except ConfigError as exc:
         print(f"rvd-replay: invalid configuration: {exc}", file=sys.stderr)
-        return 2
+        return exitcodes.USAGE
     except (FileNotFoundError, ValueError) as exc:
         print(f"rvd-replay: {exc}", file=sys.stderr)
-        return 1
+        return exitcodes.FAILURE
     try:
-        res = rerun_controller(args.bag, cfg, args.controller)
+        res = rerun_controller(reader, cfg, args.controller)
     except (FileNotFoundError, ValueError) as exc:
         print(f"rvd-replay: {exc}", file=sys.stderr)
-        return 1
+        return exitcodes.FAILURE
+    print_skipped("rvd-replay", args.bag, res["skipped_lines"])
     res["tolerance"] = args.tolerance
     res["pass"] = bool(res["steps"] > 0 and (args.tolerance is None or res["max"] <= args.tolerance))
     _print_result(res, args.tolerance)
@@ -159,8 +164,8 @@ def _cmd_rerun(args, extra: list[str]) -> int:
     if res["steps"] == 0:
         print("rvd-replay: no estimate has a recorded wrench of the same stamp: nothing compared",
               file=sys.stderr)
-        return 1
-    return 0 if res["pass"] else 1
+        return exitcodes.FAILURE
+    return exitcodes.OK if res["pass"] else exitcodes.FAILURE
 
 
 # --------------------------------------------------------------------------- republishing
@@ -221,10 +226,13 @@ def _cmd_play(args, extra: list[str]) -> int:
     if args.controller or args.config or args.json or args.tolerance is not None:
         print("rvd-replay: --controller, --config, --json and --tolerance need --rerun-controller",
               file=sys.stderr)
-        return 2
-    if not Path(args.bag).exists():
-        print(f"rvd-replay: no bag at {args.bag}", file=sys.stderr)
-        return 1
+        return exitcodes.USAGE
+    try:
+        if open_checked(args.bag, args.allow_damaged, "rvd-replay") is None:
+            return exitcodes.FAILURE
+    except FileNotFoundError as exc:
+        print(f"rvd-replay: {exc}", file=sys.stderr)
+        return exitcodes.FAILURE
     found = find_bag_player()
     if found is None:
         tried = "\n  ".join(str(p) for p, _ in player_candidates())
@@ -234,7 +242,7 @@ def _cmd_play(args, extra: list[str]) -> int:
               f"  cd {REPO_ROOT / 'ros2_ws'} && colcon build && source install/setup.bash\n"
               "(or compare the controller offline, without ROS: rvd-replay BAG --rerun-controller)",
               file=sys.stderr)
-        return 1
+        return exitcodes.FAILURE
     path, prefix = found
     argv = player_arguments(args, extra)
     env = _workspace_env(prefix) if prefix is not None else dict(os.environ)
@@ -245,7 +253,7 @@ def _cmd_play(args, extra: list[str]) -> int:
         os.execve(cmd[0], cmd, env)
     except OSError as exc:
         print(f"rvd-replay: cannot run {path}: {exc}", file=sys.stderr)
-        return 1
+        return exitcodes.FAILURE
     return 0  # pragma: no cover (execve does not return)
 
 
@@ -262,6 +270,8 @@ def _parser() -> argparse.ArgumentParser:
     off.add_argument("--json", type=Path, help="write the comparison as JSON here")
     off.add_argument("--tolerance", type=float,
                      help="exit code 1 when the largest absolute difference exceeds this")
+    p.add_argument("--allow-damaged", action="store_true",
+                   help="go on with what is readable of a damaged bag (default: stop, exit 1)")
     play = p.add_argument_group("republishing onto DDS (bag_player of the ROS workspace)")
     play.add_argument("--rate", type=float, help="playback rate factor")
     play.add_argument("--start-offset", type=float, help="start this many seconds into the bag")

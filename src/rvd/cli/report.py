@@ -1,11 +1,17 @@
 """``rvd-report``: the metrics table, JSON, figures and a one-file HTML report of recorded bags.
 
     rvd-report BAG [BAG ...] --out DIR [--labels L [L ...]] [--state truth|estimate]
+               [--allow-damaged]
 
 Prints the same table as ``rvd-sim`` (one column per bag) and writes into DIR:
 ``metrics.json`` (one bag: rvd-sim's keys; several: {label: metrics}), the rvd-sim figure
 set (Figs. 2-4 per bag, Figs. 7-10 overlaying all bags) and ``report.html`` (the table, the
 figures embedded as base64 PNG, the scenario summary and the bags).
+
+Each bag is checked first (``rvd-bag check``): a damaged bag stops the report with one line
+and exit code 1, unless ``--allow-damaged`` is given (then a warning, and what was skipped is
+counted). Messages that cannot be used (undecodable, no stamp, non-finite values, a status
+value that is not a number) are skipped and counted on stderr and in the report's bag table.
 """
 from __future__ import annotations
 
@@ -17,10 +23,12 @@ import json
 import sys
 from pathlib import Path
 
-from .. import __version__
+from .. import __version__, exitcodes
 from ..config import ConfigError, ScenarioConfig
 from ..metrics import METRIC_KEYS, compute_metrics, format_table, format_value
-from ..recording.runs import STATE_TOPICS, bag_name, load_run
+from ..recording.runs import bag_name, load_run
+from ..wire import STATE_TOPICS
+from .bag import open_checked, print_skipped
 
 
 def default_labels(bags: list[str]) -> list[str]:
@@ -53,7 +61,8 @@ def scenario_summary(cfg: ScenarioConfig) -> list[tuple[str, str]]:
         ("true anomaly at t=0 [rad]", f"{o.true_anomaly0_rad:g}"),
         ("pursuer mass [kg] (true / model)", f"{s.mass_kg:g} / {e.mass_kg:g}"),
         ("inertia [kg m^2] (true / model)", f"{vec(s.inertia_kgm2)} / {vec(e.inertia_kgm2)}"),
-        ("disturbance force / torque amplitude", f"{vec(d.force_amplitude_N)} / {vec(d.torque_amplitude_Nm)}"),
+        ("disturbance force / torque amplitude",
+         f"{vec(d.force_amplitude_N)} / {vec(d.torque_amplitude_Nm)}"),
         ("initial r [m] / v [m/s]", f"{vec(i.r_m)} / {vec(i.v_mps)}"),
         ("initial sigma / omega [rad/s]", f"{vec(i.sigma)} / {vec(i.omega_radps)}"),
         ("RBF network (nodes, iota, spread)", f"{n.nodes}, {n.iota:g}, {n.spread_factor:g}"),
@@ -100,11 +109,13 @@ def render_html(labels: list[str], metrics: dict[str, dict], infos: list[dict],
             label, info["name"], info["bag"], info["state_topic"],
             f"{info['t_start_s']:g} .. {info['t_end_s']:g}", str(info["steps"]),
             f"{info['wrench_matched']} matched, {info['wrench_held']} held",
+            "; ".join(info["skipped_lines"]) or "none",
+            f"{len(info['problems'])} ({info['problems'][0]})" if info["problems"] else "none",
             ", ".join(f"{k}={v}" for k, v in sw.items()) or "-",
             " ".join(str(v) for v in cmd.values()) or "-",
         ])
     parts.append(_table(["label", "bag", "path", "state from", "t [s]", "steps", "wrench",
-                         "software", "command line"], bag_rows))
+                         "skipped messages", "bag problems", "software", "command line"], bag_rows))
     parts.append("<h2>Metrics</h2>")
     rows = []
     for k in METRIC_KEYS:
@@ -135,6 +146,8 @@ def main(argv=None) -> int:
     p.add_argument("--labels", nargs="+", help="one label per bag (default: the bag names)")
     p.add_argument("--state", choices=sorted(STATE_TOPICS), default="truth",
                    help="relative state from the truth (default) or the estimate topic")
+    p.add_argument("--allow-damaged", action="store_true",
+                   help="report a damaged bag from what is readable (default: stop, exit 1)")
     args = p.parse_args(argv)
     if args.labels is not None and len(args.labels) != len(args.bags):
         p.error(f"--labels: {len(args.labels)} labels for {len(args.bags)} bags")
@@ -144,13 +157,17 @@ def main(argv=None) -> int:
     runs, cfgs, infos = [], [], []
     for bag, label in zip(args.bags, labels):
         try:
-            run, cfg, info = load_run(bag, state=args.state, label=label)
+            reader = open_checked(bag, args.allow_damaged, "rvd-report")
+            if reader is None:
+                return exitcodes.FAILURE
+            run, cfg, info = load_run(reader, state=args.state, label=label)
         except ConfigError as exc:
             print(f"rvd-report: {bag}: invalid scenario record: {exc}", file=sys.stderr)
-            return 2
+            return exitcodes.USAGE
         except (FileNotFoundError, ValueError) as exc:
             print(f"rvd-report: {exc}", file=sys.stderr)
-            return 1
+            return exitcodes.FAILURE
+        print_skipped("rvd-report", bag, info["skipped_lines"])
         runs.append(run)
         cfgs.append(cfg)
         infos.append(info)
@@ -172,7 +189,7 @@ def main(argv=None) -> int:
     (out / "report.html").write_text(render_html(labels, metrics, infos, cfgs, figures, table),
                                      encoding="utf-8")
     print(f"wrote metrics.json, {len(figures)} figures and report.html to {out}", file=sys.stderr)
-    return 0
+    return exitcodes.OK
 
 
 if __name__ == "__main__":

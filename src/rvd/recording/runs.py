@@ -1,10 +1,12 @@
-"""Rebuild a sampled run (:class:`rvd.simulation.RunSeries`) and its scenario from a recorded bag.
+"""Rebuild a sampled run (:class:`rvd.runseries.RunSeries`) and its scenario from a recorded bag.
 
 ROS-free: messages are decoded from their CDR bytes with ``mcap_ros2`` using the ``ros2msg``
 schemas stored in the bag itself. The helpers that turn a message into controller inputs work
 on any object with the ROS field names (a decoded message, an rclpy message, a rosbags one).
+No controller code is imported: the diagnostic field names travel with the data (the numeric
+keys of ``/rvd/controller/status``).
 
-Wire conventions (see the topic list of the recorder):
+Wire conventions (:mod:`rvd.wire`, docs/interfaces.md):
 
 * ``/rvd/relative/truth``, ``/rvd/relative/estimate`` (nav_msgs/msg/Odometry, frame
   ``target_lvlh``, child ``pursuer_body``): pose.position = relative position in target_lvlh
@@ -17,11 +19,16 @@ Wire conventions (see the topic list of the recorder):
 * ``/rvd/wrench_cmd`` (geometry_msgs/msg/WrenchStamped): stamp = the stamp of the estimate it
   answers; u = [force, torque].
 * ``/rvd/controller/status`` (diagnostic_msgs/msg/DiagnosticArray): key/values, ``h`` among
-  them (and, when the controller publishes them, every name of ``DIAG_FIELDS``).
+  them and, when the controller publishes them, its diagnostics.
 
 header.stamp is simulated time t_k = k T. Sampling of :func:`load_run`: t = the stamps of the
 state topic; u[k] (held over [t_k, t_k+1)) is the wrench stamped t_k, or when none is, the last
 earlier one (zero before the first); h and the diagnostics likewise, NaN before the first.
+
+Hostile data: a message that does not decode, has no valid stamp, carries a non-finite or
+impossible value, or a status whose numeric values are not numbers (``h: 'oops'``) is skipped
+and counted per topic and reason (:class:`rvd.recording.losses.Losses`, in ``info['skipped']``),
+as are the messages the reader could not trust (:mod:`rvd.recording.reading`).
 """
 from __future__ import annotations
 
@@ -33,33 +40,37 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
-from mcap.reader import make_reader
 from mcap.records import Schema
 from mcap_ros2.decoder import DecoderFactory
 
-from rvd.backstepping import DIAG_FIELDS
 from rvd.config import ConfigError, ScenarioConfig, scenario_section
 from rvd.orbit import TargetState
 from rvd.recording.bag_writer import ROSBAG2_RECORD
-from rvd.recording.repair import is_finalized, mcap_files, read_bag_messages, read_bag_metadata, \
-    recover_records
+from rvd.recording.chunks import why
+from rvd.recording.losses import Losses
+from rvd.recording.reading import BagReader
 from rvd.recording.schemas import message_schema
 from rvd.runseries import RunSeries
-from rvd.wire import (NS_PER_S, ns_to_seconds, relative_state_fields, relative_state_from_fields,  # noqa: F401
-                      seconds_to_ns, target_from_fields)
-
-TOPIC_CLOCK = "/clock"
-TOPIC_TARGET = "/rvd/target/odom"
-TOPIC_TRUTH = "/rvd/relative/truth"
-TOPIC_ESTIMATE = "/rvd/relative/estimate"
-TOPIC_WRENCH = "/rvd/wrench_cmd"
-TOPIC_STATUS = "/rvd/controller/status"
-STATE_TOPICS = {"truth": TOPIC_TRUTH, "estimate": TOPIC_ESTIMATE}
+from rvd.wire import (
+    ESTIMATE_TOPIC,
+    NS_PER_S,
+    STATE_TOPICS,
+    STATUS_TOPIC,
+    TARGET_TOPIC,
+    TRUTH_TOPIC,
+    WRENCH_TOPIC,
+    ns_to_seconds,
+    relative_state_fields,
+    relative_state_from_fields,
+    seconds_to_ns,
+    target_from_fields,
+)
+from rvd.yamlio import YamlError, loads
 
 SCENARIO_RECORD = "scenario"
 SCENARIO_KEY = "yaml"
 WRENCH_AXES = ("fx", "fy", "fz", "tx", "ty", "tz")
+Bag = str | os.PathLike[str] | BagReader
 
 
 # --------------------------------------------------------------------------- message helpers
@@ -137,60 +148,125 @@ def _to_float(text: str) -> float:
 
 @dataclass(frozen=True)
 class Stamped:
-    """One decoded message: header stamp [ns], log (receive) time [ns], the message."""
+    """One decoded message: header stamp [ns], log (receive) time [ns], the message, its value.
+
+    ``value`` is what the loop uses of it, checked: the state x (12,) of a relative Odometry,
+    the (position, linear, angular) fields of a target Odometry, u (6,) of a wrench, the
+    key/values of a status; None for other topics.
+    """
 
     stamp_ns: int
     log_time_ns: int
     msg: Any
+    value: Any = None
 
 
-def _file_schemas(mcap_path: Path) -> list[Schema]:
-    if is_finalized(mcap_path):
-        with open(mcap_path, "rb") as handle:
-            summary = make_reader(handle).get_summary()
-        if summary is not None:
-            return list(summary.schemas.values())
-    return list(recover_records(mcap_path).schemas.values())
+class Refused(ValueError):
+    """A decoded message that cannot be used; ``reason`` is a :data:`rvd.recording.losses.REASONS` key."""
+
+    def __init__(self, reason: str, text: str):
+        super().__init__(text)
+        self.reason = reason
+
+
+def _finite(values, what: str) -> np.ndarray:
+    array = np.asarray(values, dtype=float)
+    if not np.all(np.isfinite(array)):
+        raise Refused("invalid_value", f"non-finite {what}")
+    return array
+
+
+def _relative_value(msg: Any) -> np.ndarray:
+    try:
+        x = odometry_to_state(msg)
+    except ValueError as exc:
+        raise Refused("invalid_value", str(exc)) from None
+    return _finite(x, "relative state")
+
+
+def _target_value(msg: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    tw = msg.twist.twist
+    position = _finite(_xyz(msg.pose.pose.position), "target position")
+    if not position @ position > 0.0:
+        raise Refused("invalid_value", "target position at the origin")
+    return position, _finite(_xyz(tw.linear), "target twist"), _finite(_xyz(tw.angular), "target twist")
+
+
+#: The checked value of each loop topic's messages (topics not listed carry no value).
+VALUES = {
+    TRUTH_TOPIC: _relative_value,
+    ESTIMATE_TOPIC: _relative_value,
+    TARGET_TOPIC: _target_value,
+    WRENCH_TOPIC: lambda msg: _finite(wrench_to_array(msg), "wrench"),
+    STATUS_TOPIC: diagnostic_values,
+}
+
+
+def _header_stamp_ns(msg: Any) -> int:
+    stamp = getattr(getattr(msg, "header", None), "stamp", None)
+    if stamp is None:
+        raise Refused("no_stamp", "no header stamp")
+    sec, nanosec = int(stamp.sec), int(stamp.nanosec)
+    if sec < 0 or not 0 <= nanosec < NS_PER_S:
+        raise Refused("no_stamp", f"invalid stamp {sec} s {nanosec} ns")
+    return sec * NS_PER_S + nanosec
 
 
 class _Decoders:
     """CDR decoders by type name, from the bag's own schemas (the installed ones as fallback)."""
 
-    def __init__(self, bag: str | os.PathLike[str]):
-        self._schemas: dict[str, Schema] = {}
-        for path in mcap_files(bag):
-            for schema in _file_schemas(path):
-                self._schemas.setdefault(schema.name, schema)
+    def __init__(self, schemas: Mapping[str, Schema]):
+        self._schemas = dict(schemas)
         self._decoders: dict[str, Any] = {}
 
-    def __call__(self, type_name: str, data: bytes) -> Any:
-        decoder = self._decoders.get(type_name)
+    def _decoder(self, type_name: str) -> Any:
+        schema = self._schemas.get(type_name)
+        if schema is None:
+            ms = message_schema(type_name)
+            schema = Schema(id=1, name=ms.name, encoding=ms.encoding, data=ms.text.encode())
+        decoder = DecoderFactory().decoder_for("cdr", Schema(
+            id=1, name=schema.name, encoding=schema.encoding, data=schema.data))
         if decoder is None:
-            schema = self._schemas.get(type_name)
-            if schema is None:
-                ms = message_schema(type_name)
-                schema = Schema(id=1, name=ms.name, encoding=ms.encoding, data=ms.text.encode())
-            decoder = DecoderFactory().decoder_for("cdr", Schema(
-                id=1, name=schema.name, encoding=schema.encoding, data=schema.data))
+            raise ValueError(f"cannot decode {type_name!r} (schema encoding {schema.encoding!r})")
+        return decoder
+
+    def __call__(self, type_name: str, data: bytes) -> Any:
+        """The decoded message; Refused('undecodable') for bytes or a schema that do not decode."""
+        try:
+            decoder = self._decoders.get(type_name)
             if decoder is None:
-                raise ValueError(f"cannot decode {type_name!r} (schema encoding {schema.encoding!r})")
-            self._decoders[type_name] = decoder
-        return decoder(data)
+                decoder = self._decoders[type_name] = self._decoder(type_name)
+            return decoder(data)
+        except Exception as exc:  # noqa: BLE001 - third-party decoding of hostile bytes: refuse any failure
+            raise Refused("undecodable", f"{len(data)} bytes as {type_name}: {why(exc)}") from None
 
 
-def read_stamped(bag: str | os.PathLike[str], topics: Iterable[str]) -> dict[str, list[Stamped]]:
+def _reader(bag: Bag) -> BagReader:
+    return bag if isinstance(bag, BagReader) else BagReader(bag)
+
+
+def read_stamped(bag: Bag, topics: Iterable[str], losses: Losses | None = None) -> dict[str, list[Stamped]]:
     """Decoded messages of ``topics`` (those with a header) in receive order, by topic.
 
     Messages of other topics are not decoded. A topic missing from the bag gives an empty list.
+    A message that does not decode, has no valid stamp or whose value is refused (:data:`VALUES`)
+    is skipped and counted in ``losses``, as is what the reader skipped.
     """
+    reader = _reader(bag)
     wanted = set(topics)
-    decode = _Decoders(bag)
+    decode = _Decoders(reader.schemas())
+    losses = Losses() if losses is None else losses
     out: dict[str, list[Stamped]] = {t: [] for t in wanted}
-    for m in read_bag_messages(bag):
-        if m.topic not in wanted:
+    for m in reader.messages(wanted, losses):
+        try:
+            msg = decode(m.type_name, m.data)
+            stamp = _header_stamp_ns(msg)
+            check = VALUES.get(m.topic)
+            value = check(msg) if check is not None else None
+        except Refused as exc:
+            losses.add(m.topic, exc.reason, 1, str(exc))
             continue
-        msg = decode(m.type_name, m.data)
-        out[m.topic].append(Stamped(stamp_to_ns(msg.header.stamp), m.log_time_ns, msg))
+        out[m.topic].append(Stamped(stamp, m.log_time_ns, msg, value))
     return out
 
 
@@ -202,33 +278,72 @@ def by_stamp(messages: Iterable[Stamped]) -> dict[int, Stamped]:
     return dict(sorted(table.items()))
 
 
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except (TypeError, ValueError):
+        return False
+    return True
+
+
+def numeric_fields(statuses: Iterable[Mapping[str, str]]) -> list[str]:
+    """The status keys whose values are numbers in most of the statuses that carry them, in the
+    order they first appear (a poisoned minority does not change which keys are numeric)."""
+    tally: dict[str, list[int]] = {}
+    for values in statuses:
+        for key, text in values.items():
+            counts = tally.setdefault(key, [0, 0])
+            counts[0] += _is_number(text)
+            counts[1] += 1
+    return [k for k, (numeric, seen) in tally.items() if 2 * numeric > seen]
+
+
+def numeric_statuses(statuses: list[Stamped], losses: Losses) -> tuple[list[Stamped], list[str]]:
+    """The statuses whose numeric keys (:func:`numeric_fields`) all hold numbers, and those keys;
+    the others are counted in ``losses`` as ``non_numeric``."""
+    fields = numeric_fields(s.value for s in statuses)
+    kept = []
+    for s in statuses:
+        bad = [k for k in fields if k in s.value and not _is_number(s.value[k])]
+        if bad:
+            losses.add(STATUS_TOPIC, "non_numeric", 1, f"{bad[0]}: {s.value[bad[0]]!r}")
+        else:
+            kept.append(s)
+    return kept, fields
+
+
 def scenario_from_yaml(text: str) -> ScenarioConfig:
     """A scenario from ``ScenarioConfig.to_yaml()`` text (ROS parameter shape) or a bare mapping."""
-    doc = yaml.safe_load(text) or {}
+    try:
+        doc = loads(text, "the scenario record") or {}
+    except YamlError as exc:
+        raise ConfigError(str(exc)) from None
     if isinstance(doc, Mapping) and doc and all(
             isinstance(v, Mapping) and "ros__parameters" in v for v in doc.values()):
         return ScenarioConfig.from_dict(scenario_section(dict(doc)))
     if isinstance(doc, Mapping) and set(doc) == {"scenario"}:
         doc = doc["scenario"]
-    return ScenarioConfig.from_dict(dict(doc) if isinstance(doc, Mapping) else doc)
+    if not isinstance(doc, Mapping):
+        raise ConfigError(f"the scenario record is a {type(doc).__name__}, not a mapping")
+    return ScenarioConfig.from_dict(dict(doc))
 
 
-def bag_scenario(bag: str | os.PathLike[str],
-                 metadata: Mapping[str, Mapping[str, str]] | None = None) -> ScenarioConfig | None:
+def bag_scenario(bag: Bag, metadata: Mapping[str, Mapping[str, str]] | None = None) -> ScenarioConfig | None:
     """The scenario of the bag's ``scenario`` metadata record (None if it has none)."""
-    meta = read_bag_metadata(bag) if metadata is None else metadata
+    meta = _reader(bag).metadata() if metadata is None else metadata
     record = meta.get(SCENARIO_RECORD)
     if not record or SCENARIO_KEY not in record:
         return None
     try:
         return scenario_from_yaml(record[SCENARIO_KEY])
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"{bag}: scenario record is not valid YAML: {exc}") from exc
+    except ConfigError as exc:
+        path = bag.path if isinstance(bag, BagReader) else bag
+        raise ConfigError(f"{path}: scenario record: {exc}") from exc
 
 
-def bag_name(bag: str | os.PathLike[str]) -> str:
+def bag_name(bag: Bag) -> str:
     """The bag's name: its directory name, or the .mcap file name without ``_0.mcap``."""
-    path = Path(bag).resolve()
+    path = Path(bag.path if isinstance(bag, BagReader) else bag).resolve()
     if path.is_file():
         stem = path.stem
         return stem[:-2] if stem.endswith("_0") else stem
@@ -240,75 +355,86 @@ def _held_index(stamps: np.ndarray, at: np.ndarray) -> np.ndarray:
     return np.searchsorted(stamps, at, side="right") - 1
 
 
-def load_run(bag: str | os.PathLike[str], *, state: str = "truth", label: str | None = None,
+def _sample_wrenches(wrenches: dict[int, Stamped], steps: np.ndarray) -> tuple[np.ndarray, int]:
+    u = np.zeros((len(steps), 6))
+    if not wrenches:
+        return u, 0
+    w_stamps = np.array(list(wrenches), dtype=np.int64)
+    w_vals = np.array([s.value for s in wrenches.values()])
+    idx = _held_index(w_stamps, steps)
+    ok = idx >= 0
+    u[ok] = w_vals[idx[ok]]
+    return u, int(np.sum(ok & (w_stamps[np.maximum(idx, 0)] == steps)))
+
+
+def _sample_statuses(statuses: dict[int, Stamped], fields: list[str], steps: np.ndarray):
+    """(h, diag or None, diag field names, statuses matched, variants seen)."""
+    h = np.full(len(steps), np.nan)
+    if not statuses:
+        return h, None, (), 0, set()
+    s_stamps = np.array(list(statuses), dtype=np.int64)
+    values = [s.value for s in statuses.values()]
+    idx = _held_index(s_stamps, steps)
+    ok = idx >= 0
+    matched = int(np.sum(ok & (s_stamps[np.maximum(idx, 0)] == steps)))
+    h_vals = np.array([_to_float(v.get("h", "nan")) for v in values])
+    h[ok] = h_vals[idx[ok]]
+    diag, names = None, ()
+    if fields and all(all(f in v for f in fields) for v in values):
+        d_vals = np.array([[_to_float(v[f]) for f in fields] for v in values])
+        diag = np.full((len(steps), len(fields)), np.nan)
+        diag[ok] = d_vals[idx[ok]]
+        names = tuple(fields)
+    return h, diag, names, matched, {v["variant"] for v in values if "variant" in v}
+
+
+def load_run(bag: Bag, *, state: str = "truth", label: str | None = None,
              cfg: ScenarioConfig | None = None) -> tuple[RunSeries, ScenarioConfig, dict]:
     """The sampled run, its scenario and a summary ``info`` dict, rebuilt from a bag.
 
-    ``state``: ``"truth"`` (``/rvd/relative/truth``, what metrics are meant for) or
-    ``"estimate"`` (``/rvd/relative/estimate``). ``cfg`` replaces the bag's ``scenario``
-    record (needed when the bag has none). ``label`` defaults to the bag's name.
+    ``bag``: a path or an open :class:`~rvd.recording.reading.BagReader`. ``state``:
+    ``"truth"`` (``/rvd/relative/truth``, what metrics are meant for) or ``"estimate"``
+    (``/rvd/relative/estimate``). ``cfg`` replaces the bag's ``scenario`` record (needed when
+    the bag has none). ``label`` defaults to the bag's name.
 
-    x, t: every message of the state topic, t = stamp seconds. u[k]: the wrench stamped t_k,
-    else the last earlier one (zero before the first). h[k], diag[k] likewise from the status
-    (h NaN when absent, and for the ``nominal`` variant, as in :func:`run_closed_loop`); diag
-    only when the status carries every name of ``DIAG_FIELDS``.
+    x, t: every accepted message of the state topic, t = stamp seconds. u[k]: the wrench
+    stamped t_k, else the last earlier one (zero before the first). h[k], diag[k] likewise from
+    the status (h NaN when absent, and for the ``nominal`` variant, as in the in-process loop);
+    diag holds the numeric status keys (``diag_fields``, in the order of the first status),
+    only when every status carries all of them. ``info['skipped']`` counts the skipped messages
+    per topic and reason, ``info['problems']`` lists what the bag check found.
     """
     if state not in STATE_TOPICS:
         raise ValueError(f"state must be one of {', '.join(STATE_TOPICS)}, not {state!r}")
+    reader = _reader(bag)
     state_topic = STATE_TOPICS[state]
-    metadata = read_bag_metadata(bag)
+    metadata = reader.metadata()
     if cfg is None:
-        cfg = bag_scenario(bag, metadata)
+        cfg = bag_scenario(reader, metadata)
         if cfg is None:
-            raise ValueError(f"{bag}: no '{SCENARIO_RECORD}' metadata record; pass a scenario")
-    msgs = read_stamped(bag, (state_topic, TOPIC_WRENCH, TOPIC_STATUS))
+            raise ValueError(f"{reader.path}: no '{SCENARIO_RECORD}' metadata record; pass a scenario")
+    losses = Losses()
+    msgs = read_stamped(reader, (state_topic, WRENCH_TOPIC, STATUS_TOPIC), losses)
     states = by_stamp(msgs[state_topic])
     if len(states) < 2:
-        raise ValueError(f"{bag}: {state_topic} has {len(states)} distinct stamps, need >= 2")
+        raise ValueError(f"{reader.path}: {state_topic} has {len(states)} usable distinct stamps, need >= 2"
+                         + (f" ({losses.summary()})" if losses else ""))
     stamps = np.array(list(states), dtype=np.int64)
     t = np.array([ns_to_seconds(s) for s in stamps])
-    x = np.array([odometry_to_state(s.msg) for s in states.values()])
+    x = np.array([s.value for s in states.values()])
     steps = stamps[:-1]
-
-    wrenches = by_stamp(msgs[TOPIC_WRENCH])
-    u = np.zeros((len(steps), 6))
-    w_matched = 0
-    if wrenches:
-        w_stamps = np.array(list(wrenches), dtype=np.int64)
-        w_vals = np.array([wrench_to_array(s.msg) for s in wrenches.values()])
-        idx = _held_index(w_stamps, steps)
-        ok = idx >= 0
-        u[ok] = w_vals[idx[ok]]
-        w_matched = int(np.sum(ok & (w_stamps[np.maximum(idx, 0)] == steps)))
-
-    statuses = by_stamp(msgs[TOPIC_STATUS])
-    h = np.full(len(steps), np.nan)
-    diag = None
-    s_matched = 0
-    variant = cfg.controller.variant
-    if statuses:
-        s_stamps = np.array(list(statuses), dtype=np.int64)
-        values = [diagnostic_values(s.msg) for s in statuses.values()]
-        idx = _held_index(s_stamps, steps)
-        ok = idx >= 0
-        s_matched = int(np.sum(ok & (s_stamps[np.maximum(idx, 0)] == steps)))
-        h_vals = np.array([_to_float(v.get("h", "nan")) for v in values])
-        h[ok] = h_vals[idx[ok]]
-        if all(all(f in v for f in DIAG_FIELDS) for v in values):
-            d_vals = np.array([[_to_float(v[f]) for f in DIAG_FIELDS] for v in values])
-            diag = np.full((len(steps), len(DIAG_FIELDS)), np.nan)
-            diag[ok] = d_vals[idx[ok]]
-        variants = {v["variant"] for v in values if "variant" in v}
-        if len(variants) == 1:
-            variant = variants.pop()
+    u, w_matched = _sample_wrenches(by_stamp(msgs[WRENCH_TOPIC]), steps)
+    kept, fields = numeric_statuses(msgs[STATUS_TOPIC], losses)
+    h, diag, diag_fields, s_matched, variants = _sample_statuses(by_stamp(kept), fields, steps)
+    variant = variants.pop() if len(variants) == 1 else cfg.controller.variant
     if variant == "nominal":
         h[:] = np.nan
 
-    name = bag_name(bag)
+    name = bag_name(reader)
     info = {
-        "bag": str(bag),
+        "bag": str(reader.path),
         "name": name,
-        "files": [str(p) for p in mcap_files(bag)],
+        "files": [str(p) for p in reader.files],
         "state_topic": state_topic,
         "variant": variant,
         "steps": int(len(steps)),
@@ -319,20 +445,24 @@ def load_run(bag: str | os.PathLike[str], *, state: str = "truth", label: str | 
         "wrench_held": int(len(steps) - w_matched),
         "status_matched": s_matched,
         "has_diagnostics": diag is not None,
+        "skipped": losses.by_topic(),
+        "skipped_total": losses.total,
+        "skipped_lines": losses.lines(),
+        "problems": [p.text for p in reader.check().problems],
         "metadata": {k: dict(v) for k, v in metadata.items()
                      if k not in (ROSBAG2_RECORD, SCENARIO_RECORD)},
         "scenario_yaml": metadata.get(SCENARIO_RECORD, {}).get(SCENARIO_KEY) or cfg.to_yaml(),
     }
+    meta = {"bag": str(reader.path), "state": state, "variant": variant}
     run = RunSeries(t=t, x=x, u=u, h=h, label=name if label is None else label, diag=diag,
-                    diag_fields=tuple(DIAG_FIELDS) if diag is not None else (),
-                    meta={"bag": str(bag), "state": state, "variant": variant})
+                    diag_fields=diag_fields, meta=meta)
     return run, cfg, info
 
 
 __all__ = [
-    "RelativeOdometry", "STATE_TOPICS", "Stamped", "TOPIC_CLOCK", "TOPIC_ESTIMATE", "TOPIC_STATUS",
-    "TOPIC_TARGET", "TOPIC_TRUTH", "TOPIC_WRENCH", "WRENCH_AXES", "bag_name", "bag_scenario",
-    "by_stamp", "diagnostic_values", "load_run", "ns_to_seconds", "ns_to_stamp",
-    "odometry_to_state", "odometry_to_target", "read_stamped", "scenario_from_yaml",
-    "seconds_to_ns", "stamp_to_ns", "state_to_odometry", "wrench_to_array",
+    "Bag", "RelativeOdometry", "Refused", "SCENARIO_RECORD", "Stamped", "VALUES", "WRENCH_AXES",
+    "bag_name", "bag_scenario", "by_stamp", "diagnostic_values", "load_run", "ns_to_seconds",
+    "ns_to_stamp", "numeric_fields", "numeric_statuses", "odometry_to_state", "odometry_to_target",
+    "read_stamped", "scenario_from_yaml", "seconds_to_ns", "stamp_to_ns", "state_to_odometry",
+    "wrench_to_array",
 ]
