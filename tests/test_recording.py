@@ -569,3 +569,60 @@ def test_cli_info_and_repair(tmp_path, capsys):
     result = json.loads(capsys.readouterr().out)
     assert result["messages"] == info["message_count"] and result["action"] == "nothing"
     assert bag_main(["info", str(tmp_path / "missing")]) == 1
+
+
+# --------------------------------------------------------------------------- metadata.yaml text
+
+def test_metadata_yaml_text_keeps_yaml_cpp_layout(tmp_path):
+    """PyYAML writes metadata.yaml as rosbag2's yaml-cpp does: block style, sequences indented
+    under their key, version 9, policies as strings, empty strings quoted, no folded lines."""
+    from rvd.recording.bag_writer import TopicRecord, bag_metadata
+    from rvd.recording.metadata_yaml import metadata_yaml_text
+
+    long_value = "x" * 300
+    meta = bag_metadata([TopicRecord("/a", "nav_msgs/msg/Odometry", 1, [qos_profile()], "RIHS01_00", 3)],
+                        "b_0.mcap", 10, 30, {"note": long_value, "odd: key": "true"})
+    text = metadata_yaml_text(meta)
+    assert text.startswith("rosbag2_bagfile_information:\n  version: 9\n  storage_identifier: mcap\n")
+    assert ("  topics_with_message_count:\n    - topic_metadata:\n        name: /a\n"
+            "        type: nav_msgs/msg/Odometry\n        serialization_format: cdr\n"
+            "        offered_qos_profiles:\n          - history: keep_last\n            depth: 10\n"
+            "            reliability: reliable\n") in text
+    assert "  relative_file_paths:\n    - b_0.mcap\n" in text
+    assert "  compression_format: ''\n" in text and f"    note: {long_value}\n" in text
+    assert yaml.safe_load(text)["rosbag2_bagfile_information"] == meta
+
+
+# --------------------------------------------------------------------------- run_info
+
+def test_run_info_helpers():
+    """The recorder's ROS-free helpers, on real rclpy-serialized messages and schema texts."""
+    from rvd.recording.run_info import (leading_stamp_ns, params_files, qos_from_names, software_info,
+                                        starts_with_stamp)
+
+    t_ns = T0_NS + 123_456_789
+    for msg in (make_wrench(1, t_ns), make_odom(2, t_ns), make_clock(3, t_ns)):
+        assert leading_stamp_ns(serialize_message(msg)) == t_ns
+    data = serialize_message(make_wrench(1, t_ns))
+    big = b"\x00\x00\x00\x00" + struct.pack(">iI", *divmod(t_ns, 1_000_000_000)) + data[12:]
+    assert leading_stamp_ns(big) == t_ns
+    assert leading_stamp_ns(data[:11]) is None and leading_stamp_ns(b"\x01" + data[1:]) is None
+    assert leading_stamp_ns(data[:4] + struct.pack("<iI", 1, 1_000_000_000) + data[12:]) is None
+    for type_name, stamped in (("nav_msgs/msg/Odometry", True), ("rosgraph_msgs/msg/Clock", True),
+                               ("diagnostic_msgs/msg/DiagnosticArray", True),
+                               ("diagnostic_msgs/msg/DiagnosticStatus", False),
+                               ("geometry_msgs/msg/Vector3", False)):
+        assert starts_with_stamp(message_schema(type_name).text, type_name) is stamped, type_name
+    argv = ["x", "--ros-args", "--params-file", "a.yaml", "-p", "b:=1", "--params-file", "c.yaml"]
+    assert params_files(argv) == ["a.yaml", "c.yaml"] and params_files(["--params-file"]) == []
+    infinite = 9_223_372_036_854_775_807
+    got = qos_from_names(history="KEEP_LAST", depth=1, reliability="BEST_EFFORT", durability="VOLATILE",
+                         deadline_ns=infinite, lifespan_ns=infinite, liveliness="AUTOMATIC",
+                         liveliness_lease_duration_ns=1_500_000_000)
+    assert got == qos_profile(reliability="best_effort", depth=1,
+                              liveliness_lease_duration={"sec": 1, "nsec": 500_000_000})
+    info = software_info()
+    head = subprocess.run(["git", "-C", str(Path(__file__).parent), "rev-parse", "HEAD"],
+                          capture_output=True, text=True).stdout.strip()
+    assert info["git_commit"] in (head, "unknown") and info["git_dirty"] in ("true", "false", "unknown")
+    assert set(info) >= {"version", "python", "platform", "rclpy"}

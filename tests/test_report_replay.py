@@ -12,6 +12,7 @@ import base64
 import html
 import json
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -31,7 +32,7 @@ from rvd.cli.report import main as report_main
 from rvd.config import load_scenario
 from rvd.metrics import compute_metrics, format_table
 from rvd.orbit import KeplerOrbit, TargetState, lvlh_rates_from_eci
-from rvd.recording import BagWriter
+from rvd.recording import BagWriter, check_bag
 from rvd.recording.runs import (
     load_run,
     odometry_to_state,
@@ -394,6 +395,169 @@ def test_library_and_clis_do_not_import_ros():
     code = ("import sys, rvd.recording.runs, rvd.cli.report, rvd.cli.replay; "
             "bad = [m for m in sys.modules if m.split('.')[0] in "
             "('rclpy', 'nav_msgs', 'geometry_msgs', 'diagnostic_msgs', 'rosgraph_msgs', 'rosbags')]; "
+            "print(bad); sys.exit(1 if bad else 0)")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+
+
+# --------------------------------------------------------------------------- hostile data
+
+POISON_STEP = 7  # the poisoned stamps are those of this step (a real message exists at each)
+
+
+def poison(writer, run, seed: int = 11) -> dict[str, dict[str, int]]:
+    """Write poison messages beside the real ones of step POISON_STEP (received after them, so
+    that accepting one would replace the real message of that stamp); return what each is."""
+    rng = np.random.default_rng(seed)
+    t_ns = seconds_to_ns(run.t[POISON_STEP])
+    late = t_ns + 2 * LATENCY_NS
+    full = serialize_message(wrench(t_ns, run.u[POISON_STEP] + 1.0))
+    writer.write(TOPIC_WRENCH, full[:len(full) // 2], late)                     # truncated CDR
+    writer.write(TOPIC_ESTIMATE, b"\x00\x01\x00\x00" + rng.bytes(300), late)   # random bytes
+    writer.write(TOPIC_TARGET, b"\x00\x01\x00\x00" + rng.bytes(8), late)       # 12 bytes, needs more
+    bad = status(t_ns, run.diag[POISON_STEP] + 1.0, "full")
+    bad.status[0].values[0].value = "oops"                                     # h: 'oops'
+    writer.write(TOPIC_STATUS, serialize_message(bad), late)
+    odd = relative_odom(t_ns, run.x[POISON_STEP])
+    odd.pose.pose.orientation.w = odd.pose.pose.orientation.x = 0.0
+    odd.pose.pose.orientation.y = odd.pose.pose.orientation.z = 0.0              # not a rotation
+    writer.write(TOPIC_TRUTH, serialize_message(odd), late)
+    writer.write(TOPIC_WRENCH, b"\x00\x01", late + 1)                          # 2 bytes
+    return {TOPIC_WRENCH: {"undecodable": 2}, TOPIC_ESTIMATE: {"undecodable": 1},
+            TOPIC_TARGET: {"undecodable": 1}, TOPIC_STATUS: {"non_numeric": 1},
+            TOPIC_TRUTH: {"invalid_value": 1}}
+
+
+@pytest.fixture(scope="module")
+def poisoned(tmp_path_factory):
+    """A 10 s run recorded twice: clean, and with poison on every loop input."""
+    root = tmp_path_factory.mktemp("poison")
+    cfg = load_scenario(None, controller={"gains": "29"}, timing={"duration_s": 10.0})
+    record(cfg, root / "clean", seed=3)
+    run, _, writer = record(cfg, root / "poisoned", seed=3, close=False)
+    expected = poison(writer, run)
+    writer.close()
+    return root / "clean", root / "poisoned", expected
+
+
+def test_load_run_skips_and_counts_poison(poisoned):
+    """Truncated CDR, random bytes, a 12-byte target, a status with h 'oops' and a truth that
+    is no rotation are skipped and counted per topic and reason; the run equals the clean one."""
+    clean, bag, expected = poisoned
+    want, _, _ = load_run(clean)
+    got, _, info = load_run(bag)
+    for name in ("t", "x", "u", "h", "diag"):
+        assert np.array_equal(getattr(got, name), getattr(want, name), equal_nan=True), name
+    assert got.diag_fields == tuple(DIAG_FIELDS)
+    state_topics = {TOPIC_TRUTH, TOPIC_WRENCH, TOPIC_STATUS}
+    assert info["skipped"] == {t: v for t, v in expected.items() if t in state_topics}
+    assert info["skipped_total"] == sum(sum(expected[t].values()) for t in state_topics)
+    assert info["problems"] == []
+    _, _, info = load_run(bag, state="estimate")
+    assert info["skipped"][TOPIC_ESTIMATE] == {"undecodable": 1}
+
+
+def test_report_and_replay_skip_and_count_poison(poisoned, tmp_path, capsys):
+    clean, bag, expected = poisoned
+    assert report_main([str(clean), "--out", str(tmp_path / "clean")]) == 0
+    capsys.readouterr()
+    assert report_main([str(bag), "--out", str(tmp_path / "poisoned")]) == 0
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
+    for topic in (TOPIC_TRUTH, TOPIC_WRENCH, TOPIC_STATUS):
+        reason = next(iter(expected[topic]))
+        assert any(topic in line and reason in line for line in err.splitlines()), (topic, err)
+    metrics = json.loads((tmp_path / "poisoned" / "metrics.json").read_text())
+    _same_metrics(metrics, json.loads((tmp_path / "clean" / "metrics.json").read_text()))
+    assert "non_numeric" in (tmp_path / "poisoned" / "report.html").read_text()
+    out = tmp_path / "replay.json"
+    assert replay_main([str(bag), "--rerun-controller", "--json", str(out), "--tolerance", "1e-9"]) == 0
+    err = capsys.readouterr().err
+    res = json.loads(out.read_text())
+    assert res["steps"] == 100 and res["pass"]
+    assert res["skipped"] == {t: expected[t] for t in (TOPIC_ESTIMATE, TOPIC_TARGET, TOPIC_WRENCH)}
+    assert all(t in err for t in (TOPIC_ESTIMATE, TOPIC_TARGET, TOPIC_WRENCH)) and "Traceback" not in err
+
+
+def _middle_chunk(mcap: Path) -> tuple[int, int]:
+    from mcap.reader import make_reader
+    with open(mcap, "rb") as handle:
+        indexes = sorted(make_reader(handle).get_summary().chunk_indexes, key=lambda i: i.chunk_start_offset)
+    index = indexes[len(indexes) // 2]
+    return index.chunk_start_offset, index.chunk_length
+
+
+def _damaged(bags, tmp_path: Path, how: str) -> Path:
+    src = bags["29"][0]
+    bag = tmp_path / f"{how}_bag"
+    shutil.copytree(src, bag)
+    mcap = bag / f"{src.name}_0.mcap"
+    data = bytearray(mcap.read_bytes())
+    offset, length = _middle_chunk(mcap)
+    if how == "flipped":
+        data[offset + length - 100] ^= 0xFF
+    else:  # truncated in the middle chunk, beside the old metadata.yaml
+        data = data[:offset + length // 2]
+    mcap.write_bytes(bytes(data))
+    return bag
+
+
+@pytest.mark.parametrize("how", ["flipped", "truncated"])
+def test_report_and_replay_stop_on_a_damaged_bag(bags, tmp_path, capsys, how):
+    """A flipped chunk byte, or a .mcap cut short beside its old metadata.yaml: rvd-report and
+    rvd-replay stop with one line (exit 1); with --allow-damaged they go on, warn, and count
+    the messages of the lost chunks per topic."""
+    bag = _damaged(bags, tmp_path, how)
+    out = tmp_path / "report"
+    assert report_main([str(bag), "--out", str(out)]) == 1
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and "damaged bag" in err and "--allow-damaged" in err
+    assert not out.exists()
+    assert replay_main([str(bag), "--rerun-controller"]) == 1
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and "damaged bag" in err
+    assert report_main([str(bag), "--out", str(out), "--allow-damaged"]) == 0
+    err = capsys.readouterr().err
+    assert "warning" in err and "Traceback" not in err
+    if how == "flipped":
+        assert "chunk_" in err and TOPIC_TRUTH in err
+    else:  # the old metadata.yaml counts more messages than the cut .mcap holds
+        assert {"truncated", "metadata_count"} <= set(check_bag(bag).codes())
+    assert (out / "metrics.json").exists()
+    res_path = tmp_path / "replay.json"
+    assert replay_main([str(bag), "--rerun-controller", "--allow-damaged", "--json", str(res_path)]) == 0
+    res = json.loads(res_path.read_text())
+    assert 0 < res["steps"] < 600
+    if how == "flipped":
+        assert sum(n for v in res["skipped"].values() for n in v.values()) > 0
+
+
+def test_readers_never_crash_on_flipped_loop_bags(bags, tmp_path, capsys):
+    """Random bytes of a loop bag flipped (seeded): load_run either reads or names why not
+    (ValueError), rvd-report --allow-damaged and rvd-replay --allow-damaged exit 0 or 1 with
+    no traceback."""
+    src = bags["30"][0]
+    data = (src / f"{src.name}_0.mcap").read_bytes()
+    rng = np.random.default_rng(5)
+    for i, off in enumerate(rng.integers(0, len(data), 8)):
+        bag = tmp_path / f"flip{i}"
+        shutil.copytree(src, bag)
+        flipped = bytearray(data)
+        flipped[int(off)] ^= 0xFF
+        (bag / f"{src.name}_0.mcap").write_bytes(bytes(flipped))
+        try:
+            load_run(bag)
+        except ValueError as exc:
+            assert str(exc)
+        if i < 2:  # the report draws figures (slow): its reading is load_run's
+            assert report_main([str(bag), "--out", str(tmp_path / f"r{i}"), "--allow-damaged"]) in (0, 1)
+        assert replay_main([str(bag), "--rerun-controller", "--allow-damaged"]) in (0, 1)
+        assert "Traceback" not in capsys.readouterr().err
+
+
+def test_runs_does_not_import_the_controller():
+    code = ("import sys, rvd.recording.runs; "
+            "bad = [m for m in ('rvd.backstepping', 'rvd.simulation') if m in sys.modules]; "
             "print(bad); sys.exit(1 if bad else 0)")
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0, proc.stdout + proc.stderr

@@ -98,8 +98,8 @@ class _Compare:
             self.differ("summary_crc", "Footer", f"summary CRC mismatch: the footer says "
                         f"{hex32(scan.footer.summary_crc)}, the summary bytes give {hex32(summary.crc)}",
                         hex32(scan.footer.summary_crc), hex32(summary.crc), offset=scan.footer_offset)
-        self.definitions("Schema", summary.schemas, scan.schemas)
-        self.definitions("Channel", summary.channels, scan.channels)
+        self.definitions("Schema", summary.schemas, scan.data_schemas())
+        self.definitions("Channel", summary.channels, scan.data_channels())
         self.chunk_indexes()
         self.statistics()
         self.metadata_indexes()

@@ -61,7 +61,7 @@ def is_finalized(mcap_path: str | os.PathLike[str]) -> bool:
         return footer.summary_crc == 0 or summary_crc(buf, offset, footer) == footer.summary_crc
 
 
-def offered_qos(channel) -> list:
+def channel_qos(channel) -> list:
     """The ``offered_qos_profiles`` list of a channel's metadata ([] if absent or not a YAML list)."""
     text = channel.metadata.get("offered_qos_profiles", "")
     try:
@@ -100,7 +100,7 @@ class BagReader:
             for channel in scan.all_channels().values():
                 schema = schemas.get(channel.schema_id)
                 if schema is not None and channel.topic not in out:
-                    out[channel.topic] = TopicInfo(channel.topic, schema.name, offered_qos(channel))
+                    out[channel.topic] = TopicInfo(channel.topic, schema.name, channel_qos(channel))
         return out
 
     def metadata(self) -> dict[str, dict[str, str]]:
@@ -196,6 +196,6 @@ def bag_topics(path: str | os.PathLike[str]) -> dict[str, TopicInfo]:
 
 
 __all__ = [
-    "BagMessage", "BagReader", "TopicInfo", "bag_topics", "is_finalized", "mcap_files", "offered_qos",
+    "BagMessage", "BagReader", "TopicInfo", "bag_topics", "channel_qos", "is_finalized", "mcap_files",
     "read_bag_messages", "read_bag_metadata",
 ]

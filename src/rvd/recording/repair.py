@@ -47,10 +47,11 @@ from rvd.recording.metadata_yaml import METADATA_FILE, read_bag_info, read_yaml_
 from rvd.recording.reading import (  # noqa: F401 (bag_player imports these three from here)
     BagReader,
     is_finalized,
-    offered_qos,
+    channel_qos,
     read_bag_messages,
 )
 from rvd.recording.scan import FileScan, chunk_records, mapped
+from rvd.recording.schemas import message_schema
 from rvd.yamlio import YamlError
 
 STAGING_PREFIX = ".rvd-repair-"
@@ -153,7 +154,7 @@ def _topic_records(scan: FileScan) -> list[TopicRecord]:
     out = []
     for cid, channel in sorted(scan.all_channels().items()):
         schema = schemas.get(channel.schema_id)
-        out.append(TopicRecord(channel.topic, schema.name if schema else "", cid, offered_qos(channel),
+        out.append(TopicRecord(channel.topic, schema.name if schema else "", cid, channel_qos(channel),
                                channel.metadata.get("topic_type_hash", ""), counts.get(cid, 0)))
     return out
 
@@ -207,19 +208,20 @@ def _write_rebuilt(scan: FileScan, report: CheckReport, stage: Path, file_name: 
         for record in user_meta:
             writer.add_metadata(record.name, record.metadata)
         topic_of = _add_topics(writer, scan, done)
-        unverified_chunks = {c.offset for c in scan.chunks if c.status != OK}
         with mapped(scan.path) as (buf, _):
             for chunk in scan.chunks:
+                span = None if chunk.status == OK else _time_span(scan, chunk)
                 for record in chunk_records(buf, chunk):
                     if isinstance(record, Message):
-                        _write_message(writer, topic_of, record, done, chunk.offset in unverified_chunks)
+                        _write_message(writer, topic_of, record, done, span)
         for record in scan.loose_messages:
-            _write_message(writer, topic_of, record, done, False)
+            _write_message(writer, topic_of, record, done, None)
         for record in scan.salvaged_messages:
-            _write_message(writer, topic_of, record, done, True)
+            _write_message(writer, topic_of, record, done, (0, 1 << 64))
         for chunk in scan.chunks:  # what was seen in the message indexes but did not parse
             for cid, n in chunk.lost_counts().items():
-                done.lost[topic_of.get(cid, f"channel {cid}")] += max(0, n - chunk.counts.get(cid, 0))
+                if n > chunk.counts.get(cid, 0):
+                    done.lost[topic_of.get(cid, f"channel {cid}")] += n - chunk.counts.get(cid, 0)
         done.metadata_records = len(user_meta)
         writer.add_metadata(REPAIR_RECORD, _repair_record(scan, report, done))
     except BaseException:
@@ -227,6 +229,19 @@ def _write_rebuilt(scan: FileScan, report: CheckReport, stage: Path, file_name: 
         raise
     writer.close()
     return done
+
+
+def _schema_text(scan: FileScan, schema: Schema, type_hash: str) -> tuple[str, str]:
+    """(encoding, text) of a schema; one that only a damaged chunk holds is replaced by the
+    installed definition when that has the type hash the channel recorded."""
+    if not scan.trusted_schema(schema.id) and type_hash:
+        try:
+            installed = message_schema(schema.name)
+        except (LookupError, ValueError, OSError):
+            installed = None
+        if installed is not None and installed.type_hash == type_hash:
+            return installed.encoding, installed.text
+    return schema.encoding, schema.data.decode("utf-8", errors="replace")
 
 
 def _add_topics(writer: BagWriter, scan: FileScan, done: _Written) -> dict[int, str]:
@@ -239,11 +254,11 @@ def _add_topics(writer: BagWriter, scan: FileScan, done: _Written) -> dict[int, 
             continue
         extra = {k: v for k, v in channel.metadata.items()
                  if k not in ("offered_qos_profiles", "topic_type_hash")}
+        type_hash = channel.metadata.get("topic_type_hash", "")
+        encoding, text = _schema_text(scan, schema, type_hash)
         try:
-            writer.add_topic(channel.topic, schema.name, offered_qos(channel),
-                             schema_text=schema.data.decode("utf-8", errors="replace"),
-                             type_hash=channel.metadata.get("topic_type_hash", ""),
-                             schema_encoding=schema.encoding, channel_metadata=extra)
+            writer.add_topic(channel.topic, schema.name, channel_qos(channel), schema_text=text,
+                             type_hash=type_hash, schema_encoding=encoding, channel_metadata=extra)
         except ValueError:  # a second type on one topic, or not a ROS type name
             continue
         topic_of[cid] = channel.topic
@@ -252,15 +267,29 @@ def _add_topics(writer: BagWriter, scan: FileScan, done: _Written) -> dict[int, 
     return topic_of
 
 
+def _time_span(scan: FileScan, chunk) -> tuple[int, int]:
+    """The log times an unverified chunk's messages may have: its header's range, widened by
+    its chunk index's (a message outside both has a damaged time and is not kept)."""
+    spans = [(chunk.header.start_ns, chunk.header.end_ns)]
+    if scan.summary is not None:
+        spans += [(i.message_start_time, i.message_end_time) for i in scan.summary.chunk_indexes
+                  if i.chunk_start_offset == chunk.offset]
+    return min(a for a, _ in spans), max(b for _, b in spans)
+
+
 def _write_message(writer: BagWriter, topic_of: dict[int, str], msg: Message, done: _Written,
-                   unverified: bool) -> None:
+                   span: tuple[int, int] | None) -> None:
+    """Write one recovered message; ``span``: the time range of an unverified one (None: verified)."""
     topic = topic_of.get(msg.channel_id)
     if topic is None:
         done.lost[f"channel {msg.channel_id}"] += 1
         return
+    if span is not None and not span[0] <= msg.log_time <= span[1]:
+        done.lost[topic] += 1
+        return
     writer.write(topic, msg.data, msg.log_time, msg.publish_time, msg.sequence)
     done.messages += 1
-    done.unverified += unverified
+    done.unverified += span is not None
 
 
 # --------------------------------------------------------------------------- placing the result

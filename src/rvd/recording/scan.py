@@ -147,8 +147,10 @@ class FileScan:
     size: int
     header: Header | None = None
     chunks: list[ChunkEntry] = field(default_factory=list)
-    schemas: dict[int, Schema] = field(default_factory=dict)  # from the data section
+    schemas: dict[int, Schema] = field(default_factory=dict)  # data section, verified records
     channels: dict[int, Channel] = field(default_factory=dict)
+    unverified_schemas: dict[int, Schema] = field(default_factory=dict)  # from damaged chunks
+    unverified_channels: dict[int, Channel] = field(default_factory=dict)
     metadata: list[MetadataEntry] = field(default_factory=list)
     loose_messages: list[Message] = field(default_factory=list)  # outside chunks
     salvaged_messages: list[Message] = field(default_factory=list)  # outside chunks, after damage
@@ -171,17 +173,40 @@ class FileScan:
         """A DataEnd, a footer and the closing magic were found (the writer finished)."""
         return self.data_end is not None and self.footer is not None
 
-    def all_schemas(self) -> dict[int, Schema]:
-        """Schemas by id: the data section's, then the summary's for ids it lacks."""
-        out = dict(self.summary.schemas) if self.summary else {}
-        out.update(self.schemas)
+    @property
+    def summary_verified(self) -> bool:
+        """The summary parsed to the footer and its CRC matches."""
+        return bool(self.summary and self.summary.complete and self.footer and self.summary.crc is not None
+                    and self.summary.crc == self.footer.summary_crc)
+
+    def _layers(self, verified: dict, unverified: dict, in_summary: dict) -> dict:
+        """By id, the most trustworthy copy: verified data, a verified summary, unverified data."""
+        layers = [unverified, in_summary] if self.summary_verified else [in_summary, unverified]
+        out: dict = {}
+        for layer in [*layers, verified]:
+            out.update(layer)
         return out
 
+    def all_schemas(self) -> dict[int, Schema]:
+        """Schemas by id (see :meth:`_layers` for which copy wins)."""
+        return self._layers(self.schemas, self.unverified_schemas, self.summary.schemas if self.summary else {})
+
     def all_channels(self) -> dict[int, Channel]:
-        """Channels by id: the data section's, then the summary's for ids it lacks."""
-        out = dict(self.summary.channels) if self.summary else {}
-        out.update(self.channels)
-        return out
+        """Channels by id (see :meth:`_layers` for which copy wins)."""
+        return self._layers(self.channels, self.unverified_channels,
+                            self.summary.channels if self.summary else {})
+
+    def data_schemas(self) -> dict[int, Schema]:
+        """Schemas of the data section, verified copies first."""
+        return {**self.unverified_schemas, **self.schemas}
+
+    def data_channels(self) -> dict[int, Channel]:
+        """Channels of the data section, verified copies first."""
+        return {**self.unverified_channels, **self.channels}
+
+    def trusted_schema(self, schema_id: int) -> bool:
+        """True if the schema comes from a verified record (data section or summary)."""
+        return schema_id in self.schemas or (self.summary_verified and schema_id in self.summary.schemas)
 
     def message_counts(self) -> Counter:
         """Messages found per channel id (every chunk's parsed messages and loose ones)."""
@@ -345,9 +370,11 @@ class _Walk:
                 counts[record.channel_id] += 1
                 index.setdefault(record.channel_id, []).append((record.log_time, offset))
             elif isinstance(record, Schema):
-                self.scan.schemas.setdefault(record.id, record)
+                (self.scan.schemas if decoded.status == OK else self.scan.unverified_schemas).setdefault(
+                    record.id, record)
             elif isinstance(record, Channel):
-                self.scan.channels.setdefault(record.id, record)
+                (self.scan.channels if decoded.status == OK else self.scan.unverified_channels).setdefault(
+                    record.id, record)
         self.expected_index = index if decoded.status == OK else None
         return ChunkEntry(pos, decoded.layout.end, header, decoded.layout, decoded.status,
                           decoded.detail, dict(counts), min(times, default=None),
@@ -504,9 +531,9 @@ class _Walk:
         if isinstance(record, Metadata):
             scan.metadata.append(MetadataEntry(pos, end - pos, record))
         elif isinstance(record, Schema):
-            scan.schemas.setdefault(record.id, record)
+            (scan.unverified_schemas if self.after_damage else scan.schemas).setdefault(record.id, record)
         elif isinstance(record, Channel):
-            scan.channels.setdefault(record.id, record)
+            (scan.unverified_channels if self.after_damage else scan.channels).setdefault(record.id, record)
         elif isinstance(record, Message):
             (scan.salvaged_messages if self.after_damage else scan.loose_messages).append(record)
         elif isinstance(record, DataEnd):

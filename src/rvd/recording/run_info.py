@@ -1,0 +1,105 @@
+"""What a bag records about the run that wrote it, and the recorder's byte-level helpers (no ROS).
+
+The recorder node (``rvd_ros.bag_recorder``) calls these; they take plain values (policy
+names, bytes, argv), so they are tested without rclpy.
+"""
+from __future__ import annotations
+
+import os
+import platform
+import struct
+import subprocess
+import sys
+from collections.abc import Sequence
+from importlib.metadata import PackageNotFoundError, version
+from pathlib import Path
+from typing import Any
+
+import rvd
+from rvd.recording.bag_writer import normalize_qos
+from rvd.wire import NS_PER_S
+
+#: CDR encapsulation flag byte -> the struct of a leading builtin_interfaces/Time (sec, nanosec).
+_STAMP = {1: struct.Struct("<iI"), 0: struct.Struct(">iI")}
+_STAMP_TYPES = ("std_msgs/Header", "builtin_interfaces/Time")
+
+
+def leading_stamp_ns(data: bytes | memoryview) -> int | None:
+    """The builtin_interfaces/Time at the start of a plain CDR message body, in ns (None if the
+    body is not plain CDR or the time is invalid)."""
+    if len(data) < 12 or data[0] != 0 or data[1] not in _STAMP or data[2] != 0 or data[3] != 0:
+        return None
+    sec, nsec = _STAMP[data[1]].unpack_from(data, 4)
+    if sec < 0 or nsec >= NS_PER_S:
+        return None
+    return sec * NS_PER_S + nsec
+
+
+def starts_with_stamp(schema_text: str, type_name: str) -> bool:
+    """True when the type's first field (constants and comments skipped) is a Header or a Time."""
+    package = type_name.split("/")[0]
+    own_text = schema_text.split("\n" + "=" * 80)[0]
+    for line in own_text.splitlines():
+        line = line.split("#", 1)[0].strip()
+        parts = line.split()
+        if len(parts) < 2 or "=" in line:  # blank, or a constant such as "uint8 OK=0"
+            continue
+        field_type = parts[0].split("[")[0]
+        if "/" not in field_type:
+            field_type = f"{package}/{field_type}"
+        return field_type.replace("/msg/", "/") in _STAMP_TYPES
+    return False
+
+
+def params_files(argv: Sequence[str]) -> list[str]:
+    """The ``--params-file`` arguments of a ROS command line, in order."""
+    return [argv[i + 1] for i, a in enumerate(argv[:-1]) if a == "--params-file"]
+
+
+def qos_from_names(*, history: str, depth: int, reliability: str, durability: str, deadline_ns: int,
+                   lifespan_ns: int, liveliness: str, liveliness_lease_duration_ns: int,
+                   avoid_ros_namespace_conventions: bool = False) -> dict[str, Any]:
+    """A QoS profile in rosbag2 metadata-9 form from policy names in any case (rclpy's
+    ``profile.history.name`` gives ``KEEP_LAST``) and durations in integer nanoseconds."""
+    return normalize_qos({
+        "history": history, "depth": int(depth), "reliability": reliability, "durability": durability,
+        "deadline": _duration(deadline_ns), "lifespan": _duration(lifespan_ns), "liveliness": liveliness,
+        "liveliness_lease_duration": _duration(liveliness_lease_duration_ns),
+        "avoid_ros_namespace_conventions": bool(avoid_ros_namespace_conventions),
+    })
+
+
+def _duration(ns: int) -> dict[str, int]:
+    ns = int(ns)
+    return {"sec": ns // NS_PER_S, "nsec": ns % NS_PER_S}
+
+
+def _git(*args: str) -> str:
+    here = Path(rvd.__file__).resolve().parent
+    try:
+        out = subprocess.run(["git", "--no-optional-locks", "-C", str(here), *args], capture_output=True,
+                             text=True, timeout=5)
+    except (OSError, subprocess.SubprocessError):
+        return ""
+    return out.stdout.strip() if out.returncode == 0 else ""
+
+
+def _version(dist: str) -> str:
+    try:
+        return version(dist)
+    except PackageNotFoundError:
+        return "unknown"
+
+
+def software_info() -> dict[str, str]:
+    """rvd version, git commit (and whether tracked files differ from it), Python, rclpy, platform."""
+    commit = _git("rev-parse", "HEAD")
+    dirty = _git("status", "--porcelain", "--untracked-files=no") if commit else ""
+    return {"name": "rvd", "version": rvd.__version__, "rvd_ros_version": _version("rvd_ros"),
+            "git_commit": commit or "unknown",
+            "git_dirty": ("true" if dirty else "false") if commit else "unknown",
+            "python": sys.version.split()[0], "rclpy": _version("ros-jazzy-rclpy"),
+            "ros_distro": os.environ.get("ROS_DISTRO", "jazzy"), "platform": platform.platform()}
+
+
+__all__ = ["leading_stamp_ns", "params_files", "qos_from_names", "software_info", "starts_with_stamp"]
