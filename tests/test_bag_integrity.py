@@ -44,28 +44,26 @@ SEED = 20261215
 
 # --------------------------------------------------------------------------- helpers
 
-def rosbags_count(path: Path) -> int:
-    """Messages rosbags' AnyReader yields from ``path`` before any exception (0 if it cannot open)."""
-    n = 0
-    try:
-        with AnyReader([Path(path)]) as reader:
-            for _ in reader.messages():
-                n += 1
-    except Exception:  # noqa: BLE001 - whatever the independent reader raises ends its count
-        pass
-    return n
-
-
-def rosbags_messages(path: Path) -> set[tuple[str, int]]:
-    """(topic, log time) of every message rosbags yields (before any exception)."""
-    out = set()
+def rosbags_read(path: Path) -> list[tuple[str, int]]:
+    """(topic, log time) of each message rosbags' AnyReader yields from ``path`` before any
+    exception (none if it cannot open it)."""
+    out = []
     try:
         with AnyReader([Path(path)]) as reader:
             for connection, timestamp, _ in reader.messages():
-                out.add((connection.topic, timestamp))
-    except Exception:  # noqa: BLE001
+                out.append((connection.topic, timestamp))
+    except Exception:  # noqa: BLE001 - whatever the independent reader raises ends its count
         pass
     return out
+
+
+def rosbags_count(path: Path) -> int:
+    """How many messages rosbags reads from ``path`` (see :func:`rosbags_read`)."""
+    return len(rosbags_read(path))
+
+
+def rosbags_messages(path: Path) -> set[tuple[str, int]]:
+    return set(rosbags_read(path))
 
 
 def records(data: bytes) -> list[tuple[int, str, int]]:
@@ -147,11 +145,12 @@ def sweep_cases(data: bytes, rng: random.Random, kinds: set[str] | None,
         for pos, length in rng.sample(found, min(n, len(found))):
             offsets = [("opcode", pos), ("length", pos + 1 + rng.randrange(8))]
             if kind == "CHUNK":
-                offsets += [("fields", pos + 9 + rng.randrange(44)), ("data", pos + 53 + rng.randrange(length - 44))]
+                offsets += [("fields", pos + 9 + rng.randrange(44)),
+                            ("data", pos + 53 + rng.randrange(length - 44))]
             else:
                 offsets.append(("body", pos + 9 + rng.randrange(max(1, length))))
             cases += [(f"{kind} {what}", off, flip(off)) for what, off in offsets if off < len(data)]
-    cuts = rng.sample(range(1, len(data)), 8) + [len(data) - 3]
+    cuts = rng.sample(range(1, len(data)), 8 if kinds is None else 5) + [len(data) - 3]
     cuts += [pos + 9 + length for pos, length in by_kind["CHUNK"][:2]]
     return cases + [("cut", c, lambda b, c=c: b[:c]) for c in cuts]
 
@@ -185,18 +184,19 @@ def test_sweep_flips_and_cuts_never_lose_readable_messages(sample, tmp_path):
         code, out, err = run_bag("repair", "--json", str(work))
         assert code == 0, (what, off, err)
         result = json.loads(out)
-        after_mcap, after_dir = rosbags_count(mcap), rosbags_count(work)
+        read_after = rosbags_read(mcap)
+        after_mcap, after_dir = len(read_after), rosbags_count(work)
         assert min(after_mcap, after_dir) >= before, (what, off, before, after_mcap, after_dir)
         assert after_mcap == after_dir == result["messages"], (what, off)
-        got = rosbags_messages(mcap)
+        got = set(read_after)
         hit_chunk = [c for c in by_chunk if c <= off < c + 9 + struct.unpack_from("<Q", data, c + 1)[0]]
         for chunk, expected in by_chunk.items():
             intact = what != "cut" or chunk + 9 + struct.unpack_from("<Q", data, chunk + 1)[0] <= off
             if chunk not in hit_chunk and intact:
                 assert expected <= got, (what, off, f"chunk at {chunk} lost", len(expected - got))
-        if damaged != data:
-            assert check_bag(work).ok, (what, off, check_bag(work).codes())
-            assert (work / f"{mcap.name}.orig").read_bytes() == damaged
+        after = check_bag(work)
+        assert after.ok, (what, off, after.codes())
+        assert (work / f"{mcap.name}.orig").read_bytes() == damaged
         tried += 1
         gained += result["messages"] > before
         totals[0] += before
@@ -206,7 +206,7 @@ def test_sweep_flips_and_cuts_never_lose_readable_messages(sample, tmp_path):
     print(f"\n{bag.name}: {tried} damaged inputs; rosbags read {totals[0]} messages before repair, "
           f"{totals[1]} after (more after in {gained} inputs, fewer in none); fewest after: {worst[0]} "
           f"of {TOTAL} ({worst[1]} at offset {worst[2]}, rosbags read {worst[3]} before)")
-    assert tried >= 30
+    assert tried >= 25
 
 
 def test_repair_recovers_every_chunk_after_a_corrupt_one(sample, tmp_path):

@@ -597,8 +597,13 @@ def test_metadata_yaml_text_keeps_yaml_cpp_layout(tmp_path):
 
 def test_run_info_helpers():
     """The recorder's ROS-free helpers, on real rclpy-serialized messages and schema texts."""
-    from rvd.recording.run_info import (leading_stamp_ns, params_files, qos_from_names, software_info,
-                                        starts_with_stamp)
+    from rvd.recording.run_info import (
+        leading_stamp_ns,
+        params_files,
+        qos_from_names,
+        software_info,
+        starts_with_stamp,
+    )
 
     t_ns = T0_NS + 123_456_789
     for msg in (make_wrench(1, t_ns), make_odom(2, t_ns), make_clock(3, t_ns)):
