@@ -21,6 +21,7 @@ from mcap.opcode import Opcode
 
 from rvd.recording.bag_files import bag_directory, mcap_files
 from rvd.recording.bag_writer import ROSBAG2_RECORD, ROSBAG2_RECORD_KEY
+from rvd.recording.chunks import OK
 from rvd.recording.metadata_yaml import METADATA_FILE, BagInfo, bag_info_from_text, read_bag_info
 from rvd.recording.problems import Problem, hex32
 from rvd.recording.scan import FileScan, channel_topic, record_name, scan_file
@@ -140,13 +141,14 @@ class _Compare:
                 self.differ("chunk_index", "ChunkIndex", f"the chunk at offset {offset} has no chunk index",
                             "an index", "none", offset=offset)
                 continue
+            timed = chunk.status == OK and chunk.first_ns is not None  # else its times are unverified
             real = {
                 "chunk_length": chunk.end - chunk.offset,
                 "compression": chunk.layout.compression,
                 "compressed_size": chunk.layout.compressed_size,
                 "uncompressed_size": chunk.layout.uncompressed_size,
-                "message_start_time": index.message_start_time if chunk.first_ns is None else chunk.first_ns,
-                "message_end_time": index.message_end_time if chunk.last_ns is None else chunk.last_ns,
+                "message_start_time": chunk.first_ns if timed else index.message_start_time,
+                "message_end_time": chunk.last_ns if timed else index.message_end_time,
                 "message_index_offsets": chunk.message_indexes,
                 "message_index_length": chunk.index_length,
             }
@@ -163,8 +165,7 @@ class _Compare:
             scan.problem("statistics", "the summary has no Statistics record", record="Statistics")
             return
         counts = scan.message_counts()
-        times = [t for c in scan.chunks for t in (c.first_ns, c.last_ns) if t is not None]
-        times += [m.log_time for m in scan.loose_messages]
+        times = scan.verified_times()
         real = {
             "message_count": sum(counts.values()), "chunk_count": len(scan.chunks),
             "schema_count": len(scan.all_schemas()), "channel_count": len(scan.all_channels()),
@@ -275,7 +276,7 @@ def compare_bag_info(info: BagInfo, scans: list[FileScan], problems: list[Proble
         if Path(name).name in by_file and by_file[Path(name).name] != said:
             add("metadata_count", f"files: {name} message_count {said}, it holds {by_file[Path(name).name]}",
                 by_file[Path(name).name], said)
-    times = [t for s in scans for c in s.chunks for t in (c.first_ns, c.last_ns) if t is not None]
+    times = [t for s in scans for t in s.verified_times()]
     if times and total:
         start, duration = min(times), max(times) - min(times)
         if info.start_ns is not None and info.start_ns != start:
@@ -299,11 +300,11 @@ def _file_report(scan: FileScan) -> FileReport:
     topics: Counter = Counter()
     for channel_id, n in scan.message_counts().items():
         topics[channel_topic(scan, channel_id)] += n
-    times = [t for c in scan.chunks for t in (c.first_ns, c.last_ns) if t is not None]
-    verified = sum(c.messages for c in scan.chunks if c.status == "ok") + len(scan.loose_messages)
+    times = scan.verified_times()
+    verified = sum(c.messages for c in scan.chunks if c.status == OK) + len(scan.loose_messages)
     return FileReport(
         path=str(scan.path), size=scan.size, finished=scan.finished, chunks=len(scan.chunks),
-        chunks_ok=sum(c.status == "ok" for c in scan.chunks), messages=sum(topics.values()),
+        chunks_ok=sum(c.status == OK for c in scan.chunks), messages=sum(topics.values()),
         verified_messages=verified, topics=dict(sorted(topics.items())),
         start_ns=min(times, default=None), end_ns=max(times, default=None))
 

@@ -23,7 +23,9 @@ class Losses:
         self.details: dict[tuple[str, str], str] = {}
 
     def add(self, topic: str, reason: str, n: int = 1, detail: str = "") -> None:
-        """Count ``n`` skipped messages of ``topic`` for ``reason``."""
+        """Count ``n`` skipped messages of ``topic`` for ``reason`` (one of :data:`REASONS`)."""
+        if reason not in REASONS:
+            raise ValueError(f"unknown reason {reason!r} (one of {', '.join(REASONS)})")
         if n <= 0:
             return
         self.counts[(topic, reason)] += n

@@ -23,7 +23,7 @@ from mcap.records import Message, Schema
 
 from rvd.recording.bag_files import mcap_files
 from rvd.recording.check import CheckReport, check_scans
-from rvd.recording.chunks import OK
+from rvd.recording.chunks import CRC_MISMATCH, OK
 from rvd.recording.losses import Losses
 from rvd.recording.metadata_yaml import read_yaml_text
 from rvd.recording.scan import FileScan, chunk_records, footer_of, mapped, scan_file, summary_crc
@@ -136,7 +136,7 @@ class BagReader:
             if wanted is None or topic in wanted:
                 losses.add(topic, "chunk_damaged", 1, f"{scan.path.name}: found after damaged bytes")
         for chunk in scan.chunks:
-            reason = "chunk_crc_mismatch" if chunk.status == "crc_mismatch" else "chunk_damaged"
+            reason = "chunk_crc_mismatch" if chunk.status == CRC_MISMATCH else "chunk_damaged"
             detail = f"{scan.path.name}, chunk at offset {chunk.offset}: {chunk.detail}"
             for channel_id, n in chunk.lost_counts().items():
                 topic = channels[channel_id].topic if channel_id in channels else f"channel {channel_id}"

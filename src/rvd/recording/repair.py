@@ -46,8 +46,8 @@ from rvd.recording.chunks import OK
 from rvd.recording.metadata_yaml import METADATA_FILE, read_bag_info, read_yaml_text, write_metadata_yaml
 from rvd.recording.reading import (  # noqa: F401 (bag_player imports these three from here)
     BagReader,
-    is_finalized,
     channel_qos,
+    is_finalized,
     read_bag_messages,
 )
 from rvd.recording.scan import FileScan, chunk_records, mapped
@@ -161,8 +161,7 @@ def _topic_records(scan: FileScan) -> list[TopicRecord]:
 
 def metadata_from_scan(scan: FileScan, file_name: str) -> dict:
     """The BagMetadata (metadata.yaml content) of a clean .mcap file, from its records."""
-    times = [t for c in scan.chunks for t in (c.first_ns, c.last_ns) if t is not None]
-    times += [m.log_time for m in scan.loose_messages]
+    times = scan.verified_times()
     meta = bag_metadata(_topic_records(scan), file_name, min(times, default=0), max(times, default=0),
                         _custom_data(scan) or None)
     distro = _old_bag_info(scan).get("ros_distro")
@@ -175,6 +174,8 @@ def metadata_from_scan(scan: FileScan, file_name: str) -> dict:
 
 @dataclass
 class _Written:
+    """What a rewrite wrote, and what it saw but could not keep (per topic)."""
+
     messages: int = 0
     unverified: int = 0
     topics: int = 0

@@ -46,6 +46,7 @@ from mcap.records import (
 
 from rvd.recording.chunks import (
     CHUNK_FIXED,
+    CRC_MISMATCH,
     OK,
     PARSE_ERRORS,
     RECORD_HEADER,
@@ -189,7 +190,8 @@ class FileScan:
 
     def all_schemas(self) -> dict[int, Schema]:
         """Schemas by id (see :meth:`_layers` for which copy wins)."""
-        return self._layers(self.schemas, self.unverified_schemas, self.summary.schemas if self.summary else {})
+        return self._layers(self.schemas, self.unverified_schemas,
+                            self.summary.schemas if self.summary else {})
 
     def all_channels(self) -> dict[int, Channel]:
         """Channels by id (see :meth:`_layers` for which copy wins)."""
@@ -207,6 +209,13 @@ class FileScan:
     def trusted_schema(self, schema_id: int) -> bool:
         """True if the schema comes from a verified record (data section or summary)."""
         return schema_id in self.schemas or (self.summary_verified and schema_id in self.summary.schemas)
+
+    def verified_times(self) -> list[int]:
+        """First and last log time of each verified chunk, and those of messages outside chunks
+        (the times of a chunk that failed its CRC may be damaged)."""
+        ok = [c for c in self.chunks if c.status == OK]
+        times = [t for c in ok for t in (c.first_ns, c.last_ns) if t is not None]
+        return times + [m.log_time for m in self.loose_messages]
 
     def message_counts(self) -> Counter:
         """Messages found per channel id (every chunk's parsed messages and loose ones)."""
@@ -509,7 +518,7 @@ class _Walk:
                          expected=entry.layout.uncompressed_size, found=entry.header.uncompressed_size,
                          **where)
         if entry.status != OK:
-            code = "chunk_crc" if entry.status == "crc_mismatch" else "chunk_damaged"
+            code = "chunk_crc" if entry.status == CRC_MISMATCH else "chunk_damaged"
             lost = sum(entry.lost_counts().values()) - entry.messages
             scan.problem(code, f"Chunk at offset {entry.offset}: {entry.detail}; {entry.messages} messages "
                          f"readable but unverified" + (f", {lost} more lost" if lost > 0 else ""),
