@@ -9,10 +9,11 @@ exit code 1 unless ``--allow-damaged`` is given (then a warning, and what is ski
 counted). Recorded messages that cannot be used (undecodable, no stamp, non-finite values) are
 skipped and counted.
 
-``--rerun-controller`` (offline, no ROS): the recorded ``/rvd/relative/estimate`` and
-``/rvd/target/odom`` messages, paired by stamp and in stamp order, go through a fresh controller
-(``make_controller(cfg, variant)``, ``compute(t, x, target)`` with t = stamp seconds); its wrench
-is compared with the recorded ``/rvd/wrench_cmd`` of the same stamp. Prints the largest absolute
+``--rerun-controller`` (offline, no ROS): the recorded ``/rvd/relative/estimate`` messages, in the
+order they were received and admitted by the live controller's rules, each with the
+``/rvd/target/odom`` of its stamp, go through a fresh controller (``make_controller(cfg,
+variant)``, ``compute(t, x, target)`` with t = stamp seconds); its wrench is compared with the
+recorded ``/rvd/wrench_cmd`` of the same stamp. Prints the largest absolute
 difference per axis and the number of steps compared; ``--tolerance`` makes the exit code 1 when
 the largest difference exceeds it. The scenario is the bag's ``scenario`` record unless
 ``--config`` names a file; ``--controller`` overrides its variant.
@@ -38,7 +39,8 @@ import numpy as np
 from .. import exitcodes
 from ..config import VARIANTS, ConfigError, load_scenario
 from ..recording.losses import Losses
-from ..recording.runs import WRENCH_AXES, bag_scenario, by_stamp, read_stamped
+from ..recording.runs import WRENCH_AXES, bag_scenario, first_by_stamp, read_stamped
+from ..safety import EstimateAdmission, GuardConfig
 from ..wire import ESTIMATE_TOPIC, TARGET_TOPIC, WRENCH_TOPIC, ns_to_seconds, target_from_fields
 from .bag import open_checked, print_skipped
 
@@ -49,31 +51,74 @@ REPO_ROOT = Path(__file__).resolve().parents[3]  # src/rvd/cli/replay.py -> the 
 
 # --------------------------------------------------------------------------- controller re-run
 
-def rerun_controller(bag, cfg, variant: str | None = None) -> dict:
+def _odometry_fields(msg) -> tuple:
+    """The 13 numbers of an Odometry: position, quaternion [x, y, z, w], twist linear, twist angular."""
+    p, q = msg.pose.pose.position, msg.pose.pose.orientation
+    lin, ang = msg.twist.twist.linear, msg.twist.twist.angular
+    return tuple(float(a) for a in (p.x, p.y, p.z, q.x, q.y, q.z, q.w, lin.x, lin.y, lin.z, ang.x, ang.y, ang.z))
+
+
+def bag_guard_config(metadata) -> GuardConfig:
+    """The controller's guard of the run (``guard.*`` of its section in the bag's parameter file), else the defaults."""
+    from ..yamlio import YamlError, loads
+
+    values = {}
+    for name, record in sorted(metadata.items()):
+        if not name.startswith("params_file_") or "yaml" not in record:
+            continue
+        try:
+            doc = loads(record["yaml"], name)
+            section = doc.get("adaptive_controller", {}).get("ros__parameters", {}) or {}
+            guard = section.get("guard", {}) or {}
+        except (YamlError, AttributeError):
+            continue
+        values.update({k: v for k, v in guard.items() if k in GuardConfig.__dataclass_fields__})
+    try:
+        return GuardConfig(**values)
+    except TypeError:
+        return GuardConfig()
+
+
+def rerun_controller(bag, cfg, variant: str | None = None, guard: GuardConfig | None = None) -> dict:
     """Feed the bag's estimates and targets through a fresh controller; compare the wrenches.
 
-    Estimates are taken in stamp order; each is paired with the target of the same stamp (or,
-    if there is none, the last earlier target; estimates before any target are skipped).
-    Returns a dict with the per-axis maximum absolute difference, the number of steps compared
-    (estimates with a recorded wrench of the same stamp), the counts of the other cases and the
-    skipped messages per topic and reason. ``bag``: a path or an open BagReader.
+    The estimates are taken in the order they were received and admitted by the live
+    controller's own rules (:class:`rvd.safety.EstimateAdmission`: the guard with the run's
+    ``guard.*``, against the recorder's simulated reception time; repeats, conflicts and older
+    stamps refused), so a bag with poison in it replays as the run did. Each admitted estimate is
+    paired with the first target received of the same stamp (else the last earlier one; estimates
+    before any target are skipped) and its wrench compared with the recorded wrenches of that
+    stamp (the closest one, where another publisher's wrench of that stamp was recorded too).
+    Returns the per-axis maximum absolute difference, the steps compared, the other cases
+    counted, and the skipped messages per topic and reason. ``bag``: a path or an open BagReader.
     """
     from ..backstepping import make_controller
 
     losses = Losses()
     msgs = read_stamped(bag, (ESTIMATE_TOPIC, TARGET_TOPIC, WRENCH_TOPIC), losses)
-    estimates = by_stamp(msgs[ESTIMATE_TOPIC])
-    targets = by_stamp(msgs[TARGET_TOPIC])
-    wrenches = by_stamp(msgs[WRENCH_TOPIC])
+    targets = first_by_stamp(msgs[TARGET_TOPIC])
+    wrenches: dict[int, list] = {}
+    for w in msgs[WRENCH_TOPIC]:
+        wrenches.setdefault(w.stamp_ns, []).append(w.value)
     target_stamps = np.array(list(targets), dtype=np.int64)
     target_msgs = list(targets.values())
     mu = cfg.orbit.mu_m3ps2
     ctrl = make_controller(cfg, variant)
     ctrl.reset()
+    admission = EstimateAdmission(guard)
     max_diff = np.zeros(6)
     worst_t = None
-    steps = unanswered = skipped = target_held = 0
-    for stamp, est in estimates.items():
+    steps = unanswered = skipped = target_held = repeats = 0
+    estimates = sorted(msgs[ESTIMATE_TOPIC], key=lambda s: s.log_time_ns)
+    for est in estimates:
+        fields = _odometry_fields(est.msg)
+        verdict = admission.admit(est.stamp_ns, est.msg.header.frame_id, est.msg.child_frame_id, fields,
+                                  est.log_time_ns)
+        if verdict == "repeat":
+            repeats += 1
+        if verdict != "new":
+            continue
+        stamp = est.stamp_ns
         i = int(np.searchsorted(target_stamps, stamp, side="right")) - 1
         if i < 0:
             skipped += 1
@@ -81,21 +126,26 @@ def rerun_controller(bag, cfg, variant: str | None = None) -> dict:
         if target_stamps[i] != stamp:
             target_held += 1
         u = ctrl.compute(ns_to_seconds(stamp), est.value, target_from_fields(*target_msgs[i].value, mu))
-        rec = wrenches.get(stamp)
-        if rec is None:
+        admission.answered(stamp, fields)
+        recorded = wrenches.get(stamp)
+        if not recorded:
             unanswered += 1
             continue
-        diff = np.abs(np.asarray(u, float) - rec.value)
+        diffs = [np.abs(np.asarray(u, float) - w) for w in recorded]
+        diff = min(diffs, key=lambda d: float(np.nan_to_num(d, nan=np.inf).max()))
         diff[np.isnan(diff)] = np.inf
         if diff.max() > max_diff.max():
             worst_t = ns_to_seconds(stamp)
         max_diff = np.maximum(max_diff, diff)
         steps += 1
+    refused = dict(sorted(admission.refusals.counts.items()))
     return {
         "bag": str(getattr(bag, "path", bag)),
         "controller": ctrl.variant,
         "steps": steps,
         "estimates": len(estimates),
+        "estimates_repeated": repeats,
+        "estimates_refused": refused,
         "estimates_without_wrench": unanswered,
         "estimates_without_target": skipped,
         "targets_held": target_held,
@@ -150,7 +200,7 @@ def _cmd_rerun(args, extra: list[str]) -> int:
         print(f"rvd-replay: {exc}", file=sys.stderr)
         return exitcodes.FAILURE
     try:
-        res = rerun_controller(reader, cfg, args.controller)
+        res = rerun_controller(reader, cfg, args.controller, bag_guard_config(reader.metadata()))
     except (FileNotFoundError, ValueError) as exc:
         print(f"rvd-replay: {exc}", file=sys.stderr)
         return exitcodes.FAILURE

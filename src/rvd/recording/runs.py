@@ -278,6 +278,14 @@ def by_stamp(messages: Iterable[Stamped]) -> dict[int, Stamped]:
     return dict(sorted(table.items()))
 
 
+def first_by_stamp(messages: Iterable[Stamped]) -> dict[int, Stamped]:
+    """Messages keyed by stamp, the first received of a stamp kept (what the nodes keep), in stamp order."""
+    table: dict[int, Stamped] = {}
+    for s in messages:
+        table.setdefault(s.stamp_ns, s)
+    return dict(sorted(table.items()))
+
+
 def _is_number(text: str) -> bool:
     try:
         float(text)

@@ -31,10 +31,7 @@ import argparse
 import importlib
 import sys
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
-
-import yaml
 
 NS = 1_000_000_000
 DEFAULT_DEPTH = 10
@@ -42,39 +39,10 @@ SLEEP_SLICE_S = 0.1            # longest sleep between checks for a shutdown
 SETTLE_S = 0.5                 # after every writer sees its reader: time for the readers to see the writers
 
 
-@dataclass
-class BagTopic:
-    """A recorded topic: type name and the offered QoS profiles (rosbag2 metadata form)."""
-    name: str
-    type_name: str
-    offered: list = field(default_factory=list)
-
-
-def bag_topics(bag) -> dict[str, BagTopic]:
-    """Topics of a bag from its channels and schemas (finalized or not). ROS-free."""
-    from mcap.reader import make_reader
-
-    from rvd.recording.repair import is_finalized, mcap_files, recover_records
-
-    out: dict[str, BagTopic] = {}
-    for path in mcap_files(bag):
-        summary = None
-        if is_finalized(path):
-            with open(path, 'rb') as handle:
-                summary = make_reader(handle).get_summary()
-        if summary is not None:
-            channels, schemas = summary.channels, summary.schemas
-        else:
-            rec = recover_records(path)
-            channels, schemas = rec.channels, rec.schemas
-        for channel in channels.values():
-            schema = schemas.get(channel.schema_id)
-            if schema is None or channel.topic in out:
-                continue
-            text = channel.metadata.get('offered_qos_profiles', '')
-            offered = yaml.safe_load(text) if text else []
-            out[channel.topic] = BagTopic(channel.topic, schema.name, offered if isinstance(offered, list) else [])
-    return out
+def bag_topics(bag):
+    """Topics of a bag (rvd.recording: finished or not, damaged or not). ROS-free."""
+    from rvd.recording import bag_topics as read_topics
+    return read_topics(bag)
 
 
 def publisher_qos(offered: list):
@@ -109,7 +77,7 @@ def parser() -> argparse.ArgumentParser:
 class Player:
     """Publishers for the played topics, and the timed playback."""
 
-    def __init__(self, node, args, topics: dict[str, BagTopic]):
+    def __init__(self, node, args, topics: dict):
         self.node, self.args = node, args
         self.pubs = {}
         for name, t in topics.items():
@@ -147,7 +115,7 @@ class Player:
 
     def play_once(self) -> bool:
         """One pass over the bag; False when stopped by a shutdown."""
-        from rvd.recording.repair import read_bag_messages
+        from rvd.recording import read_bag_messages
 
         rate, offset_ns = self.args.rate, int(round(self.args.start_offset * NS))
         base = t0 = None

@@ -47,17 +47,12 @@ from __future__ import annotations
 import importlib
 import json
 import os
-import platform
 import re
 import resource
 import socket
-import struct
-import subprocess
 import sys
-import tempfile
 import time
 from datetime import datetime, timezone
-from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 
 import rclpy
@@ -67,10 +62,9 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-import rvd
 from rvd.config import ConfigError
 from rvd.recording import BagWriter
-from rvd.recording.bag_writer import METADATA_FILE
+from rvd.recording.run_info import leading_stamp_ns, params_files, qos_from_names, software_info, starts_with_stamp
 from rvd.recording.schemas import message_schema
 from rvd.system.params import RECORDER_PARAMETERS
 from rvd.wire import CLOCK_TOPIC, RECORDER_STATUS_TOPIC
@@ -83,37 +77,9 @@ from .runtime import callback_errors, guarded, log, run
 from .status import ERROR, OK, WARN, status_message
 
 READY_LOOKS = 2                       # consecutive graph looks with everything matched before last_topics
-_STAMP = {1: struct.Struct('<iI'), 0: struct.Struct('>iI')}   # CDR flag byte -> builtin_interfaces/Time
-_STAMP_TYPES = ('std_msgs/Header', 'builtin_interfaces/Time')
 
 
-# --- message helpers ---------------------------------------------------------------------------
-
-def leading_stamp_ns(data) -> int | None:
-    """The builtin_interfaces/Time at the start of a plain CDR message body, in ns (None if not plain CDR)."""
-    if len(data) < 12 or data[0] != 0 or data[1] not in _STAMP or data[2] != 0 or data[3] != 0:
-        return None
-    sec, nsec = _STAMP[data[1]].unpack_from(data, 4)
-    if sec < 0 or nsec >= 1_000_000_000:
-        return None
-    return sec * 1_000_000_000 + nsec
-
-
-def starts_with_stamp(schema_text: str, type_name: str) -> bool:
-    """True when the type's first field (constants and comments skipped) is a Header or a Time."""
-    package = type_name.split('/')[0]
-    own_text = schema_text.split('\n' + '=' * 80)[0]
-    for line in own_text.splitlines():
-        line = line.split('#', 1)[0].strip()
-        parts = line.split()
-        if len(parts) < 2 or '=' in line:          # blank, or a constant such as "uint8 OK=0"
-            continue
-        field_type = parts[0].split('[')[0]
-        if '/' not in field_type:
-            field_type = f'{package}/{field_type}'
-        return field_type.replace('/msg/', '/') in _STAMP_TYPES
-    return False
-
+# --- helpers ------------------------------------------------------------------------------------
 
 def import_message_type(type_name: str):
     """The rclpy message class of ``pkg/msg/Type``."""
@@ -123,19 +89,13 @@ def import_message_type(type_name: str):
     return getattr(importlib.import_module(f'{package}.msg'), name)
 
 
-def _duration(d) -> dict:
-    ns = int(d.nanoseconds)
-    return {'sec': ns // 1_000_000_000, 'nsec': ns % 1_000_000_000}
-
-
 def offered_qos(profile) -> dict:
     """An rclpy QoSProfile (from get_publishers_info_by_topic) in rosbag2 metadata-9 form."""
-    return {'history': profile.history.name.lower(), 'depth': int(profile.depth),
-            'reliability': profile.reliability.name.lower(), 'durability': profile.durability.name.lower(),
-            'deadline': _duration(profile.deadline), 'lifespan': _duration(profile.lifespan),
-            'liveliness': profile.liveliness.name.lower(),
-            'liveliness_lease_duration': _duration(profile.liveliness_lease_duration),
-            'avoid_ros_namespace_conventions': bool(profile.avoid_ros_namespace_conventions)}
+    return qos_from_names(history=profile.history.name, depth=profile.depth, reliability=profile.reliability.name,
+                          durability=profile.durability.name, deadline_ns=profile.deadline.nanoseconds,
+                          lifespan_ns=profile.lifespan.nanoseconds, liveliness=profile.liveliness.name,
+                          liveliness_lease_duration_ns=profile.liveliness_lease_duration.nanoseconds,
+                          avoid_ros_namespace_conventions=profile.avoid_ros_namespace_conventions)
 
 
 def subscription_qos(infos, depth: int) -> QoSProfile:
@@ -145,40 +105,6 @@ def subscription_qos(infos, depth: int) -> QoSProfile:
     return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
                       reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
                       durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
-
-
-# --- what the bag says about the run --------------------------------------------------------------
-
-def params_files(argv) -> list[str]:
-    """The ``--params-file`` arguments of a ROS command line, in order."""
-    return [argv[i + 1] for i, a in enumerate(argv[:-1]) if a == '--params-file']
-
-
-def _git(*args) -> str:
-    here = Path(rvd.__file__).resolve().parent
-    try:
-        out = subprocess.run(['git', '--no-optional-locks', '-C', str(here), *args], capture_output=True,
-                             text=True, timeout=5)
-    except (OSError, subprocess.SubprocessError):
-        return ''
-    return out.stdout.strip() if out.returncode == 0 else ''
-
-
-def _version(dist: str) -> str:
-    try:
-        return version(dist)
-    except PackageNotFoundError:
-        return 'unknown'
-
-
-def software_info() -> dict[str, str]:
-    """rvd version, git commit (and whether tracked files differ from it), Python, rclpy, platform."""
-    commit = _git('rev-parse', 'HEAD')
-    dirty = _git('status', '--porcelain', '--untracked-files=no') if commit else ''
-    return {'name': 'rvd', 'version': rvd.__version__, 'rvd_ros_version': _version('rvd_ros'),
-            'git_commit': commit or 'unknown', 'git_dirty': ('true' if dirty else 'false') if commit else 'unknown',
-            'python': sys.version.split()[0], 'rclpy': _version('ros-jazzy-rclpy'),
-            'ros_distro': os.environ.get('ROS_DISTRO', 'jazzy'), 'platform': platform.platform()}
 
 
 def renice_process(increment: int) -> None:
@@ -192,26 +118,6 @@ def renice_process(increment: int) -> None:
             os.setpriority(os.PRIO_PROCESS, tid, min(19, os.getpriority(os.PRIO_PROCESS, tid) + increment))
         except OSError:
             pass
-
-
-def open_bag(bag_dir: Path, name: str, **kwargs) -> BagWriter:
-    """A BagWriter for ``<bag_dir>/<name>_0.mcap``; ``bag_dir`` may already hold other files.
-
-    BagWriter wants an empty directory; a launcher's run directory already holds its parameter
-    file and logs. The file is then opened in an empty directory inside it and moved up at once
-    (the open file follows the rename); ``metadata.yaml`` is written into ``bag_dir`` at close.
-    """
-    file_name = f'{name}_0.mcap'
-    if bag_dir.is_dir() and ((bag_dir / METADATA_FILE).exists() or any(bag_dir.glob('*.mcap'))):
-        raise ConfigError(f'bag_name: {bag_dir} already holds a bag (choose another bag_name or output_dir)')
-    if not bag_dir.exists() or not any(bag_dir.iterdir()):
-        return BagWriter(bag_dir, file_name=file_name, **kwargs)
-    staging = Path(tempfile.mkdtemp(prefix='.bag-', dir=bag_dir))
-    writer = BagWriter(staging, file_name=file_name, **kwargs)
-    os.replace(staging / file_name, bag_dir / file_name)
-    staging.rmdir()
-    writer.bag_dir, writer.path = bag_dir, bag_dir / file_name
-    return writer
 
 
 # --- the node ------------------------------------------------------------------------------------
@@ -264,9 +170,12 @@ class BagRecorder(Node):
         self.error = ''
         self.written = 0
         try:
-            self.writer = open_bag(self.bag_dir, name, compression=p['compression'],
-                                   max_chunk_interval_s=p['max_chunk_interval_s'],
-                                   metadata=self._run_metadata(scenario_given))
+            self.writer = BagWriter(self.bag_dir, file_name=f'{name}_0.mcap', allow_other_files=True,
+                                    compression=p['compression'], max_chunk_interval_s=p['max_chunk_interval_s'],
+                                    metadata=self._run_metadata(scenario_given))
+        except FileExistsError:
+            raise ConfigError(f'bag_name: {self.bag_dir} already holds a bag (choose another bag_name or '
+                              'output_dir)') from None
         except OSError as exc:
             raise ConfigError(f'output_dir: cannot create the bag in {self.bag_dir}: {exc.strerror or exc}') from None
         self._io = rclpy.create_node(f'{self.get_name()}_io', namespace=self.get_namespace(), context=self.context,
