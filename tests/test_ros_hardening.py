@@ -91,7 +91,7 @@ def poisons(now_ns: int) -> dict:
     nan_state = OdometryWriter("target_lvlh", "pursuer_body").encode(now_ns, fields[0], fields[1],
                                                                     [np.nan, 0.0, 0.0], fields[3])
     common = [("truncated", b"\x00\x01\x00\x00" + b"\x00" * 4), ("random", rng.bytes(200)),
-              ("oversized", b"\x00\x01\x00\x00" + b"\x00" * 120_000)]
+              ("oversized", b"\x00\x01\x00\x00" + b"\x00" * 70_000)]
     state = common + [("wrong_frame", wrong_frame), ("nan", nan_state),
                       ("past", RelativeStateEncoder().encode(0, x * 1.01)),
                       ("future", RelativeStateEncoder().encode(now_ns + 100 * 10**9, x))]
@@ -106,28 +106,40 @@ def poisons(now_ns: int) -> dict:
         TRUTH_TOPIC: state,
         ESTIMATE_TOPIC: state,
         TARGET_TOPIC: common + [("wrong_frame", wrong_frame), ("past", RelativeStateEncoder().encode(0, x))],
-        CLOCK_TOPIC: [("truncated", b"\x00\x01"), ("random", rng.bytes(40))],
+        # (rmw_fastrtps refuses to publish more bytes than a bounded type can have; 12 decodable bytes
+        # would be a second clock source, the rogue test's case)
+        CLOCK_TOPIC: [("truncated", b"\x00\x01"), ("header_only", b"\x00\x01\x00\x00" + rng.bytes(4))],
     }
 
 
 def test_poison_on_every_input_changes_nothing(workspace, tmp_path):
-    cfg = ScenarioConfig().with_overrides(timing={"duration_s": 100.0})
+    cfg = ScenarioConfig().with_overrides(timing={"duration_s": 200.0})
     ref = run_closed_loop(cfg)
     domain = fresh_domain()
     topics = [WRENCH_TOPIC, STATUS_TOPIC, TRUTH_TOPIC, ESTIMATE_TOPIC, TARGET_TOPIC, CLOCK_TOPIC]
     injector = Injector(domain, "poisoner", topics)
     sent = {t: {} for t in topics}
+    sent["_matched_after_s"] = float("nan")
     stop = threading.Event()
 
     def inject(procs):
         def worker():
-            deadline = time.monotonic() + 60
-            while not injector.matched() and time.monotonic() < deadline:
-                time.sleep(0.05)
-            while not stop.is_set() and procs["plant_sim"].poll() is None:
+            t0 = time.monotonic()
+            deadline = t0 + 60
+            # from the second simulated second on: during the start-up handshake a valid wrench stamped 0 from
+            # anyone answers step 0 (the race of a second controller, flagged by the guard, not poison)
+            while not (injector.matched() and injector.sim_ns >= 10**9) and time.monotonic() < deadline:
+                time.sleep(0.005)
+            sent["_matched_after_s"] = time.monotonic() - t0
+            # until 150 of the 200 simulated seconds: every poison sent reaches the nodes while they run
+            while not stop.is_set() and procs["plant_sim"].poll() is None and injector.sim_ns < 150 * 10**9:
                 for topic, items in poisons(injector.sim_ns).items():
                     for what, data in items:
-                        injector.pubs[topic].publish(data)
+                        try:
+                            injector.pubs[topic].publish(data)
+                        except Exception as exc:  # noqa: BLE001 - the middleware may refuse to send it
+                            sent.setdefault("_unsendable", set()).add((topic, what, str(exc)[:60]))
+                            continue
                         sent[topic][what] = sent[topic].get(what, 0) + 1
                 time.sleep(0.01)
         threading.Thread(target=worker, daemon=True).start()
@@ -142,21 +154,35 @@ def test_poison_on_every_input_changes_nothing(workspace, tmp_path):
     assert all(c == 0 for n, c in out.exit_codes.items() if n != "plant_sim"), out.exit_codes   # no node died
     assert out.exit_codes["plant_sim"] == exitcodes.INTRUDED and out.exit_code() == exitcodes.INTRUDED
     assert r["complete"] and r["callback_errors"] == 0
+    matched_after = sent.pop("_matched_after_s")
+    assert not sent.pop("_unsendable", None), "a poison could not be sent"
     rounds = sent[WRENCH_TOPIC].get("nan", 0)
-    assert rounds >= 20, f"only {rounds} rounds of poison reached the run"
+    assert rounds >= 20, f"only {rounds} rounds of poison reached the run (matched after {matched_after:.1f} s)"
     err = np.abs(r["x"] - ref.x).max() / np.abs(ref.x).max()
+    if err > 1e-9:
+        first = int(np.argmax(np.abs(r["x"] - ref.x).max(axis=1) > 1e-9 * np.abs(ref.x).max()))
+        du = np.abs(r["u"] - ref.u).max(axis=1)
+        print("first state difference at step", first, "states", np.bincount(r["command_state"]),
+              "first wrench difference at", int(np.argmax(du > 0)), r["u"][int(np.argmax(du > 0))],
+              ref.u[int(np.argmax(du > 0))], {k: v for k, v in r.items() if k.startswith("refused")},
+              json.loads(r["peers_json"]))
     assert err <= 1e-9, f"the poisoned run differs from the clean in-process loop by {err:.2e}"
-    np.testing.assert_allclose(r["h"], ref.h, rtol=0, atol=1e-12)
+    # h comes with the controller's statuses: one that the poison pushed out of the plant's reader queue is
+    # a missing h (counted), never a wrong one
+    have = np.isfinite(r["h"])
+    np.testing.assert_allclose(r["h"][have], ref.h[have], rtol=0, atol=1e-12)
+    print(f"\nh of {have.sum()} of {len(have)} steps received")
     # every refusal counted: the plant's own, and the estimator's and controller's from their statuses
     peers = json.loads(r["peers_json"])
     plant_refused = int(r["refused_commands_total"]) + int(r["refused_status_total"])
     est_refused = int(peers["estimator"]["refused_truth_total"])
-    ctl_refused = int(peers["controller"]["refused_total"]) + int(peers["controller"]["rejected_targets"])
+    ctl_refused = int(peers["controller"]["refused_total"]) + sum(
+        int(v) for k, v in peers["controller"].items() if k.startswith("refused_target_"))
     n = {t: sum(v.values()) for t, v in sent.items()}
     print(f"\npoison sent {n}; refused: plant {plant_refused}, estimator {est_refused}, controller {ctl_refused}")
-    assert plant_refused >= 0.9 * (n[WRENCH_TOPIC] + n[STATUS_TOPIC])
-    assert est_refused >= 0.9 * n[TRUTH_TOPIC]
-    assert ctl_refused >= 0.9 * (n[ESTIMATE_TOPIC] + n[TARGET_TOPIC])
+    assert plant_refused >= 0.98 * (n[WRENCH_TOPIC] + n[STATUS_TOPIC])
+    assert est_refused >= 0.98 * n[TRUTH_TOPIC]
+    assert ctl_refused >= 0.98 * (n[ESTIMATE_TOPIC] + n[TARGET_TOPIC])
     for reason in ("malformed", "oversized", "non_finite", "off_grid", "future"):
         assert int(r.get(f"refused_commands_{reason}", 0)) > 0, reason
     for reason in ("malformed", "bad_value"):

@@ -11,6 +11,7 @@ REASONS = {
     "undecodable": "CDR that does not decode as the topic's type",
     "no_stamp": "no header stamp, or an invalid one",
     "invalid_value": "a non-finite or impossible value",
+    "wrong_frame": "frame ids other than the interface's (the nodes refuse it)",
     "non_numeric": "a status value that should be a number is not",
 }
 

@@ -52,7 +52,10 @@ from rvd.recording.reading import BagReader
 from rvd.recording.schemas import message_schema
 from rvd.runseries import RunSeries
 from rvd.wire import (
+    BODY_FRAME,
+    ECI_FRAME,
     ESTIMATE_TOPIC,
+    LVLH_FRAME,
     NS_PER_S,
     STATE_TOPICS,
     STATUS_TOPIC,
@@ -176,7 +179,15 @@ def _finite(values, what: str) -> np.ndarray:
     return array
 
 
+def _frames(msg: Any, frame: str, child: str) -> None:
+    """The nodes refuse other frame ids (rvd.codec): so do the readers of their bags."""
+    got = (str(msg.header.frame_id), str(getattr(msg, "child_frame_id", child)))
+    if got != (frame, child):
+        raise Refused("wrong_frame", f"frames {got[0]!r} / {got[1]!r}, expected {frame!r} / {child!r}")
+
+
 def _relative_value(msg: Any) -> np.ndarray:
+    _frames(msg, LVLH_FRAME, BODY_FRAME)
     try:
         x = odometry_to_state(msg)
     except ValueError as exc:
@@ -185,6 +196,7 @@ def _relative_value(msg: Any) -> np.ndarray:
 
 
 def _target_value(msg: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    _frames(msg, ECI_FRAME, LVLH_FRAME)
     tw = msg.twist.twist
     position = _finite(_xyz(msg.pose.pose.position), "target position")
     if not position @ position > 0.0:
@@ -192,12 +204,18 @@ def _target_value(msg: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return position, _finite(_xyz(tw.linear), "target twist"), _finite(_xyz(tw.angular), "target twist")
 
 
+def _wrench_value(msg: Any) -> np.ndarray:
+    if str(msg.header.frame_id) != BODY_FRAME:
+        raise Refused("wrong_frame", f"frame {msg.header.frame_id!r}, expected {BODY_FRAME!r}")
+    return _finite(wrench_to_array(msg), "wrench")
+
+
 #: The checked value of each loop topic's messages (topics not listed carry no value).
 VALUES = {
     TRUTH_TOPIC: _relative_value,
     ESTIMATE_TOPIC: _relative_value,
     TARGET_TOPIC: _target_value,
-    WRENCH_TOPIC: lambda msg: _finite(wrench_to_array(msg), "wrench"),
+    WRENCH_TOPIC: _wrench_value,
     STATUS_TOPIC: diagnostic_values,
 }
 

@@ -39,7 +39,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 
-from rvd import exitcodes
+from rvd import exitcodes, wire
 from rvd.arbiter import CommandArbiter, Verdict
 from rvd.codec import (RelativeStateEncoder, TargetEncoder, WireError, decode_diagnostic_values,
                        decode_wrench_command, encode_clock)
@@ -52,13 +52,14 @@ from rvd.wire import (CLOCK_TOPIC, ESTIMATOR_STATUS_TOPIC, PLANT_STATUS_TOPIC, S
                       TRUTH_TOPIC, WRENCH_TOPIC, ns_to_seconds, seconds_to_ns)
 
 from .graph_guard import GraphGuard
-from .interfaces import CLOCK_QOS, LOOP_QOS
+from .interfaces import CLOCK_QOS, LOOP_QOS, qos_profile
 from .params import read_parameters
 from .plant_monitor import LoopStats
 from .runtime import callback_errors, guarded, log, run
 from .status import ERROR, OK, WARN, status_message
 
 HANDSHAKE_PERIOD_S = 0.5
+STATUS_IN_QOS = qos_profile({**wire.LOOP_QOS, "depth": 100})
 STATUS_WAIT_S = 1.0
 
 
@@ -125,8 +126,9 @@ class PlantSim(Node):
         self.guard = GraphGuard(self, p, self._on_intrusion, time_s=lambda: self.k * self.T_ns / 1e9)
         self._sub_wrench = self.create_subscription(WrenchStamped, WRENCH_TOPIC,
                                                     guarded(self, self._on_wrench, 'wrench'), LOOP_QOS, raw=True)
+        # a deeper reader queue for the controller's statuses: a burst on the topic must not push out the h of a step
         self.create_subscription(DiagnosticArray, STATUS_TOPIC, guarded(self, self._on_status, 'controller status'),
-                                 LOOP_QOS, raw=True)
+                                 STATUS_IN_QOS, raw=True)
         self.create_subscription(DiagnosticArray, ESTIMATOR_STATUS_TOPIC,
                                  guarded(self, self._on_estimator_status, 'estimator status'), LOOP_QOS, raw=True)
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
