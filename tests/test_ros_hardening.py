@@ -377,3 +377,86 @@ def test_cold_start_the_bag_holds_every_message_from_step_0(workspace, tmp_path)
     assert counts[WRENCH_TOPIC] >= K + 1 and counts[TRUTH_TOPIC] == steps, counts
     assert counts[ESTIMATE_TOPIC] == steps and counts[STATUS_TOPIC] == K + 1, counts
     assert sys.platform.startswith("linux")
+
+
+@pytest.fixture
+def small_disk(tmp_path):
+    """A real 1 MB tmpfs (root only: skipped elsewhere), unmounted afterwards."""
+    mount = tmp_path / "disk"
+    mount.mkdir()
+    p = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=1m", "tmpfs", str(mount)], capture_output=True, text=True)
+    if p.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here: {p.stderr.strip()}")
+    try:
+        yield mount
+    finally:
+        subprocess.run(["umount", "-l", str(mount)], capture_output=True)
+
+
+def test_a_full_disk_stops_the_recording_never_the_plant(workspace, small_disk):
+    """The run's output on a 1 MB tmpfs: the bag fills it; the plant runs to its end, the console says the
+    recording stopped and where the results went instead; exit 1 (the recording is incomplete)."""
+    out = small_disk / "run"
+    cmd = [PY, "-m", "rvd.system.cli", "--duration", "200", "--out", str(out), "--workspace-base",
+           str(workspace.install.parent), "--lockstep-timeout", "30", "--timeout", "240"]
+    p = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=cli_env())
+    console = p.stdout + p.stderr
+    assert p.returncode == exitcodes.FAILURE, console
+    assert "Traceback" not in console and "RECORDING STOPPED" in console, console
+    assert "No space left on device" in console, console
+    moved = [line for line in console.splitlines() if "results written to" in line]
+    assert moved, console
+    where = moved[-1].split("results written to ", 1)[1].split(" (")[0].strip()
+    r = load_results(where)
+    assert r["complete"] and r["steps"] == 2000, "the plant did not run to its end"
+    assert "final_position_error_m" in p.stdout                       # the metrics table, all the same
+    assert "was not finalized" in console
+    os.unlink(where)
+
+
+def _rss_mb(pid: int) -> float:
+    for line in open(f"/proc/{pid}/status"):
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024
+    return float("nan")
+
+
+def test_plant_memory_stays_bounded_under_a_status_flood(workspace, tmp_path):
+    """500 kB controller statuses at about 50 per second for 10 s: refused as oversized, the plant keeps numbers
+    per step, never messages (an old plant kept every status: 263 MB -> 1131 MB in 25 s)."""
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+    from rclpy.serialization import serialize_message
+
+    cfg = ScenarioConfig().with_overrides(timing={"duration_s": 12.0})
+    domain = fresh_domain()
+    big = DiagnosticArray()
+    big.status = [DiagnosticStatus(name="flood", values=[KeyValue(key=f"k{i}", value="x" * 490) for i in range(1000)])]
+    data = serialize_message(big)
+    assert len(data) > 500_000
+    flooder = Injector(domain, "status_flooder", [STATUS_TOPIC])
+    rss = []
+
+    def flood(procs):
+        def worker():
+            pid = procs["plant_sim"].pid
+            while procs["plant_sim"].poll() is None:
+                flooder.pubs[STATUS_TOPIC].publish(data)
+                try:
+                    rss.append(_rss_mb(pid))
+                except OSError:
+                    break
+                time.sleep(0.02)
+        threading.Thread(target=worker, daemon=True).start()
+
+    try:
+        out = run_system(cfg, out_dir=tmp_path / "run", domain_id=domain, ws=workspace, timeout_s=120, mode="realtime",
+                         guard_policy="flag", on_started=flood)
+    finally:
+        flooder.close()
+    r = out.results
+    assert r["complete"] and out.exit_code() == exitcodes.INTRUDED
+    assert int(r["refused_status_oversized"]) >= 100, r["refused_status_oversized"]
+    settled = [m for m in rss[len(rss) // 4:] if np.isfinite(m)]
+    print(f"\nplant RSS {min(settled):.0f} .. {max(settled):.0f} MB over {len(rss)} samples; "
+          f"{r['refused_status_oversized']} statuses refused as oversized")
+    assert max(settled) - min(settled) < 50, "the plant's memory grows with what others publish"

@@ -179,12 +179,13 @@ def main(argv=None) -> int:
         log(f"[rvd] {line}")
     from ..cli.sim import write_json
     write_json(outcome.out_dir / "metrics.json", outcome.metrics)
-    if outcome.bag:
+    finalized = (outcome.out_dir / "metadata.yaml").exists()
+    if outcome.bag and finalized:
         log(f"[rvd] bag: {outcome.bag}  (rvd-bag info / rvd-report / rvd-replay {outcome.bag})")
     if args.json:
         write_json(args.json, outcome.metrics)
     code = outcome.exit_code()
-    if desc.record and not (outcome.out_dir / "metadata.yaml").exists():
+    if desc.record and not finalized:
         log(f"demo.sh: the bag in {outcome.out_dir} was not finalized (the recording stopped: see the lines above); "
             f"what it holds: rvd-bag repair {outcome.out_dir}")
         code = code or exitcodes.FAILURE

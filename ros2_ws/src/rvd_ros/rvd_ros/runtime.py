@@ -54,11 +54,23 @@ def callback_errors(node) -> int:
 
 
 def log(node, text: str) -> None:
-    """Info log that still prints once the context is shut down (after SIGINT)."""
+    """Info log that still prints once the context is shut down (after SIGINT); a full log disk is not an error."""
     if rclpy.ok():
         node.get_logger().info(text)
     else:
-        print(f'[{node.get_name()}] {text}', file=sys.stderr)
+        try:
+            print(f'[{node.get_name()}] {text}', file=sys.stderr, flush=True)
+        except OSError:
+            pass
+
+
+def _flush_quietly() -> None:
+    """The log file may be on a full disk: what cannot be written is lost, the exit code is the node's."""
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except OSError:
+            pass
 
 
 def run(make_node, name: str, args=None) -> int:
@@ -113,6 +125,7 @@ def run_nodes(makers, name: str, args=None, linger_s: float = 0.0) -> int:
             finally:
                 node.destroy_node()
         rclpy.try_shutdown()
+        _flush_quietly()
         if errors:
             raise errors[0]
     return code
