@@ -503,6 +503,11 @@ def run_closed_loop_estimated(cfg, est_cfg, lag_s=None, watchdog_periods=5, time
             n = k + 1
             break
     x[n] = plant.x
+    if diverged is None:
+        targets[K * T_ns] = plant.target()
+        est.push(K * T_ns, plant.x, K * T_ns)          # the final state is published too (its answer is not applied)
+        for s, y in est.pop_ready(K * T_ns):
+            answer(s, y)
     state = arbiter.state[:n]
     assert not (state == StepState.NONE).any()
     return t[:n + 1], x[:n + 1], arbiter.applied[:n], h[:n], diverged, state

@@ -11,8 +11,9 @@ from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit
 
-from .attitude import mrp_to_dcm, dcm_to_mrp
+from .attitude import dcm_to_mrp, mrp_to_dcm
 
 
 @dataclass
@@ -36,19 +37,59 @@ class EstimatorConfig:
                     any(self.rate_bias_radps), self.delay_s, self.dropout_probability])
 
 
-def rotvec_to_dcm(phi: np.ndarray) -> np.ndarray:
-    """Passive DCM of a rotation vector phi [rad] (the frame rotated by |phi| about phi/|phi|)."""
-    a = float(np.linalg.norm(phi))
+    def error_arrays(self):
+        """(bias (12,) in state order [r, attitude rotation vector, v, omega], sd (4,) [r, attitude, v, omega])."""
+        bias = np.concatenate([self.position_bias_m, self.attitude_bias_rad, self.velocity_bias_mps,
+                               self.rate_bias_radps]).astype(float)
+        return bias, np.array([self.position_noise_m, self.attitude_noise_rad, self.velocity_noise_mps,
+                               self.rate_noise_radps], dtype=float)
+
+
+@njit(cache=True)
+def _rotvec_to_dcm(phi):
+    a = np.sqrt(phi[0] * phi[0] + phi[1] * phi[1] + phi[2] * phi[2])
     if a < 1e-300:
         return np.eye(3)
     return mrp_to_dcm(np.tan(a / 4.0) * phi / a)
 
 
+def rotvec_to_dcm(phi: np.ndarray) -> np.ndarray:
+    """Passive DCM of a rotation vector phi [rad] (the frame rotated by |phi| about phi/|phi|)."""
+    return _rotvec_to_dcm(np.asarray(phi, dtype=float))
+
+
+@njit(cache=True)
+def corrupt_into(x, bias, sd, z, out):
+    """out = x with biases and noise: ``bias``, ``sd`` of :meth:`EstimatorConfig.error_arrays`.
+
+    z (12,) standard normals in the order :class:`EstimatorModel` draws them: r, v, omega, attitude.
+    """
+    for i in range(12):
+        out[i] = x[i]
+    for i in range(3):
+        out[i] += bias[i] + sd[0] * z[i]
+        out[6 + i] += bias[6 + i] + sd[2] * z[3 + i]
+        out[9 + i] += bias[9 + i] + sd[3] * z[6 + i]
+    phi = np.empty(3)
+    for i in range(3):
+        phi[i] = bias[3 + i] + sd[1] * z[9 + i]
+    if phi[0] != 0.0 or phi[1] != 0.0 or phi[2] != 0.0:
+        sigma = dcm_to_mrp(_rotvec_to_dcm(phi) @ mrp_to_dcm(out[3:6].copy()))
+        for i in range(3):
+            out[3 + i] = sigma[i]
+
+
 class EstimatorModel:
-    """Corrupts truth samples; :meth:`push` a sample, :meth:`pop_ready` the ones whose delay has passed."""
+    """Corrupts truth samples; :meth:`push` a sample, :meth:`pop_ready` the ones whose delay has passed.
+
+    Random numbers, per pushed sample: one uniform for the dropout (when its probability is > 0),
+    then, for a sample kept, 12 standard normals (:meth:`_draw_noise`). :meth:`predraw` gives the
+    same numbers for a whole run (the compiled loop's input).
+    """
 
     def __init__(self, cfg: EstimatorConfig | None = None):
         self.cfg = cfg or EstimatorConfig()
+        self._bias, self._sd = self.cfg.error_arrays()
         self.reset()
 
     def reset(self) -> None:
@@ -57,21 +98,33 @@ class EstimatorModel:
         self.dropped = 0
         self.passed = 0
 
+    def _draw_kept(self) -> bool:
+        return not (self.cfg.dropout_probability > 0.0 and self.rng.random() < self.cfg.dropout_probability)
+
+    def _draw_noise(self) -> np.ndarray:
+        rng = self.rng
+        return np.concatenate([rng.standard_normal(3), rng.standard_normal(3), rng.standard_normal(3),
+                               rng.standard_normal(3)])
+
+    def predraw(self, samples: int):
+        """(kept (samples,) bool, z (samples, 12)): the draws of ``samples`` pushes, in push order (z = 0 where dropped)."""
+        kept = np.zeros(samples, dtype=np.bool_)
+        z = np.zeros((samples, 12))
+        for i in range(samples):
+            kept[i] = self._draw_kept()
+            if kept[i]:
+                z[i] = self._draw_noise()
+        return kept, z
+
     def corrupt(self, x: np.ndarray) -> np.ndarray:
         """x (12,) with noise and biases applied."""
-        c, rng = self.cfg, self.rng
-        y = np.array(x, dtype=float)
-        y[0:3] += np.asarray(c.position_bias_m) + c.position_noise_m * rng.standard_normal(3)
-        y[6:9] += np.asarray(c.velocity_bias_mps) + c.velocity_noise_mps * rng.standard_normal(3)
-        y[9:12] += np.asarray(c.rate_bias_radps) + c.rate_noise_radps * rng.standard_normal(3)
-        phi = np.asarray(c.attitude_bias_rad, float) + c.attitude_noise_rad * rng.standard_normal(3)
-        if np.any(phi):
-            y[3:6] = dcm_to_mrp(rotvec_to_dcm(phi) @ mrp_to_dcm(y[3:6]))
+        y = np.empty(12)
+        corrupt_into(np.asarray(x, dtype=float), self._bias, self._sd, self._draw_noise(), y)
         return y
 
     def push(self, stamp_ns: int, x: np.ndarray, now_ns: int) -> None:
         """Take a truth sample received at now_ns [ns]; it may be dropped."""
-        if self.cfg.dropout_probability > 0.0 and self.rng.random() < self.cfg.dropout_probability:
+        if not self._draw_kept():
             self.dropped += 1
             return
         self.queue.append((now_ns + int(round(self.cfg.delay_s * 1e9)), stamp_ns, self.corrupt(x)))

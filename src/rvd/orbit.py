@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import cached_property
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
@@ -71,6 +72,49 @@ def lvlh_dcm(r_eci: np.ndarray, v_eci: np.ndarray) -> np.ndarray:
     return np.array([x, np.cross(z, x), z])
 
 
+class TargetParams(NamedTuple):
+    """The target orbit as :func:`target_array_into` takes it."""
+    mu: float           # [m^3/s^2]
+    a: float            # [m]
+    e: float            # [-]
+    M0: float           # [rad] mean anomaly at t = 0
+    Q: np.ndarray       # (3, 3) C_eci<-perifocal
+
+
+@njit(cache=True)
+def target_array_into(t, tp, out):
+    """[r_t, nu, nu_dot, nu_ddot, mu, r_dot] (6,) at t [s] into ``out``: what the controller sees.
+
+    The arithmetic of ``TargetState.from_eci(*KeplerOrbit.eci_state(t), mu)`` (the ECI state
+    on the wire, then :func:`lvlh_rates_from_eci` and ``TargetState.from_lvlh_rates``), in scalars.
+    """
+    mu, e = tp.mu, tp.e
+    nu, _, _, r = target_kinematics(t, mu, tp.a, e, tp.M0)
+    p = tp.a * (1.0 - e ** 2)
+    c, s = np.cos(nu), np.sin(nu)
+    k = np.sqrt(mu / p)
+    x0, x1, y0, y1 = r * c, r * s, -k * s, k * (e + c)
+    Q = tp.Q
+    r0, r1, r2 = Q[0, 0] * x0 + Q[0, 1] * x1, Q[1, 0] * x0 + Q[1, 1] * x1, Q[2, 0] * x0 + Q[2, 1] * x1
+    v0, v1, v2 = Q[0, 0] * y0 + Q[0, 1] * y1, Q[1, 0] * y0 + Q[1, 1] * y1, Q[2, 0] * y0 + Q[2, 1] * y1
+    r_t = np.sqrt(r0 * r0 + r1 * r1 + r2 * r2)
+    h0, h1, h2 = r1 * v2 - r2 * v1, r2 * v0 - r0 * v2, r0 * v1 - r1 * v0
+    r_dot = (r0 * v0 + r1 * v1 + r2 * v2) / r_t
+    nu_dot = np.sqrt(h0 * h0 + h1 * h1 + h2 * h2) / (r_t * r_t)
+    h = r_t * r_t * nu_dot
+    out[0] = r_t
+    out[1] = np.arctan2(r_dot * h / mu, h * h / (mu * r_t) - 1.0)
+    out[2] = nu_dot
+    out[3] = -2.0 * r_dot * nu_dot / r_t
+    out[4] = mu
+    out[5] = r_dot
+
+
+def target_params(orbit: "KeplerOrbit") -> TargetParams:
+    return TargetParams(float(orbit.mu), float(orbit.a), float(orbit.e), float(orbit.M0),
+                        np.ascontiguousarray(orbit.perifocal_to_eci))
+
+
 # --- Python API -------------------------------------------------------------
 
 @dataclass(frozen=True)
@@ -87,7 +131,7 @@ class KeplerOrbit:
 
     @classmethod
     def from_config(cls, oc) -> "KeplerOrbit":
-        """Build from :class:`rvd.config.OrbitConfig` (NOTES item 1: perigee radius = R_E + altitude)."""
+        """Build from :class:`rvd.config.OrbitConfig` (D1: perigee radius = R_E + altitude)."""
         rp = oc.earth_radius_m + oc.perigee_altitude_m
         return cls(mu=oc.mu_m3ps2, a=rp / (1.0 - oc.eccentricity), e=oc.eccentricity,
                    nu0=oc.true_anomaly0_rad, raan=oc.raan_rad, inclination=oc.inclination_rad,
@@ -133,7 +177,7 @@ class TargetState:
 
     r_t [m], r_dot [m/s] (radial rate), nu [rad] wrapped to (-pi, pi], nu_dot
     [rad/s], nu_ddot [rad/s^2], mu [m^3/s^2]. The paper's vectors follow:
-    r_t_tb = [r_t, 0, 0], v_t_dot_tb = -mu r_t_tb / r_t^3 (NOTES item 11),
+    r_t_tb = [r_t, 0, 0], v_t_dot_tb = -mu r_t_tb / r_t^3 (D11),
     omega_t_tb = [0, 0, nu_dot], omega_t_dot_tb = [0, 0, nu_ddot].
     """
 
@@ -160,6 +204,12 @@ class TargetState:
         """From the target's ECI position [m] and velocity [m/s]."""
         r_t, r_dot, nu_dot = lvlh_rates_from_eci(np.asarray(r_eci, float), np.asarray(v_eci, float))
         return cls.from_lvlh_rates(r_t, r_dot, nu_dot, mu)
+
+    @classmethod
+    def from_array(cls, a) -> "TargetState":
+        """From [r_t, nu, nu_dot, nu_ddot, mu, r_dot] (:func:`target_array_into`)."""
+        r_t, nu, nu_dot, nu_ddot, mu, r_dot = (float(v) for v in a[:6])
+        return cls(r_t, r_dot, nu, nu_dot, nu_ddot, mu)
 
     def as_array(self) -> np.ndarray:
         """[r_t, nu, nu_dot, nu_ddot, mu] for the numba kernels."""

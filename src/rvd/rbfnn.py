@@ -7,7 +7,7 @@ from scipy.spatial import cKDTree
 
 
 def sphere_centres(nodes: int, dim: int, radius: float, seed: int) -> np.ndarray:
-    """``nodes`` centres uniform on the sphere |y| = radius in R^dim (NOTES item 4), seeded."""
+    """``nodes`` centres uniform on the sphere |y| = radius in R^dim (D4), seeded."""
     g = np.random.default_rng(seed).standard_normal((nodes, dim))
     return radius * g / np.linalg.norm(g, axis=1, keepdims=True)
 
@@ -19,16 +19,22 @@ def median_nn_distance(centres: np.ndarray) -> float:
 
 
 @njit(cache=True)
-def rbf_phi(y, centres, inv_eta2):
-    """Phi(y) (l,) for centres (l, m) and 1/eta_i^2 (l,)."""
+def rbf_phi_into(y, centres, inv_eta2, phi):
+    """Phi(y) into phi (l,) for centres (l, m) and 1/eta_i^2 (l,)."""
     l, m = centres.shape
-    phi = np.empty(l)
     for i in range(l):
         s = 0.0
         for j in range(m):
             dj = y[j] - centres[i, j]
             s += dj * dj
         phi[i] = np.exp(-s * inv_eta2[i])
+
+
+@njit(cache=True)
+def rbf_phi(y, centres, inv_eta2):
+    """Phi(y) (l,) for centres (l, m) and 1/eta_i^2 (l,)."""
+    phi = np.empty(centres.shape[0])
+    rbf_phi_into(y, centres, inv_eta2, phi)
     return phi
 
 

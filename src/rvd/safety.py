@@ -13,6 +13,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 
 @dataclass
@@ -73,15 +74,27 @@ class StateGuard:
         return None
 
 
-def saturate(u: np.ndarray, limits: np.ndarray):
-    """Clip u (6,) per axis to +-limits (6,); returns (u_clipped, mask of saturated axes).
+@njit(cache=True)
+def saturate_into(u, limits, out, mask):
+    """Clip u (6,) per axis to +-limits (6,) into out; mask[i] True where axis i saturated or non-finite.
 
     A non-finite input is never passed on: such axes become 0 and count as saturated.
     """
+    for i in range(u.shape[0]):
+        if not np.isfinite(u[i]):
+            out[i] = 0.0
+            mask[i] = True
+        else:
+            out[i] = min(max(u[i], -limits[i]), limits[i])
+            mask[i] = abs(u[i]) > limits[i]
+
+
+def saturate(u: np.ndarray, limits: np.ndarray):
+    """Clip u (6,) per axis to +-limits (6,); returns (u_clipped, mask of saturated axes) (:func:`saturate_into`)."""
     u = np.asarray(u, float)
-    bad = ~np.isfinite(u)
-    out = np.clip(np.where(bad, 0.0, u), -limits, limits)
-    return out, bad | (np.abs(u) > limits)
+    out, mask = np.empty(u.shape), np.empty(u.shape, dtype=np.bool_)
+    saturate_into(u, np.asarray(limits, float), out, mask)
+    return out, mask
 
 
 def lag_steps(lag_s: float, period_s: float) -> int:
@@ -140,20 +153,44 @@ class CommandWatchdog:
         return False
 
 
+DIVERGED_NON_FINITE, DIVERGED_POSITION, DIVERGED_VELOCITY, DIVERGED_RATE = 1, 2, 3, 4
+
+
+@njit(cache=True)
+def divergence_code(x, limits):
+    """0, or why x (12,) diverged: 1 non-finite, 2 |r|, 3 |v|, 4 |omega| beyond limits (3,) [m, m/s, rad/s].
+
+    Written so that a non-finite value can only fail (a NaN is a failure, never "small").
+    """
+    for i in range(12):
+        if not np.isfinite(x[i]):
+            return DIVERGED_NON_FINITE
+    for code, i in ((DIVERGED_POSITION, 0), (DIVERGED_VELOCITY, 6), (DIVERGED_RATE, 9)):
+        n = np.sqrt(x[i] * x[i] + x[i + 1] * x[i + 1] + x[i + 2] * x[i + 2])
+        if not n <= limits[code - 2]:
+            return code
+    return 0
+
+
+def divergence_limits(cfg) -> np.ndarray:
+    """[max |r| m, max |v| m/s, max |omega| rad/s] of a :class:`rvd.config.DivergenceConfig`."""
+    return np.array([cfg.max_position_m, cfg.max_velocity_mps, cfg.max_rate_radps], dtype=float)
+
+
 def divergence_reason(x, cfg) -> str | None:
     """Why the relative state x (12,) counts as diverged, or None: non-finite, or beyond ``cfg`` limits.
 
-    ``cfg`` is a :class:`rvd.config.DivergenceConfig`. A NaN is a failure, never "small": the
-    comparisons are written so that a non-finite value can only fail them.
+    ``cfg`` is a :class:`rvd.config.DivergenceConfig`; the rule is :func:`divergence_code`.
     """
     x = np.asarray(x, float)
-    if not np.isfinite(x).all():
+    code = divergence_code(x, divergence_limits(cfg))
+    if code == 0:
+        return None
+    if code == DIVERGED_NON_FINITE:
         return "non-finite state"
-    r, v, w = (float(np.sqrt(x[i:i + 3] @ x[i:i + 3])) for i in (0, 6, 9))
-    if not r <= cfg.max_position_m:
-        return f"|r| = {r:.3g} m > {cfg.max_position_m:g} m"
-    if not v <= cfg.max_velocity_mps:
-        return f"|v| = {v:.3g} m/s > {cfg.max_velocity_mps:g} m/s"
-    if not w <= cfg.max_rate_radps:
-        return f"|omega| = {w:.3g} rad/s > {cfg.max_rate_radps:g} rad/s"
-    return None
+    i = {DIVERGED_POSITION: 0, DIVERGED_VELOCITY: 6, DIVERGED_RATE: 9}[code]
+    n = float(np.sqrt(x[i:i + 3] @ x[i:i + 3]))
+    name, unit, lim = {DIVERGED_POSITION: ("|r|", "m", cfg.max_position_m),
+                       DIVERGED_VELOCITY: ("|v|", "m/s", cfg.max_velocity_mps),
+                       DIVERGED_RATE: ("|omega|", "rad/s", cfg.max_rate_radps)}[code]
+    return f"{name} = {n:.3g} {unit} > {lim:g} {unit}"

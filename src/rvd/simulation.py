@@ -7,8 +7,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .backstepping import DIAG_FIELDS, Controller, d_star, make_controller
+from .backstepping import DIAG_FIELDS, BacksteppingController, Controller, d_star
 from .config import ScenarioConfig
+from .loop import run_compiled
 from .orbit import KeplerOrbit, TargetState
 from .plant import Plant
 from .relative_dynamics import disturbance
@@ -71,9 +72,14 @@ def run_closed_loop(cfg: ScenarioConfig, controller: Controller | None = None, l
 
     u is the applied wrench: the controller's, clipped to ``cfg.actuator`` limits. A state that
     diverges (``rvd.safety.divergence_reason``) ends the run at that step (``RunSeries.diverged``).
+    The paper's controller runs as one compiled kernel (:func:`rvd.loop.run_compiled`); any other
+    :class:`Controller` is stepped from Python with the same plant.
     """
+    report = _progress_printer(label, cfg) if progress else None
+    if controller is None or isinstance(controller, BacksteppingController):
+        return run_compiled(cfg, None, controller, label, on_chunk=report)
     plant = Plant(cfg)
-    ctrl = controller if controller is not None else make_controller(cfg)
+    ctrl = controller
     ctrl.reset()
     T = cfg.timing.control_period_s
     K = cfg.timing.steps
@@ -82,10 +88,8 @@ def run_closed_loop(cfg: ScenarioConfig, controller: Controller | None = None, l
     u = np.empty((K, 6))
     diag = np.zeros((K, len(DIAG_FIELDS)))
     has_diag = hasattr(ctrl, "diag")
-    nominal = getattr(ctrl, "variant", "") == "nominal"
     limits = cfg.actuator.limits()
-    wall0 = time.perf_counter()
-    next_report = 0.1
+    diverged = None
     for k in range(K):
         t[k] = plant.t
         x[k] = plant.x
@@ -97,14 +101,26 @@ def run_closed_loop(cfg: ScenarioConfig, controller: Controller | None = None, l
         if diverged:
             K = k + 1
             break
-        if progress and (k + 1) / K >= next_report:
-            if time.perf_counter() - wall0 > 1.0:
-                print(f"[rvd-sim] {label or 'run'}: t = {plant.t:.1f} / {K * T:.1f} s", file=sys.stderr)
-            next_report += 0.1
-    else:
-        diverged = None
+        if report and (k + 1) % 250 == 0:
+            report(k + 1, K)
     t[K] = plant.t
     x[K] = plant.x
     t, x, u, diag = t[:K + 1], x[:K + 1], u[:K], diag[:K]
+    nominal = getattr(ctrl, "variant", "") == "nominal"
     h = np.full(K, np.nan) if (nominal or not has_diag) else diag[:, 0].copy()
     return RunSeries(t=t, x=x, u=u, h=h, label=label, diag=diag if has_diag else None, diverged=diverged)
+
+
+def _progress_printer(label: str, cfg: ScenarioConfig):
+    """A callback (steps done, K) printing a line per 10 % once a run has computed for over 1 s."""
+    wall0 = time.perf_counter()
+    state = {"next": 0.1}
+    T = cfg.timing.control_period_s
+
+    def report(k: int, K: int) -> None:
+        if k / K >= state["next"]:
+            if time.perf_counter() - wall0 > 1.0:
+                print(f"[rvd-sim] {label or 'run'}: t = {k * T:.1f} / {K * T:.1f} s", file=sys.stderr)
+            while k / K >= state["next"]:
+                state["next"] += 0.1
+    return report
