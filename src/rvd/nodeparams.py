@@ -130,3 +130,11 @@ def loop_from_parameter_file(doc: Any, path: str = "<yaml>") -> LoopConfig:
 
 def _is_number(v) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def load_loop(path) -> LoopConfig:
+    """The LoopConfig of a parameter file (None: the defaults, the truth loop)."""
+    from .config import read_parameter_file
+    if path is None:
+        return LoopConfig()
+    return loop_from_parameter_file(read_parameter_file(path), str(path))

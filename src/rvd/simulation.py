@@ -75,7 +75,7 @@ def run_closed_loop(cfg: ScenarioConfig, controller: Controller | None = None, l
     The paper's controller runs as one compiled kernel (:func:`rvd.loop.run_compiled`); any other
     :class:`Controller` is stepped from Python with the same plant.
     """
-    report = _progress_printer(label, cfg) if progress else None
+    report = progress_printer(label, cfg) if progress else None
     if controller is None or isinstance(controller, BacksteppingController):
         return run_compiled(cfg, None, controller, label, on_chunk=report)
     plant = Plant(cfg)
@@ -111,7 +111,7 @@ def run_closed_loop(cfg: ScenarioConfig, controller: Controller | None = None, l
     return RunSeries(t=t, x=x, u=u, h=h, label=label, diag=diag if has_diag else None, diverged=diverged)
 
 
-def _progress_printer(label: str, cfg: ScenarioConfig):
+def progress_printer(label: str, cfg: ScenarioConfig):
     """A callback (steps done, K) printing a line per 10 % once a run has computed for over 1 s."""
     wall0 = time.perf_counter()
     state = {"next": 0.1}

@@ -1,4 +1,9 @@
-"""rvd-sim: the in-process closed loop of the paper's scenario, its metrics table, JSON and figures."""
+"""rvd-sim: the in-process closed loop of the paper's scenario, its metrics table, JSON and figures.
+
+A --config file may also carry the estimator's error model (``state_estimator: estimator.*``) and
+the plant's lockstep rules (``plant_sim: command_lag_s, timeout_policy, watchdog_periods``): the
+run is then the lockstep loop with those errors, as over DDS (``rvd-mc extract`` writes such files).
+"""
 from __future__ import annotations
 
 import argparse
@@ -8,8 +13,10 @@ from pathlib import Path
 
 from .. import budget, exitcodes
 from ..config import GAIN_PRESETS, VARIANTS, ConfigError, load_scenario
+from ..loop import run_compiled
 from ..metrics import format_table
-from ..simulation import run_closed_loop
+from ..nodeparams import load_loop
+from ..simulation import progress_printer, run_closed_loop
 
 
 def scenario_from_args(args, variants=VARIANTS):
@@ -60,12 +67,18 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     try:
         cfg = scenario_from_args(args)
+        loop = load_loop(args.config)
     except ConfigError as exc:
         print(f"rvd-sim: invalid configuration: {exc}", file=sys.stderr)
         return exitcodes.USAGE
     label = f"{cfg.controller.variant}, gains ({cfg.controller.gains})"
     try:
-        run = run_closed_loop(cfg, label=label, progress=True)
+        if loop.active():
+            print("rvd-sim: estimator errors / command lag from the file's node sections: lockstep loop",
+                  file=sys.stderr)
+            run = run_compiled(cfg, loop, label=label, on_chunk=progress_printer(label, cfg))
+        else:
+            run = run_closed_loop(cfg, label=label, progress=True)
     except KeyboardInterrupt:
         print("rvd-sim: interrupted", file=sys.stderr)
         return exitcodes.INTERRUPTED
