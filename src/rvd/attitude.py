@@ -52,6 +52,22 @@ def mrp_to_dcm(sigma):
 
 
 @njit(cache=True)
+def mrp_dcm_entries(s0, s1, s2):
+    """The nine entries (row by row) of R_t^p (3) of sigma = (s0, s1, s2), in scalars (no array).
+
+    I + 8/d S S - 4 (1 - |sigma|^2)/d S with S S = sigma sigma^T - |sigma|^2 I, d = (1 + |sigma|^2)^2:
+    the kernels' form of :func:`mrp_to_dcm`.
+    """
+    ss = s0 * s0 + s1 * s1 + s2 * s2
+    dd = (1.0 + ss) * (1.0 + ss)
+    a = 4.0 * (1.0 - ss) / dd
+    b = 8.0 / dd
+    return (1.0 + b * (s0 * s0 - ss), a * s2 + b * s0 * s1, -a * s1 + b * s0 * s2,
+            -a * s2 + b * s1 * s0, 1.0 + b * (s1 * s1 - ss), a * s0 + b * s1 * s2,
+            a * s1 + b * s2 * s0, -a * s0 + b * s2 * s1, 1.0 + b * (s2 * s2 - ss))
+
+
+@njit(cache=True)
 def mrp_shadow(sigma):
     """The shadow set -sigma/|sigma|^2 (same attitude)."""
     return -sigma / (sigma @ sigma)
@@ -87,36 +103,42 @@ def quat_to_mrp(q):
 
 
 @njit(cache=True)
+def dcm_to_mrp_into(C, out):
+    """Passive DCM (as mrp_to_dcm returns) -> MRP with |sigma| <= 1 into out (3,) (Shepperd's method)."""
+    tr = C[0, 0] + C[1, 1] + C[2, 2]
+    b20, b21, b22, b23 = ((1.0 + tr) / 4.0, (1.0 + 2.0 * C[0, 0] - tr) / 4.0,
+                          (1.0 + 2.0 * C[1, 1] - tr) / 4.0, (1.0 + 2.0 * C[2, 2] - tr) / 4.0)
+    i = 0                                       # np.argmax: the first of the largest
+    m = b20
+    if b21 > m:
+        i, m = 1, b21
+    if b22 > m:
+        i, m = 2, b22
+    if b23 > m:
+        i, m = 3, b23
+    if i == 0:                                  # [w, x, y, z] Euler parameters
+        w = np.sqrt(b20)
+        x, y, z = (C[1, 2] - C[2, 1]) / (4.0 * w), (C[2, 0] - C[0, 2]) / (4.0 * w), (C[0, 1] - C[1, 0]) / (4.0 * w)
+    elif i == 1:
+        x = np.sqrt(b21)
+        w, y, z = (C[1, 2] - C[2, 1]) / (4.0 * x), (C[0, 1] + C[1, 0]) / (4.0 * x), (C[2, 0] + C[0, 2]) / (4.0 * x)
+    elif i == 2:
+        y = np.sqrt(b22)
+        w, x, z = (C[2, 0] - C[0, 2]) / (4.0 * y), (C[0, 1] + C[1, 0]) / (4.0 * y), (C[1, 2] + C[2, 1]) / (4.0 * y)
+    else:
+        z = np.sqrt(b23)
+        w, x, y = (C[0, 1] - C[1, 0]) / (4.0 * z), (C[2, 0] + C[0, 2]) / (4.0 * z), (C[1, 2] + C[2, 1]) / (4.0 * z)
+    if w < 0.0:
+        w, x, y, z = -w, -x, -y, -z
+    out[0], out[1], out[2] = x / (1.0 + w), y / (1.0 + w), z / (1.0 + w)
+
+
+@njit(cache=True)
 def dcm_to_mrp(C):
     """Passive DCM (as mrp_to_dcm returns) -> MRP with |sigma| <= 1 (Shepperd's method)."""
-    tr = C[0, 0] + C[1, 1] + C[2, 2]
-    b = np.empty(4)  # [w, x, y, z] Euler parameters
-    b2 = np.array([(1.0 + tr) / 4.0, (1.0 + 2.0 * C[0, 0] - tr) / 4.0,
-                   (1.0 + 2.0 * C[1, 1] - tr) / 4.0, (1.0 + 2.0 * C[2, 2] - tr) / 4.0])
-    i = np.argmax(b2)
-    if i == 0:
-        b[0] = np.sqrt(b2[0])
-        b[1] = (C[1, 2] - C[2, 1]) / (4.0 * b[0])
-        b[2] = (C[2, 0] - C[0, 2]) / (4.0 * b[0])
-        b[3] = (C[0, 1] - C[1, 0]) / (4.0 * b[0])
-    elif i == 1:
-        b[1] = np.sqrt(b2[1])
-        b[0] = (C[1, 2] - C[2, 1]) / (4.0 * b[1])
-        b[2] = (C[0, 1] + C[1, 0]) / (4.0 * b[1])
-        b[3] = (C[2, 0] + C[0, 2]) / (4.0 * b[1])
-    elif i == 2:
-        b[2] = np.sqrt(b2[2])
-        b[0] = (C[2, 0] - C[0, 2]) / (4.0 * b[2])
-        b[1] = (C[0, 1] + C[1, 0]) / (4.0 * b[2])
-        b[3] = (C[1, 2] + C[2, 1]) / (4.0 * b[2])
-    else:
-        b[3] = np.sqrt(b2[3])
-        b[0] = (C[0, 1] - C[1, 0]) / (4.0 * b[3])
-        b[1] = (C[2, 0] + C[0, 2]) / (4.0 * b[3])
-        b[2] = (C[1, 2] + C[2, 1]) / (4.0 * b[3])
-    if b[0] < 0.0:
-        b = -b
-    return b[1:4] / (1.0 + b[0])
+    out = np.empty(3)
+    dcm_to_mrp_into(C, out)
+    return out
 
 
 @njit(cache=True)

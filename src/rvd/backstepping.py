@@ -33,7 +33,7 @@ from typing import NamedTuple, Protocol
 import numpy as np
 from numba import njit
 
-from .attitude import mrp_G, mrp_G_dot
+from .attitude import mrp_dcm_entries, mrp_G, mrp_G_dot
 from .config import VARIANTS, ScenarioConfig
 from .orbit import TargetState
 from .rbfnn import RBFNetwork, rbf_phi_into
@@ -194,12 +194,7 @@ def nominal_20(p, x, tgt, z2, u):
     g2 = G02 * s0 + G12 * s1 + G22 * s2
     z2[0], z2[1], z2[2] = v0 + K1[0] * r0, v1 + K1[1] * r1, v2 + K1[2] * r2
     z2[3], z2[4], z2[5] = w0 + K1[3] * g0, w1 + K1[4] * g1, w2 + K1[5] * g2
-    # columns 0 and 2 of R_t^p (3); omega_t, omega_p, r_p
-    dd = (1.0 + ss) * (1.0 + ss)
-    a = 4.0 * (1.0 - ss) / dd
-    b = 8.0 / dd
-    c00, c10, c20 = 1.0 + b * (s0 * s0 - ss), -a * s2 + b * s1 * s0, a * s1 + b * s2 * s0
-    c02, c12, c22 = -a * s1 + b * s0 * s2, a * s0 + b * s1 * s2, 1.0 + b * (s2 * s2 - ss)
+    c00, _, c02, c10, _, c12, c20, _, c22 = mrp_dcm_entries(s0, s1, s2)   # columns 0 and 2 of R_t^p (3)
     wt0, wt1, wt2 = c02 * nu_dot, c12 * nu_dot, c22 * nu_dot
     p0, p1, p2 = w0 + wt0, w1 + wt1, w2 + wt2
     rp0, rp1, rp2 = r0 + c00 * r_t, r1 + c10 * r_t, r2 + c20 * r_t
@@ -326,7 +321,8 @@ class Controller(Protocol):
 class BacksteppingController:
     """The paper's controller (variant ``full``) and its baselines, with their adaptive state."""
 
-    def __init__(self, cfg: ScenarioConfig, variant: str | None = None):
+    def __init__(self, cfg: ScenarioConfig, variant: str | None = None, network: RBFNetwork | None = None):
+        """``network``: the RBF network of ``cfg.network`` when already built (a campaign worker caches it)."""
         self.cfg = cfg
         self.variant = variant or cfg.controller.variant
         if self.variant not in VARIANT_CODE:
@@ -335,7 +331,7 @@ class BacksteppingController:
         self.K1, self.K2 = cfg.controller.gain_diagonals()
         self.m_hat = float(cfg.estimate.mass_kg)
         self.J_hat = cfg.estimate.inertia_matrix()
-        self.network = RBFNetwork.from_config(cfg.network)
+        self.network = network if network is not None else RBFNetwork.from_config(cfg.network)
         nc, sc = cfg.network, cfg.switching
         self._g1 = nc.gamma1_per_node()
         self._g2 = nc.gamma2_diag()

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numba import njit
 
-from .attitude import dcm_to_mrp, mrp_to_dcm
+from .attitude import dcm_to_mrp_into, mrp_dcm_entries
 
 
 @dataclass
@@ -46,23 +46,27 @@ class EstimatorConfig:
 
 
 @njit(cache=True)
-def _rotvec_to_dcm(phi):
-    a = np.sqrt(phi[0] * phi[0] + phi[1] * phi[1] + phi[2] * phi[2])
+def _rotvec_mrp(p0, p1, p2):
+    """The MRP tan(|phi|/4) phi/|phi| of a rotation vector phi [rad] (0 for |phi| < 1e-300)."""
+    a = np.sqrt(p0 * p0 + p1 * p1 + p2 * p2)
     if a < 1e-300:
-        return np.eye(3)
-    return mrp_to_dcm(np.tan(a / 4.0) * phi / a)
+        return 0.0, 0.0, 0.0
+    k = np.tan(a / 4.0) / a
+    return k * p0, k * p1, k * p2
 
 
 def rotvec_to_dcm(phi: np.ndarray) -> np.ndarray:
     """Passive DCM of a rotation vector phi [rad] (the frame rotated by |phi| about phi/|phi|)."""
-    return _rotvec_to_dcm(np.asarray(phi, dtype=float))
+    phi = np.asarray(phi, dtype=float)
+    return np.array(mrp_dcm_entries(*_rotvec_mrp(phi[0], phi[1], phi[2]))).reshape(3, 3)
 
 
 @njit(cache=True)
-def corrupt_into(x, bias, sd, z, out):
-    """out = x with biases and noise: ``bias``, ``sd`` of :meth:`EstimatorConfig.error_arrays`.
+def corrupt_into(x, bias, sd, z, out, C):
+    """out = x with biases and noise: ``bias``, ``sd`` of :meth:`EstimatorConfig.error_arrays`; C (3, 3) scratch.
 
     z (12,) standard normals in the order :class:`EstimatorModel` draws them: r, v, omega, attitude.
+    The attitude error is the rotation phi = bias + sd z composed onto sigma (as DCMs, then Shepperd).
     """
     for i in range(12):
         out[i] = x[i]
@@ -70,13 +74,14 @@ def corrupt_into(x, bias, sd, z, out):
         out[i] += bias[i] + sd[0] * z[i]
         out[6 + i] += bias[6 + i] + sd[2] * z[3 + i]
         out[9 + i] += bias[9 + i] + sd[3] * z[6 + i]
-    phi = np.empty(3)
-    for i in range(3):
-        phi[i] = bias[3 + i] + sd[1] * z[9 + i]
-    if phi[0] != 0.0 or phi[1] != 0.0 or phi[2] != 0.0:
-        sigma = dcm_to_mrp(_rotvec_to_dcm(phi) @ mrp_to_dcm(out[3:6].copy()))
+    p0, p1, p2 = bias[3] + sd[1] * z[9], bias[4] + sd[1] * z[10], bias[5] + sd[1] * z[11]
+    if p0 != 0.0 or p1 != 0.0 or p2 != 0.0:
+        d = mrp_dcm_entries(*_rotvec_mrp(p0, p1, p2))
+        r = mrp_dcm_entries(out[3], out[4], out[5])
         for i in range(3):
-            out[3 + i] = sigma[i]
+            for j in range(3):
+                C[i, j] = d[3 * i] * r[j] + d[3 * i + 1] * r[3 + j] + d[3 * i + 2] * r[6 + j]
+        dcm_to_mrp_into(C, out[3:6])
 
 
 class EstimatorModel:
@@ -102,12 +107,12 @@ class EstimatorModel:
         return not (self.cfg.dropout_probability > 0.0 and self.rng.random() < self.cfg.dropout_probability)
 
     def _draw_noise(self) -> np.ndarray:
-        rng = self.rng
-        return np.concatenate([rng.standard_normal(3), rng.standard_normal(3), rng.standard_normal(3),
-                               rng.standard_normal(3)])
+        return self.rng.standard_normal(12)         # the same numbers as four draws of 3 (r, v, omega, attitude)
 
     def predraw(self, samples: int):
         """(kept (samples,) bool, z (samples, 12)): the draws of ``samples`` pushes, in push order (z = 0 where dropped)."""
+        if not self.cfg.dropout_probability > 0.0:
+            return np.ones(samples, dtype=np.bool_), self.rng.standard_normal((samples, 12))
         kept = np.zeros(samples, dtype=np.bool_)
         z = np.zeros((samples, 12))
         for i in range(samples):
@@ -119,7 +124,7 @@ class EstimatorModel:
     def corrupt(self, x: np.ndarray) -> np.ndarray:
         """x (12,) with noise and biases applied."""
         y = np.empty(12)
-        corrupt_into(np.asarray(x, dtype=float), self._bias, self._sd, self._draw_noise(), y)
+        corrupt_into(np.asarray(x, dtype=float), self._bias, self._sd, self._draw_noise(), y, np.empty((3, 3)))
         return y
 
     def push(self, stamp_ns: int, x: np.ndarray, now_ns: int) -> None:

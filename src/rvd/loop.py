@@ -62,6 +62,7 @@ class LoopBuffers(NamedTuple):
     u: np.ndarray           # (6,) controller output
     ua: np.ndarray          # (6,) applied wrench
     mask: np.ndarray        # (6,) bool
+    C: np.ndarray           # (3, 3) scratch of the estimator
     f: np.ndarray           # (1,) [t of the last controller call (NaN: none)]
     i: np.ndarray           # (3,) [watchdog streak, samples dropped, samples released]
 
@@ -116,7 +117,7 @@ def run_steps(k0, k1, K, n_sub, x, pp, cp, cs, tp, lim, div_lim, est, b, out, ha
         else:
             b.tgts[k, :] = b.tgt
             if est.kept[k]:
-                corrupt_into(x, est.bias, est.sd, est.z[k], b.ys[k])
+                corrupt_into(x, est.bias, est.sd, est.z[k], b.ys[k], b.C)
             else:
                 b.i[1] += 1
             answered = _answer(k - est.release, K, cp, cs, lim, est, b, out, has_h)
@@ -151,7 +152,7 @@ def finish_estimated(K, x, cp, cs, tp, lim, est, b, out, has_h, t_end):
     target_array_into(t_end, tp, b.tgt)
     b.tgts[K, :] = b.tgt
     if est.kept[K]:
-        corrupt_into(x, est.bias, est.sd, est.z[K], b.ys[K])
+        corrupt_into(x, est.bias, est.sd, est.z[K], b.ys[K], b.C)
     else:
         b.i[1] += 1
     _answer(K - est.release, K, cp, cs, lim, est, b, out, has_h)
@@ -191,7 +192,7 @@ def run_compiled(cfg, loop=None, controller: BacksteppingController | None = Non
     lim = cfg.actuator.limits()
     m = est.kept.shape[0] if est.mode else 1
     b = LoopBuffers(rk4_work(), np.empty((3, 4)), np.empty(6), np.empty((m, 6)), np.zeros((m, 12)), np.zeros(6),
-                    np.zeros(6), np.zeros(6, dtype=np.bool_), np.array([np.nan]), np.zeros(3, dtype=np.int64))
+                    np.zeros(6), np.zeros(6, dtype=np.bool_), np.empty((3, 3)), np.array([np.nan]), np.zeros(3, dtype=np.int64))
     n_sub = int(round(T / pp.h))
     out = LoopOutputs(np.empty(K + 1), np.empty((K + 1, 12)), np.empty((K, 6)), np.full(K, np.nan),
                       np.zeros((K, len(DIAG_FIELDS))), np.zeros(K, dtype=np.int8))

@@ -51,6 +51,10 @@ class LoopConfig:
         return yaml.safe_dump(self.node_sections(), sort_keys=False)
 
 
+def _name(prefix: str, key: str) -> str:
+    return f"{prefix}.{key}" if prefix else key
+
+
 def estimator_from_dict(d: dict, prefix: str = "estimator") -> EstimatorConfig:
     """Strict EstimatorConfig: unknown names, wrong types or ranges raise ConfigError naming the field."""
     if not isinstance(d, dict):
@@ -58,7 +62,7 @@ def estimator_from_dict(d: dict, prefix: str = "estimator") -> EstimatorConfig:
     names = {f.name for f in dataclasses.fields(EstimatorConfig)}
     kw: dict[str, Any] = {}
     for k, v in d.items():
-        name = f"{prefix}.{k}"
+        name = _name(prefix, k)
         if k not in names:
             raise ConfigError(f"{name}: unknown key (known: {', '.join(sorted(names))})")
         if k in _VECTORS:
@@ -84,21 +88,21 @@ def estimator_from_dict(d: dict, prefix: str = "estimator") -> EstimatorConfig:
 def loop_from_dict(d: dict, prefix: str = "loop") -> LoopConfig:
     """LoopConfig from ``{estimator: {...}, command_lag_s, timeout_policy, watchdog_periods}`` (strict)."""
     if not isinstance(d, dict):
-        raise ConfigError(f"{prefix}: expected a mapping, got {type(d).__name__}")
+        raise ConfigError(f"{prefix or 'loop'}: expected a mapping, got {type(d).__name__}")
     known = ("estimator", "command_lag_s", "timeout_policy", "watchdog_periods")
     for k in d:
         if k not in known:
-            raise ConfigError(f"{prefix}.{k}: unknown key (known: {', '.join(known)})")
+            raise ConfigError(f"{_name(prefix, k)}: unknown key (known: {', '.join(known)})")
     lag = d.get("command_lag_s")
     if lag is not None and (not _is_number(lag) or not math.isfinite(lag) or lag < 0):
-        raise ConfigError(f"{prefix}.command_lag_s: must be a number >= 0, got {lag!r}")
+        raise ConfigError(f"{_name(prefix, 'command_lag_s')}: must be a number >= 0, got {lag!r}")
     policy = d.get("timeout_policy", "hold_last")
     if policy not in TIMEOUT_POLICIES:
-        raise ConfigError(f"{prefix}.timeout_policy: must be one of {', '.join(TIMEOUT_POLICIES)}, got {policy!r}")
+        raise ConfigError(f"{_name(prefix, 'timeout_policy')}: must be one of {', '.join(TIMEOUT_POLICIES)}, got {policy!r}")
     wd = d.get("watchdog_periods", 5)
     if isinstance(wd, bool) or not isinstance(wd, int) or wd < 1:
-        raise ConfigError(f"{prefix}.watchdog_periods: must be an integer >= 1, got {wd!r}")
-    est = estimator_from_dict(d.get("estimator") or {}, f"{prefix}.estimator")
+        raise ConfigError(f"{_name(prefix, 'watchdog_periods')}: must be an integer >= 1, got {wd!r}")
+    est = estimator_from_dict(d.get("estimator") or {}, _name(prefix, "estimator"))
     return LoopConfig(est, None if lag is None else float(lag), policy, wd)
 
 
@@ -125,7 +129,7 @@ def loop_from_parameter_file(doc: Any, path: str = "<yaml>") -> LoopConfig:
     try:
         return loop_from_dict(d, "")
     except ConfigError as exc:
-        raise ConfigError(f"{path}: {str(exc).lstrip('.')}") from None
+        raise ConfigError(f"{path}: {exc}") from None
 
 
 def _is_number(v) -> bool:

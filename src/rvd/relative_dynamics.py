@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from .attitude import mrp_G, mrp_to_dcm, skew
+from .attitude import mrp_dcm_entries, mrp_G, mrp_to_dcm, skew
 
 
 @njit(cache=True)
@@ -62,13 +62,8 @@ def derivative_into(x, u, d, m, J, J_inv, r_t, nu_dot, nu_ddot, mu, out):
     s0, s1, s2 = x[3], x[4], x[5]
     v0, v1, v2 = x[6], x[7], x[8]
     w0, w1, w2 = x[9], x[10], x[11]
-    # columns 0 and 2 of R = R_t^p (3): I - 4(1-s2)/d S + 8/d S S, S S = sigma sigma^T - |sigma|^2 I
+    c00, _, c02, c10, _, c12, c20, _, c22 = mrp_dcm_entries(s0, s1, s2)   # columns 0 and 2 of R_t^p (3)
     ss = s0 * s0 + s1 * s1 + s2 * s2
-    dd = (1.0 + ss) * (1.0 + ss)
-    a = 4.0 * (1.0 - ss) / dd
-    b = 8.0 / dd
-    c00, c10, c20 = 1.0 + b * (s0 * s0 - ss), -a * s2 + b * s1 * s0, a * s1 + b * s2 * s0
-    c02, c12, c22 = -a * s1 + b * s0 * s2, a * s0 + b * s1 * s2, 1.0 + b * (s2 * s2 - ss)
     wt0, wt1, wt2 = c02 * nu_dot, c12 * nu_dot, c22 * nu_dot           # R_t^p omega_t
     p0, p1, p2 = w0 + wt0, w1 + wt1, w2 + wt2                          # omega_p
     rp0, rp1, rp2 = r0 + c00 * r_t, r1 + c10 * r_t, r2 + c20 * r_t     # r + R_t^p r_t

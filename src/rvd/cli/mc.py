@@ -1,0 +1,236 @@
+"""rvd-mc: dispersion campaigns (Monte Carlo) of the in-process closed loop.
+
+    rvd-mc run CAMPAIGN.yaml --out DIR [--runs N] [--workers N] [--engine local|dask]
+               [--scheduler ADDRESS] [--resume]
+    rvd-mc report DIR [--out HTML_DIR]
+    rvd-mc extract DIR --run I -o FILE
+    rvd-mc compare DIR_A DIR_B
+
+``run`` checks the whole campaign (every run's draw and budget) before the first run, then writes each
+run to DIR as it finishes (docs/campaigns.md); ``--resume`` finishes an interrupted campaign. ``extract``
+writes run I's parameter file: ``rvd-sim --config FILE`` reproduces its row.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import sys
+import time
+from pathlib import Path
+
+from .. import budget, exitcodes
+from ..config import ConfigError
+from ..progress import Progress
+
+PROG = "rvd-mc"
+
+
+def _err(msg: str, code: int = exitcodes.USAGE) -> int:
+    print(f"{PROG}: {msg}", file=sys.stderr)
+    return code
+
+
+def _check_draws(camp, n: int):
+    """Every run's draw builds a valid scenario within the budget: the first problem as ConfigError."""
+    from ..campaign.draws import draw_run
+    for i in range(n):
+        try:
+            d = draw_run(camp, i)
+            budget.check(d.scenario)
+        except ConfigError as exc:
+            raise ConfigError(f"run {i}: {exc}") from None
+
+
+def cmd_run(args) -> int:
+    from ..campaign.runner import run_dask, run_local
+    from ..campaign.spec import load_campaign
+    from ..campaign.store import CampaignStore
+    try:
+        camp = load_campaign(args.campaign)
+        store = CampaignStore(args.out)
+        if args.resume:
+            stored, stored_runs, _ = store.load()
+            if stored.raw != camp.raw:
+                raise ConfigError(f"{args.campaign}: differs from the campaign {args.out} was started with "
+                                  f"({args.out}/campaign.yaml); resume with that file or give a new --out")
+            if args.runs is not None and args.runs != stored_runs:
+                raise ConfigError(f"--runs {args.runs}: {args.out} was started with {stored_runs} runs")
+            n = stored_runs
+        else:
+            n = args.runs if args.runs is not None else camp.runs
+            if n < 1:
+                raise ConfigError(f"--runs: must be >= 1, got {n}")
+        if args.engine == "local" and args.scheduler:
+            raise ConfigError("--scheduler needs --engine dask")
+        workers = args.workers or os.cpu_count() or 1
+        if workers < 1:
+            raise ConfigError(f"--workers: must be >= 1, got {workers}")
+        _check_draws(camp, n)
+        if not args.resume:
+            store.create(camp, n)
+    except ConfigError as exc:
+        return _err(f"invalid campaign: {exc}")
+    except OSError as exc:
+        return _err(f"cannot use {args.out}: {exc.strerror or exc}", exitcodes.FAILURE)
+
+    done = store.done()
+    todo = [i for i in range(n) if i not in done]
+    counts = {s: 0 for s in ("failed", "diverged", "error")}
+    for r in done.values():
+        if r["status"] in counts:
+            counts[r["status"]] += 1
+    engine = (run_local(camp, todo, workers) if args.engine == "local"
+              else run_dask(camp, todo, args.scheduler, workers))
+    print(f"{PROG}: {len(todo)} of {n} runs to do ({len(done)} done) on {args.engine} "
+          f"({args.scheduler or f'{workers} workers'})", file=sys.stderr)
+    wall0 = time.perf_counter()
+    writer = store.writer()
+    prog = Progress(n, PROG, "runs", fmt=lambda v: f"{v:.0f}")
+    prog.set(len(done), **counts)
+    interrupted = False
+    previous = signal.signal(signal.SIGTERM, _raise_interrupt)
+    try:
+        for res in engine:
+            writer.add(res)
+            st = res.row["status"]
+            if st in counts:
+                counts[st] += 1
+            prog.update(1, **counts)
+    except KeyboardInterrupt:
+        interrupted = True
+    finally:
+        engine.close()
+        writer.close()
+        prog.close()
+        signal.signal(signal.SIGTERM, previous)
+        wall = time.perf_counter() - wall0
+        finished = len(store.done())
+        store.add_session(wall, finished - len(done))
+        store.write_table(camp)
+    if interrupted:
+        print(f"{PROG}: interrupted: {finished} of {n} runs done; `{PROG} run {args.campaign} --out {args.out} "
+              f"--resume` finishes the campaign", file=sys.stderr)
+        return exitcodes.INTERRUPTED
+    from ..campaign.report import summarize
+    summ, _ = summarize(store)
+    lo, hi = summ["success_ci95"]
+    print(f"{summ['succeeded']} of {summ['runs']} runs met the criteria: {100 * summ['success_rate']:.1f} % "
+          f"(95 % CI {100 * lo:.1f} .. {100 * hi:.1f} %); {summ['status_counts']}; this session {wall:.1f} s, "
+          f"{(finished - len(done)) / wall * 60:.0f} runs/min")
+    print(f"wrote {args.out}/runs.parquet and summary.json; `{PROG} report {args.out}` writes the HTML report",
+          file=sys.stderr)
+    return exitcodes.OK
+
+
+def _raise_interrupt(signum, frame):
+    raise KeyboardInterrupt
+
+
+def cmd_report(args) -> int:
+    from ..campaign.report import write_report
+    from ..campaign.store import CampaignStore
+    store = CampaignStore(args.dir)
+    try:
+        if not (store.path / "runs.parquet").exists():
+            store.load()
+            raise ConfigError(f"{args.dir}: no runs.parquet yet (run the campaign first)")
+        summ, path = write_report(store, args.out)
+    except ConfigError as exc:
+        return _err(str(exc))
+    lo, hi = summ["success_ci95"]
+    print(f"success {summ['succeeded']} / {summ['runs']} ({100 * summ['success_rate']:.1f} %, 95 % CI "
+          f"{100 * lo:.1f} .. {100 * hi:.1f} %)")
+    print(f"wrote {store.path / 'summary.json'} and {path}", file=sys.stderr)
+    return exitcodes.OK
+
+
+def cmd_extract(args) -> int:
+    from ..campaign.draws import draw_run
+    from ..campaign.store import CampaignStore
+    store = CampaignStore(args.dir)
+    try:
+        camp, runs, _ = store.load()
+        if not 0 <= args.run < runs:
+            raise ConfigError(f"--run {args.run}: the campaign has runs 0 .. {runs - 1}")
+        d = draw_run(camp, args.run)
+        row = store.done().get(args.run)
+        if row is not None:
+            for k, v in d.columns().items():
+                if k in row and row[k] != v:
+                    raise ConfigError(f"run {args.run}: {k} draws {v!r} here but {row[k]!r} in the table "
+                                      "(another rvd version?)")
+    except ConfigError as exc:
+        return _err(str(exc))
+    text = (f"# Run {args.run} of the campaign {store.path} (seed {camp.seed}), extracted by {PROG}.\n"
+            f"# rvd-sim --config {args.o} reproduces its row; ./scripts/demo.sh --config {args.o} runs it over DDS.\n"
+            + d.parameter_file())
+    try:
+        Path(args.o).write_text(text)
+    except OSError as exc:
+        return _err(f"cannot write {args.o}: {exc.strerror or exc}", exitcodes.FAILURE)
+    print(f"wrote {args.o}", file=sys.stderr)
+    return exitcodes.OK
+
+
+def cmd_compare(args) -> int:
+    from ..campaign import stats
+    from ..campaign.store import CampaignStore
+    try:
+        a, b = CampaignStore(args.dir_a), CampaignStore(args.dir_b)
+        camp_a, _, _ = a.load()
+        b.load()
+        ta, tb = stats.read_table(a.path / "runs.parquet"), stats.read_table(b.path / "runs.parquet")
+        res = stats.paired(ta, tb, [c for c in camp_a.param_columns() if c in ta])
+    except (ConfigError, ValueError, OSError) as exc:
+        return _err(f"cannot compare: {exc}")
+    print(f"{res['runs']} paired runs: success A {res['success_a']}, B {res['success_b']}; ok in A only "
+          f"{res['ok_a_only']}, in B only {res['ok_b_only']} (McNemar exact p = {res['p_mcnemar']:.3g})")
+    w = max(len(k) for k in res["metrics"]) + 2
+    print("metric (B - A)".ljust(w) + "".join(h.rjust(12) for h in ("median", "mean", "p10", "p90", "B lower",
+                                                                        "p Wilcoxon")))
+    for k, m in res["metrics"].items():
+        vals = [m["median"], m["mean"], m["p10"], m["p90"], m["b_lower"], m["p_wilcoxon"]]
+        print(k.ljust(w) + "".join(("-" if v is None else f"{v:.4g}").rjust(12) for v in vals))
+    if args.json:
+        Path(args.json).write_text(json.dumps(res, indent=2) + "\n")
+    return exitcodes.OK
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
+    sub = p.add_subparsers(dest="cmd", required=True)
+    r = sub.add_parser("run", help="run a campaign")
+    r.add_argument("campaign", type=Path, metavar="CAMPAIGN.yaml")
+    r.add_argument("--out", type=Path, required=True, metavar="DIR", help="campaign directory")
+    r.add_argument("--runs", type=int, help="the first N runs of the campaign's draws (default: the file's runs)")
+    r.add_argument("--workers", type=int, help="worker processes (default: all cores)")
+    r.add_argument("--engine", choices=("local", "dask"), default="local")
+    r.add_argument("--scheduler", metavar="ADDRESS", help="Dask scheduler, e.g. tcp://host:8786 (default: a "
+                   "local cluster of --workers processes)")
+    r.add_argument("--resume", action="store_true", help="finish the campaign in DIR")
+    r.set_defaults(fn=cmd_run)
+    s = sub.add_parser("report", help="summary.json and report.html of a campaign")
+    s.add_argument("dir", type=Path, metavar="DIR")
+    s.add_argument("--out", type=Path, metavar="HTML_DIR", help="where report.html goes (default: DIR)")
+    s.set_defaults(fn=cmd_report)
+    e = sub.add_parser("extract", help="one run's parameter file (rvd-sim --config, demo.sh --config)")
+    e.add_argument("dir", type=Path, metavar="DIR")
+    e.add_argument("--run", type=int, required=True, metavar="I")
+    e.add_argument("-o", required=True, metavar="FILE")
+    e.set_defaults(fn=cmd_extract)
+    c = sub.add_parser("compare", help="paired differences of two campaigns on the same draws")
+    c.add_argument("dir_a", type=Path, metavar="DIR_A")
+    c.add_argument("dir_b", type=Path, metavar="DIR_B")
+    c.add_argument("--json", type=Path, help="also write the comparison as JSON")
+    c.set_defaults(fn=cmd_compare)
+    args = p.parse_args(argv)
+    try:
+        return args.fn(args)
+    except KeyboardInterrupt:
+        return _err("interrupted", exitcodes.INTERRUPTED)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
