@@ -77,10 +77,13 @@ def same_runs(a: dict, b: dict):
 
 
 def test_tables_equal_for_1_and_2_workers_and_dask(tmp_path):
+    from distributed import LocalCluster
     c = campaign(tmp_path)
     mc("run", c, "--out", tmp_path / "w1", "--workers", 1)
     mc("run", c, "--out", tmp_path / "w2", "--workers", 2)
-    mc("run", c, "--out", tmp_path / "dask", "--engine", "dask", "--workers", 2)
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
+                      dashboard_address=None) as cluster:                  # worker processes on loopback
+        mc("run", c, "--out", tmp_path / "dask", "--engine", "dask", "--scheduler", cluster.scheduler_address)
     t1 = table(tmp_path / "w1")
     assert t1["run"] == list(range(12)) and len(set(t1["scenario.initial_state.r_m_0"])) == 12
     assert set(t1["scenario.controller.variant"]) > {"full"}          # the choice varies

@@ -104,7 +104,7 @@ def fig_outcome(table: dict, params: list[str]) -> str | None:
     axs[0, 0].legend(fontsize=7)
     axs[0, 0].set_ylabel("final |r| [m]")
     fig.suptitle("final position error against each dispersed parameter (coloured by status)")
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0, 1, 0.98))
     return _png(fig)
 
 

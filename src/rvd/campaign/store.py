@@ -28,6 +28,8 @@ import yaml
 
 from .. import __version__
 from ..config import ConfigError
+from ..yamlio import YamlError
+from ..yamlio import load as load_yaml
 from .runner import RunResult, samples_per_run
 from .spec import Campaign, metric_columns, parse_campaign
 
@@ -91,9 +93,11 @@ class CampaignStore:
         if not self.exists():
             raise ConfigError(f"{self.path}: not a campaign directory (no campaign.yaml)")
         try:
-            doc = yaml.safe_load((self.path / "campaign.yaml").read_text())
-        except (OSError, yaml.YAMLError) as exc:
-            raise ConfigError(f"{self.path}/campaign.yaml: cannot be read: {exc}") from None
+            doc = load_yaml(self.path / "campaign.yaml")
+        except YamlError as exc:
+            raise ConfigError(str(exc)) from None
+        if not isinstance(doc, dict) or not {"campaign", "runs"} <= set(doc):
+            raise ConfigError(f"{self.path}/campaign.yaml: not written by rvd-mc (no campaign and runs)")
         return parse_campaign(doc["campaign"], self.path, str(self.path / "campaign.yaml")), int(doc["runs"]), doc
 
     # --- rows -------------------------------------------------------------------------------
