@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Benchmarks, run on purpose (not part of the test suite). Prints one JSON object merging
-# the core, DDS and recorder benchmarks that exist. Usage: ./scripts/bench.sh [core|dds|recorder|recorder_dds|mc ...]
+# the core, DDS, recorder and campaign benchmarks that exist.
+# Usage: ./scripts/bench.sh [core|dds|recorder|recorder_dds|mc ...]
 set -euo pipefail
 source "$(dirname "$0")/_env.sh"
 cd "$ROOT"

@@ -70,11 +70,59 @@ def _ctrl_new(p, st, x, tgt, K, u):
 
 
 @njit(cache=False)
-def _ctrl_old(x, tgt, K, m_hat, J_hat, K1, K2, variant, sw_mode, sw_bounds, sw_order, lit_ab, centres, inv_eta2,
-              iota, chi_eps, varpi, g1, g2, vartheta, W_hat, Theta_hat, held, diag):
+def _ctrl_old(
+    x,
+    tgt,
+    K,
+    m_hat,
+    J_hat,
+    K1,
+    K2,
+    variant,
+    sw_mode,
+    sw_bounds,
+    sw_order,
+    lit_ab,
+    centres,
+    inv_eta2,
+    iota,
+    chi_eps,
+    varpi,
+    g1,
+    g2,
+    vartheta,
+    W_hat,
+    Theta_hat,
+    held,
+    diag,
+):
     for k in range(K):
-        ref.controller_step(x, tgt, 0.1, m_hat, J_hat, K1, K2, variant, sw_mode, sw_bounds, sw_order, lit_ab,
-                            centres, inv_eta2, iota, chi_eps, varpi, g1, g2, vartheta, W_hat, Theta_hat, held, diag)
+        ref.controller_step(
+            x,
+            tgt,
+            0.1,
+            m_hat,
+            J_hat,
+            K1,
+            K2,
+            variant,
+            sw_mode,
+            sw_bounds,
+            sw_order,
+            lit_ab,
+            centres,
+            inv_eta2,
+            iota,
+            chi_eps,
+            varpi,
+            g1,
+            g2,
+            vartheta,
+            W_hat,
+            Theta_hat,
+            held,
+            diag,
+        )
 
 
 def timed(fn) -> float:
@@ -86,8 +134,12 @@ def timed(fn) -> float:
 def stat(xs) -> dict:
     xs = sorted(xs)
     q = np.percentile(xs, [25, 75])
-    return {"median": round(statistics.median(xs), 4), "iqr": [round(float(q[0]), 4), round(float(q[1]), 4)],
-            "range": [round(xs[0], 4), round(xs[-1], 4)], "n": len(xs)}
+    return {
+        "median": round(statistics.median(xs), 4),
+        "iqr": [round(float(q[0]), 4), round(float(q[1]), 4)],
+        "range": [round(xs[0], 4), round(xs[-1], 4)],
+        "n": len(xs),
+    }
 
 
 class Kernels:
@@ -99,39 +151,90 @@ class Kernels:
         self.plant = Plant(cfg)
         self.K, self.n_sub = 2000, 10
         self.u = np.array([1.0, -2.0, 0.5, 0.1, 0.0, -0.2])
-        self.ctrl = make_controller(cfg, "nn")             # nn: the network acts every call
+        self.ctrl = make_controller(cfg, "nn")  # nn: the network acts every call
         self.rc = ref.RefController(cfg, "nn")
         self.tgt = self.plant.target_state()
         self.x = self.plant.x.copy()
         self.work, self.kin = rk4_work(), np.empty((3, 4))
         for f in (self.plant_new, self.plant_old, self.ctrl_new, self.ctrl_old):
-            f()                                            # compile
+            f()  # compile
 
     def plant_new(self):
         x = self.plant.x.copy()
-        return timed(lambda: _plant_new(x, self.plant.params, self.work, self.kin, self.K, self.n_sub, self.u)) \
-            / (self.K * self.n_sub) * 1e6
+        return (
+            timed(lambda: _plant_new(x, self.plant.params, self.work, self.kin, self.K, self.n_sub, self.u))
+            / (self.K * self.n_sub)
+            * 1e6
+        )
 
     def plant_old(self):
         p = self.plant
-        return timed(lambda: _plant_old(p.x.copy(), self.K, self.n_sub, p.h, p._m, p._J, p._J_inv, p._orb, p._dist_n,
-                                        p._dist_amp, self.u)) / (self.K * self.n_sub) * 1e6
+        return (
+            timed(
+                lambda: _plant_old(
+                    p.x.copy(),
+                    self.K,
+                    self.n_sub,
+                    p.h,
+                    p._m,
+                    p._J,
+                    p._J_inv,
+                    p._orb,
+                    p._dist_n,
+                    p._dist_amp,
+                    self.u,
+                )
+            )
+            / (self.K * self.n_sub)
+            * 1e6
+        )
 
     def ctrl_new(self):
         c = self.ctrl
         c.reset()
         c.compute(0.0, self.x, self.tgt)
-        return timed(lambda: _ctrl_new(c.params, c.state, self.x, self.tgt.as_array(), self.K, np.empty(6))) \
-            / self.K * 1e6
+        return (
+            timed(lambda: _ctrl_new(c.params, c.state, self.x, self.tgt.as_array(), self.K, np.empty(6)))
+            / self.K
+            * 1e6
+        )
 
     def ctrl_old(self):
         c = ref.RefController(self.cfg, "nn")
         c.compute(0.0, self.x, self.tgt.as_array())
         nc = self.cfg.network
-        return timed(lambda: _ctrl_old(self.x, self.tgt.as_array(), self.K, c.m_hat, c.J_hat, c.K1, c.K2, 2, c._sw_mode,
-                                       c._sw_bounds, self.cfg.switching.order, c._lit_ab, c.network.centres,
-                                       c.network.inv_eta2, nc.iota, nc.chi_epsilon, nc.varpi, c._g1, c._g2,
-                                       nc.vartheta, c.W_hat, c.Theta_hat, c._held, c.diag)) / self.K * 1e6
+        return (
+            timed(
+                lambda: _ctrl_old(
+                    self.x,
+                    self.tgt.as_array(),
+                    self.K,
+                    c.m_hat,
+                    c.J_hat,
+                    c.K1,
+                    c.K2,
+                    2,
+                    c._sw_mode,
+                    c._sw_bounds,
+                    self.cfg.switching.order,
+                    c._lit_ab,
+                    c.network.centres,
+                    c.network.inv_eta2,
+                    nc.iota,
+                    nc.chi_epsilon,
+                    nc.varpi,
+                    c._g1,
+                    c._g2,
+                    nc.vartheta,
+                    c.W_hat,
+                    c.Theta_hat,
+                    c._held,
+                    c.diag,
+                )
+            )
+            / self.K
+            * 1e6
+        )
 
     def plant_call_new(self):
         p = self.plant
@@ -153,8 +256,10 @@ class Kernels:
 def _old_run(args):
     cfg, i = args
     rng = np.random.default_rng(i)
-    c = cfg.with_overrides(initial_state={"r_m": list(np.array(cfg.initial_state.r_m) * rng.uniform(0.9, 1.1, 3))},
-                           spacecraft={"mass_kg": cfg.spacecraft.mass_kg * rng.uniform(0.95, 1.05)})
+    c = cfg.with_overrides(
+        initial_state={"r_m": list(np.array(cfg.initial_state.r_m) * rng.uniform(0.9, 1.1, 3))},
+        spacecraft={"mass_kg": cfg.spacecraft.mass_kg * rng.uniform(0.95, 1.05)},
+    )
     ref.run_closed_loop(c)
     return i
 
@@ -179,7 +284,8 @@ def basilisk_rate(runs: int, workers: int):
         import Basilisk  # noqa: F401
     except ImportError:
         return None
-    from bench_bsk import basilisk_runs_per_min          # scripts/bench_bsk.py (only with bsk installed)
+    from bench_bsk import basilisk_runs_per_min  # scripts/bench_bsk.py (only with bsk installed)
+
     return basilisk_runs_per_min(runs, workers)
 
 
@@ -188,7 +294,9 @@ def main():
     ap.add_argument("--runs", type=int, default=200, help="runs per campaign measurement")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="the largest worker count")
-    ap.add_argument("--quick", action="store_true", help="fewer runs and repeats (a smoke test of the script)")
+    ap.add_argument(
+        "--quick", action="store_true", help="fewer runs and repeats (a smoke test of the script)"
+    )
     a = ap.parse_args()
     if a.quick:
         a.runs, a.repeats = 20, 2
@@ -203,7 +311,7 @@ def main():
     def add(name, v):
         m.setdefault(name, []).append(v)
 
-    for _ in range(a.repeats):                          # interleaved: every figure once per round
+    for _ in range(a.repeats):  # interleaved: every figure once per round
         add("plant_kernel_us_per_step", k.plant_new())
         add("plant_kernel_us_per_step_before", k.plant_old())
         add("controller_kernel_us_per_call", k.ctrl_new())
@@ -221,13 +329,18 @@ def main():
         add("pool_runs_per_min_before", pool_rate_before(a.workers, max(20, a.runs // 5)))
     out = {name: stat(v) for name, v in m.items()}
     per_worker = {w: out.pop(f"mc_runs_per_min_workers_{w}") for w in range(1, a.workers + 1)}
-    res = {"inprocess_realtime_factor": out["inprocess_realtime_factor"]["median"],
-           "mc_runs_per_min": per_worker[a.workers]["median"],
-           "mc_runs_per_min_per_worker": {str(w): s["median"] for w, s in per_worker.items()},
-           "mc_scaling_efficiency": round(per_worker[a.workers]["median"]
-                                          / (a.workers * per_worker[1]["median"]), 3),
-           "mc_runs": a.runs, "repeats": a.repeats, "workers": a.workers,
-           "_spread": {**out, **{f"mc_runs_per_min_workers_{w}": s for w, s in per_worker.items()}}}
+    res = {
+        "inprocess_realtime_factor": out["inprocess_realtime_factor"]["median"],
+        "mc_runs_per_min": per_worker[a.workers]["median"],
+        "mc_runs_per_min_per_worker": {str(w): s["median"] for w, s in per_worker.items()},
+        "mc_scaling_efficiency": round(
+            per_worker[a.workers]["median"] / (a.workers * per_worker[1]["median"]), 3
+        ),
+        "mc_runs": a.runs,
+        "repeats": a.repeats,
+        "workers": a.workers,
+        "_spread": {**out, **{f"mc_runs_per_min_workers_{w}": s for w, s in per_worker.items()}},
+    }
     bsk = basilisk_rate(40, a.workers)
     if bsk is not None:
         res["basilisk_runs_per_min"] = bsk

@@ -23,9 +23,12 @@ from rvd.yamlio import load as load_yaml
 
 ROOT = Path(__file__).resolve().parents[1]
 CAMPAIGN = ROOT / "examples" / "campaign_paper.yaml"
-COLUMNS = (("final_position_error_m", "p99 final \\|r\\| [m]"), ("final_attitude_error_mrp", "p99 final \\|σ\\|"),
-           ("settle_time_position_0p1m_s", "p99 settle \\|r\\|<0.1 m [s]"),
-           ("settle_time_attitude_1e-3_s", "p99 settle \\|σ\\|<1e-3 [s]"))
+COLUMNS = (
+    ("final_position_error_m", "p99 final \\|r\\| [m]"),
+    ("final_attitude_error_mrp", "p99 final \\|σ\\|"),
+    ("settle_time_position_0p1m_s", "p99 settle \\|r\\|<0.1 m [s]"),
+    ("settle_time_attitude_1e-3_s", "p99 settle \\|σ\\|<1e-3 [s]"),
+)
 
 
 def main() -> int:
@@ -40,12 +43,22 @@ def main() -> int:
     for gains in ("29", "30"):
         for variant in ("full", "robust", "nn", "nominal"):
             d = copy.deepcopy(doc)
-            d["base"]["/**"]["ros__parameters"]["scenario"]["controller"] = {"variant": variant, "gains": gains}
+            d["base"]["/**"]["ros__parameters"]["scenario"]["controller"] = {
+                "variant": variant,
+                "gains": gains,
+            }
             d["name"] = f"paper_{variant}_{gains}"
             f = a.out / f"{variant}_{gains}.yaml"
             f.write_text(yaml.safe_dump(d, sort_keys=False))
-            cmd = [str(Path(sys.executable).parent / "rvd-mc"), "run", str(f), "--out", str(a.out / f"{variant}_{gains}"),
-                   "--runs", str(a.runs)] + (["--workers", str(a.workers)] if a.workers else [])
+            cmd = [
+                str(Path(sys.executable).parent / "rvd-mc"),
+                "run",
+                str(f),
+                "--out",
+                str(a.out / f"{variant}_{gains}"),
+                "--runs",
+                str(a.runs),
+            ] + (["--workers", str(a.workers)] if a.workers else [])
             subprocess.run(cmd, check=True)
             s = json.loads((a.out / f"{variant}_{gains}" / "summary.json").read_text())
             rows.append((variant, gains, s))
@@ -57,8 +70,12 @@ def main() -> int:
         p = s["percentiles"]
         vals = [_f(p[c]["p99"]) for c, _ in COLUMNS]
         unsettled = s["runs"] - p["settle_time_position_0p1m_s"]["n"]
-        print(f"| {variant} | ({gains}) | {100 * s['success_rate']:.1f} % | {100 * lo:.1f} – {100 * hi:.1f} % | "
-              + " | ".join(vals) + f" | {unsettled} | {s['wall_s']:.0f} |")
+        print(
+            f"| {variant} | ({gains}) | {100 * s['success_rate']:.1f} % | "
+            f"{100 * lo:.1f} – {100 * hi:.1f} % | "
+            + " | ".join(vals)
+            + f" | {unsettled} | {s['wall_s']:.0f} |"
+        )
     return 0
 
 

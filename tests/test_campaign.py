@@ -45,12 +45,18 @@ DISPERSIONS = {
                                                "common": True},
     "scenario.controller.variant": {"dist": "choice", "values": ["full", "robust", "nn", "nominal"]},
 }
-CRITERIA = {"final_position_error_m": {"lt": 19.0}, "peak_force_N_0": {"le": 1000.0}}   # 10 s runs: both occur
+CRITERIA = {"final_position_error_m": {"lt": 19.0}, "peak_force_N_0": {"le": 1000.0}}  # 10 s runs: both occur
 
 
 def campaign(tmp_path, name="c.yaml", **over) -> Path:
-    doc = {"runs": 12, "seed": 7, "base": BASE, "dispersions": DISPERSIONS, "criteria": {
-        "final_position_error_m": {"lt": 25.0}}, "retain": {"period_s": 1.0}}
+    doc = {
+        "runs": 12,
+        "seed": 7,
+        "base": BASE,
+        "dispersions": DISPERSIONS,
+        "criteria": {"final_position_error_m": {"lt": 25.0}},
+        "retain": {"period_s": 1.0},
+    }
     doc.update(over)
     p = tmp_path / name
     p.write_text(yaml.safe_dump(doc, sort_keys=False))
@@ -78,15 +84,17 @@ def same_runs(a: dict, b: dict):
 
 def test_tables_equal_for_1_and_2_workers_and_dask(tmp_path):
     from distributed import LocalCluster
+
     c = campaign(tmp_path)
     mc("run", c, "--out", tmp_path / "w1", "--workers", 1)
     mc("run", c, "--out", tmp_path / "w2", "--workers", 2)
-    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
-                      dashboard_address=None) as cluster:                  # worker processes on loopback
+    with LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None
+    ) as cluster:  # worker processes on loopback
         mc("run", c, "--out", tmp_path / "dask", "--engine", "dask", "--scheduler", cluster.scheduler_address)
     t1 = table(tmp_path / "w1")
     assert t1["run"] == list(range(12)) and len(set(t1["scenario.initial_state.r_m_0"])) == 12
-    assert set(t1["scenario.controller.variant"]) > {"full"}          # the choice varies
+    assert set(t1["scenario.controller.variant"]) > {"full"}  # the choice varies
     same_runs(t1, table(tmp_path / "w2"))
     same_runs(t1, table(tmp_path / "dask"))
     s1, s2 = (np.load(tmp_path / d / "series.npy") for d in ("w1", "dask"))
@@ -100,25 +108,36 @@ def test_tables_equal_for_1_and_2_workers_and_dask(tmp_path):
 
 
 def test_resume_after_sigint_equals_an_uninterrupted_campaign(tmp_path):
-    c = campaign(tmp_path, runs=60, base={"/**": {"ros__parameters": {"scenario": {"timing": {"duration_s": 40.0}}}}})
+    c = campaign(
+        tmp_path, runs=60, base={"/**": {"ros__parameters": {"scenario": {"timing": {"duration_s": 40.0}}}}}
+    )
     mc("run", c, "--out", tmp_path / "full", "--workers", 2)
     out = tmp_path / "cut"
-    p = subprocess.Popen([MC, "run", str(c), "--out", str(out), "--workers", "2"], stdout=subprocess.PIPE,
-                         stderr=subprocess.PIPE, text=True, env=ENV)
+    p = subprocess.Popen(
+        [MC, "run", str(c), "--out", str(out), "--workers", "2"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=ENV,
+    )
     journal = out / "runs.jsonl"
     deadline = time.monotonic() + 120
-    while time.monotonic() < deadline and not (journal.exists() and len(journal.read_text().splitlines()) >= 5):
+    while time.monotonic() < deadline and not (
+        journal.exists() and len(journal.read_text().splitlines()) >= 5
+    ):
         time.sleep(0.05)
     p.send_signal(signal.SIGINT)
     _, err = p.communicate(timeout=60)
     assert p.returncode == 130, err
     assert "Traceback" not in err and "--resume" in err
     done = len(journal.read_text().splitlines())
-    assert 5 <= done < 60, done                                      # interrupted in the middle
-    assert len(table(out)["run"]) == done                            # the table of what finished
+    assert 5 <= done < 60, done  # interrupted in the middle
+    assert len(table(out)["run"]) == done  # the table of what finished
     mc("run", c, "--out", out, "--workers", 2, "--resume")
     same_runs(table(out), table(tmp_path / "full"))
-    assert np.array_equal(np.load(out / "series.npy"), np.load(tmp_path / "full" / "series.npy"), equal_nan=True)
+    assert np.array_equal(
+        np.load(out / "series.npy"), np.load(tmp_path / "full" / "series.npy"), equal_nan=True
+    )
     sessions = json.loads((out / "sessions.json").read_text())
     assert len(sessions) == 2 and sum(s["runs"] for s in sessions) == 60
 
@@ -132,8 +151,12 @@ def test_extracted_run_reproduces_its_row_with_rvd_sim(tmp_path):
         mc("extract", tmp_path / "d", "--run", i, "-o", f)
         doc = yaml.safe_load(f.read_text())
         assert doc["state_estimator"]["ros__parameters"]["estimator"]["seed"] == rows["estimator.seed"][i]
-        out = subprocess.run([SIM, "--config", str(f), "--json", str(tmp_path / f"m{i}.json")], capture_output=True,
-                             text=True, timeout=120)
+        out = subprocess.run(
+            [SIM, "--config", str(f), "--json", str(tmp_path / f"m{i}.json")],
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
         assert out.returncode in (0, 4), out.stderr
         m = json.loads((tmp_path / f"m{i}.json").read_text())
         for k, v in m.items():
@@ -144,7 +167,7 @@ def test_extracted_run_reproduces_its_row_with_rvd_sim(tmp_path):
             elif k == "h_fraction":
                 assert rows["h_fraction_nn_only"][i] is None
             else:
-                assert rows[k][i] == v, k                             # bit for bit
+                assert rows[k][i] == v, k  # bit for bit
     assert mc("extract", tmp_path / "d", "--run", 4, "-o", tmp_path / "x.yaml", check=False).returncode == 2
 
 
@@ -158,75 +181,129 @@ def test_statistics_from_the_table_alone_equal_the_summary(tmp_path):
     err = np.array([np.nan if v is None else v for v in t.column("final_position_error_m").to_pylist()])
     peak = np.array([np.nan if v is None else v for v in t.column("peak_force_N_0").to_pylist()])
     ok = (err < 19.0) & (peak <= 1000.0)
-    assert np.array_equal(status == "ok", ok) and 0 < ok.sum() < 30    # both outcomes occur
+    assert np.array_equal(status == "ok", ok) and 0 < ok.sum() < 30  # both outcomes occur
     k = int(ok.sum())
     assert s["runs"] == 30 and s["succeeded"] == k and s["success_rate"] == k / 30
     ci = stats.binomtest(k, 30).proportion_ci(0.95, method="exact")
     assert s["success_ci95"] == pytest.approx([ci.low, ci.high], rel=1e-12)
-    assert s["percentiles"]["settle_time_position_0p1m_s"]["n"] == 0     # never defined in 10 s
+    assert s["percentiles"]["settle_time_position_0p1m_s"]["n"] == 0  # never defined in 10 s
     for col in ("final_position_error_m", "peak_force_N_1", "force_impulse_Ns", "final_attitude_error_mrp"):
         v = np.array([x for x in t.column(col).to_pylist() if x is not None])
         want = {f"p{q}": np.percentile(v, q) for q in (50, 90, 99)} | {"max": v.max()}
         got = s["percentiles"][col]
         for key, val in want.items():
             assert got[key] == pytest.approx(val, rel=1e-12), (col, key)
-    assert s["wall_s"] > 0 and set(s) >= {"runs", "succeeded", "success_rate", "success_ci95", "percentiles", "wall_s"}
+    assert s["wall_s"] > 0 and set(s) >= {
+        "runs",
+        "succeeded",
+        "success_rate",
+        "success_ci95",
+        "percentiles",
+        "wall_s",
+    }
     html = (tmp_path / "d" / "report.html").read_text()
-    assert html.count("data:image/png;base64,") >= 3 and "rvd-mc extract" in html and "src=\"http" not in html
+    assert html.count("data:image/png;base64,") >= 3 and "rvd-mc extract" in html and 'src="http' not in html
     import pandas
     import polars
+
     assert pandas.read_parquet(tmp_path / "d" / "runs.parquet").shape == (30, t.num_columns)
     assert polars.read_parquet(tmp_path / "d" / "runs.parquet").shape == (30, t.num_columns)
 
 
 def test_diverging_raising_and_overlong_runs_are_recorded_and_the_campaign_completes(tmp_path):
-    disp = {"scenario.divergence.max_position_m": {"dist": "choice", "values": [1.0e5, 20.0]},
-            "plant_sim.command_lag_s": {"dist": "choice", "values": [0.0, 50.0]}}
+    disp = {
+        "scenario.divergence.max_position_m": {"dist": "choice", "values": [1.0e5, 20.0]},
+        "plant_sim.command_lag_s": {"dist": "choice", "values": [0.0, 50.0]},
+    }
     c = campaign(tmp_path, runs=16, dispersions=disp)
     mc("run", c, "--out", tmp_path / "d", "--workers", 2)
     t = table(tmp_path / "d")
-    st = dict(zip(t["run"], zip(t["status"], t["reason"], t["scenario.divergence.max_position_m"],
-                                t["plant_sim.command_lag_s"])))
+    st = dict(
+        zip(
+            t["run"],
+            zip(
+                t["status"],
+                t["reason"],
+                t["scenario.divergence.max_position_m"],
+                t["plant_sim.command_lag_s"],
+            ),
+        )
+    )
     assert len(st) == 16
     for status, reason, limit, lag in st.values():
-        if lag == 50.0:                 # 500 steps of lag in a 100-step run: the run raises
+        if lag == 50.0:  # 500 steps of lag in a 100-step run: the run raises
             assert status == "error" and "command lag" in reason
-        elif limit == 20.0:             # the initial |r| (24.5 m) is beyond the limit
+        elif limit == 20.0:  # the initial |r| (24.5 m) is beyond the limit
             assert status == "diverged" and "|r|" in reason
         else:
             assert status == "ok"
     assert {s for s, *_ in st.values()} == {"ok", "error", "diverged"}
     i = next(r for r, v in st.items() if v[0] == "diverged")
     assert t["final_position_error_m"][i] is None and t["diverged_at_s"][i] == 0.1
-    c2 = campaign(tmp_path, name="slow.yaml", runs=3, wall_limit_s=1e-6,
-                  base={"/**": {"ros__parameters": {"scenario": {"timing": {"duration_s": 40.0}}}}})
+    c2 = campaign(
+        tmp_path,
+        name="slow.yaml",
+        runs=3,
+        wall_limit_s=1e-6,
+        base={"/**": {"ros__parameters": {"scenario": {"timing": {"duration_s": 40.0}}}}},
+    )
     mc("run", c2, "--out", tmp_path / "slow", "--workers", 1)
     t2 = table(tmp_path / "slow")
     assert t2["status"] == ["error"] * 3 and all("wall-time limit" in r for r in t2["reason"])
 
 
-@pytest.mark.parametrize("change,message", [
-    ({"dispersions": {"scenario.spacecraft.mas_kg": {"dist": "uniform", "low": 50, "high": 60}}},
-     "scenario.spacecraft.mas_kg: unknown parameter path (did you mean 'scenario.spacecraft.mass_kg'?)"),
-    ({"dispersions": {"scenario.spacecraft.mass_kg": {"dist": "normal", "mean": 60, "std": 5}}},
-     "can leave the valid range"),
-    ({"dispersions": {"scenario.orbit.eccentricity": {"dist": "uniform", "low": 0.5, "high": 4.0, "mode": "scale"}}},
-     "scenario.orbit.eccentricity: the distribution can leave the valid range"),
-    ({"dispersions": {"estimator.dropout_probability": {"dist": "uniform", "low": 0.0, "high": 1.5}}},
-     "estimator.dropout_probability"),
-    ({"dispersions": {"scenario.network.nodes": {"dist": "uniform", "low": 10, "high": 20}}}, "integer parameter"),
-    ({"dispersions": {"scenario.initial_state.r_m": {"dist": "ball"}}}, "needs radius"),
-    ({"dispersions": {"scenario.initial_state.r_m": {"dist": "box", "half_width": [1.0, 2.0]}}}, "a list of 3"),
-    ({"dispersions": {"scenario.spacecraft.mass_kg": {"dist": "gamma"}}}, "unknown dist 'gamma'"),
-    ({"criteria": {"final_error": {"lt": 1}}}, "criteria: final_error: not a metric column"),
-    ({"runz": 3}, "runz: unknown key (did you mean 'runs'?)"),
-    ({"runs": -3}, "runs: expected an integer"),
-    ({"base": "missing.yaml"}, "missing.yaml: no such file"),
-    ({"base": {"/**": {"ros__parameters": {"scenario": {"spacecraft": {"mass_kg": -1}}}}}},
-     "scenario.spacecraft.mass_kg: must be > 0"),
-])
+@pytest.mark.parametrize(
+    "change,message",
+    [
+        (
+            {"dispersions": {"scenario.spacecraft.mas_kg": {"dist": "uniform", "low": 50, "high": 60}}},
+            "scenario.spacecraft.mas_kg: unknown parameter path "
+            "(did you mean 'scenario.spacecraft.mass_kg'?)",
+        ),
+        (
+            {"dispersions": {"scenario.spacecraft.mass_kg": {"dist": "normal", "mean": 60, "std": 5}}},
+            "can leave the valid range",
+        ),
+        (
+            {
+                "dispersions": {
+                    "scenario.orbit.eccentricity": {
+                        "dist": "uniform",
+                        "low": 0.5,
+                        "high": 4.0,
+                        "mode": "scale",
+                    }
+                }
+            },
+            "scenario.orbit.eccentricity: the distribution can leave the valid range",
+        ),
+        (
+            {"dispersions": {"estimator.dropout_probability": {"dist": "uniform", "low": 0.0, "high": 1.5}}},
+            "estimator.dropout_probability",
+        ),
+        (
+            {"dispersions": {"scenario.network.nodes": {"dist": "uniform", "low": 10, "high": 20}}},
+            "integer parameter",
+        ),
+        ({"dispersions": {"scenario.initial_state.r_m": {"dist": "ball"}}}, "needs radius"),
+        (
+            {"dispersions": {"scenario.initial_state.r_m": {"dist": "box", "half_width": [1.0, 2.0]}}},
+            "a list of 3",
+        ),
+        ({"dispersions": {"scenario.spacecraft.mass_kg": {"dist": "gamma"}}}, "unknown dist 'gamma'"),
+        ({"criteria": {"final_error": {"lt": 1}}}, "criteria: final_error: not a metric column"),
+        ({"runz": 3}, "runz: unknown key (did you mean 'runs'?)"),
+        ({"runs": -3}, "runs: expected an integer"),
+        ({"base": "missing.yaml"}, "missing.yaml: no such file"),
+        (
+            {"base": {"/**": {"ros__parameters": {"scenario": {"spacecraft": {"mass_kg": -1}}}}}},
+            "scenario.spacecraft.mass_kg: must be > 0",
+        ),
+    ],
+)
 def test_hostile_campaign_files_are_refused_before_any_run(tmp_path, capsys, change, message):
-    from rvd.cli.mc import main            # in this process: an exception would fail the test
+    from rvd.cli.mc import main  # in this process: an exception would fail the test
+
     assert main(["run", str(campaign(tmp_path, **change)), "--out", str(tmp_path / "d")]) == 2
     err = capsys.readouterr().err
     lines = err.strip().splitlines()
@@ -251,16 +328,36 @@ def test_malformed_files_and_an_occupied_directory_are_refused(tmp_path):
 def test_compare_pairs_campaigns_on_the_same_draws(tmp_path):
     disp = {k: v for k, v in DISPERSIONS.items() if k != "scenario.controller.variant"}
     for v in ("full", "nominal"):
-        base = {"/**": {"ros__parameters": {"scenario": {"timing": {"duration_s": 30.0}, "controller": {"variant": v}}}}}
-        mc("run", campaign(tmp_path, name=f"{v}.yaml", runs=12, base=base, dispersions=disp), "--out", tmp_path / v,
-           "--workers", 1)
+        base = {
+            "/**": {
+                "ros__parameters": {
+                    "scenario": {"timing": {"duration_s": 30.0}, "controller": {"variant": v}}
+                }
+            }
+        }
+        mc(
+            "run",
+            campaign(tmp_path, name=f"{v}.yaml", runs=12, base=base, dispersions=disp),
+            "--out",
+            tmp_path / v,
+            "--workers",
+            1,
+        )
     out = mc("compare", tmp_path / "full", tmp_path / "nominal", "--json", tmp_path / "cmp.json")
     res = json.loads((tmp_path / "cmp.json").read_text())
     a, b = table(tmp_path / "full"), table(tmp_path / "nominal")
     d = np.array(b["final_position_error_m"]) - np.array(a["final_position_error_m"])
-    assert res["runs"] == 12 and res["metrics"]["final_position_error_m"]["median"] == pytest.approx(np.median(d))
+    assert res["runs"] == 12 and res["metrics"]["final_position_error_m"]["median"] == pytest.approx(
+        np.median(d)
+    )
     assert "final_position_error_m" in out.stdout
-    mc("run", campaign(tmp_path, name="s.yaml", runs=12, seed=99, dispersions=disp), "--out", tmp_path / "s",
-       "--workers", 1)
+    mc(
+        "run",
+        campaign(tmp_path, name="s.yaml", runs=12, seed=99, dispersions=disp),
+        "--out",
+        tmp_path / "s",
+        "--workers",
+        1,
+    )
     out = mc("compare", tmp_path / "full", tmp_path / "s", check=False)
     assert out.returncode == 2 and "not the same draws" in out.stderr

@@ -29,10 +29,19 @@ from rvd.safety import saturate
 from rvd.simulation import run_closed_loop
 
 TOL = 1e-12
-ERRORS = EstimatorConfig(position_noise_m=0.01, attitude_noise_rad=0.002, velocity_noise_mps=0.002,
-                         rate_noise_radps=2e-4, position_bias_m=[0.02, -0.01, 0.0], attitude_bias_rad=[0.0, 0.003, 0.0],
-                         velocity_bias_mps=[0.0, 0.0, 1e-3], rate_bias_radps=[1e-4, 0.0, 0.0], delay_s=0.2,
-                         dropout_probability=0.15, seed=11)
+ERRORS = EstimatorConfig(
+    position_noise_m=0.01,
+    attitude_noise_rad=0.002,
+    velocity_noise_mps=0.002,
+    rate_noise_radps=2e-4,
+    position_bias_m=[0.02, -0.01, 0.0],
+    attitude_bias_rad=[0.0, 0.003, 0.0],
+    velocity_bias_mps=[0.0, 0.0, 1e-3],
+    rate_bias_radps=[1e-4, 0.0, 0.0],
+    delay_s=0.2,
+    dropout_probability=0.15,
+    seed=11,
+)
 
 
 def rel(a, b):
@@ -40,8 +49,9 @@ def rel(a, b):
 
 
 def scenario(variant="full", gains="29", duration=200.0, **over):
-    return ScenarioConfig().with_overrides(controller={"variant": variant, "gains": gains},
-                                           timing={"duration_s": duration}, **over)
+    return ScenarioConfig().with_overrides(
+        controller={"variant": variant, "gains": gains}, timing={"duration_s": duration}, **over
+    )
 
 
 @pytest.mark.parametrize("gains", sorted(GAIN_PRESETS))
@@ -58,17 +68,22 @@ def test_compiled_loop_equals_the_frozen_reference(variant, gains):
         assert np.all(np.isnan(run.h)) and np.all(np.isnan(h))
     else:
         assert np.abs(run.h - h).max() <= 1e-12
-    assert np.linalg.norm(x[-1] - x[0]) > 10.0            # the run did something
+    assert np.linalg.norm(x[-1] - x[0]) > 10.0  # the run did something
 
 
-@pytest.mark.parametrize("policy,lag_s,watchdog", [("hold_last", None, 5), ("zero", None, 5),
-                                                   ("hold_last", 0.1, 3), ("zero", 0.5, 2)])
+@pytest.mark.parametrize(
+    "policy,lag_s,watchdog",
+    [("hold_last", None, 5), ("zero", None, 5), ("hold_last", 0.1, 3), ("zero", 0.5, 2)],
+)
 @pytest.mark.parametrize("variant", ["full", "nominal"])
 def test_compiled_estimated_loop_equals_reference_and_arbiter_loop(variant, policy, lag_s, watchdog):
     cfg = scenario(variant, duration=60.0)
-    t, x, u, h, diverged, state = ref.run_closed_loop_estimated(cfg, ERRORS, lag_s=lag_s, watchdog_periods=watchdog,
-                                                                timeout_policy=policy)
-    arb = run_closed_loop_estimated(cfg, ERRORS, lag_s=lag_s, watchdog_periods=watchdog, timeout_policy=policy)
+    t, x, u, h, diverged, state = ref.run_closed_loop_estimated(
+        cfg, ERRORS, lag_s=lag_s, watchdog_periods=watchdog, timeout_policy=policy
+    )
+    arb = run_closed_loop_estimated(
+        cfg, ERRORS, lag_s=lag_s, watchdog_periods=watchdog, timeout_policy=policy
+    )
     run = run_compiled(cfg, LoopConfig(ERRORS, lag_s, policy, watchdog))
     for r in (arb, run):
         assert np.array_equal(r.meta["command_state"], state)
@@ -79,9 +94,9 @@ def test_compiled_estimated_loop_equals_reference_and_arbiter_loop(variant, poli
         assert np.nanmax(np.abs(r.h - h), initial=0.0) <= 1e-12
     assert run.meta["dropped"] == arb.meta["dropped"] > 0 and run.meta["passed"] == arb.meta["passed"]
     kinds = set(np.unique(state))
-    assert 3 in kinds and 2 in kinds                      # lag fill and timeouts happen
+    assert 3 in kinds and 2 in kinds  # lag fill and timeouts happen
     if lag_s is not None and lag_s < ERRORS.delay_s:
-        assert 4 in kinds                                  # every answer stale: the watchdog engages
+        assert 4 in kinds  # every answer stale: the watchdog engages
 
 
 def test_objects_stepped_from_python_equal_the_compiled_loop_bit_for_bit():
@@ -107,7 +122,7 @@ def test_plant_equals_reference_open_loop_tumbling():
         switches += np.linalg.norm(a.x[3:6] - s) > 0.5
         assert rel(a.x, b.x) <= TOL
         assert np.allclose(a.target_state().as_array(), b.target(), rtol=1e-14, atol=0)
-    assert switches >= 2                                    # the shadow switch is exercised
+    assert switches >= 2  # the shadow switch is exercised
 
 
 @pytest.mark.parametrize("mode", ["region", "literal"])
@@ -129,11 +144,14 @@ def test_controller_kernel_equals_reference_on_the_same_inputs(variant, mode):
 
 def _target(arr, plant):
     from rvd.orbit import TargetState
+
     return TargetState(arr[0], 0.0, arr[1], arr[2], arr[3], arr[4])
 
 
 def test_a_diverging_run_ends_where_the_reference_ends():
-    cfg = scenario("nominal", duration=60.0, actuator={"max_force_N": [0.01] * 3}, divergence={"max_position_m": 30.0})
+    cfg = scenario(
+        "nominal", duration=60.0, actuator={"max_force_N": [0.01] * 3}, divergence={"max_position_m": 30.0}
+    )
     t, x, u, h, diverged = ref.run_closed_loop(cfg)
     run = run_closed_loop(cfg)
     assert diverged and run.diverged == diverged and len(run.t) == len(t) < cfg.timing.steps + 1

@@ -114,8 +114,9 @@ class ControllerState(NamedTuple):
 
 def controller_state(nodes: int) -> ControllerState:
     """W_hat(0) = 0, Theta_hat(0) = 0 (D6), nothing held."""
-    return ControllerState(np.zeros((nodes, 6)), np.zeros(12), np.zeros(8 + nodes), np.zeros(len(DIAG_FIELDS)),
-                           np.zeros(32))
+    return ControllerState(
+        np.zeros((nodes, 6)), np.zeros(12), np.zeros(8 + nodes), np.zeros(len(DIAG_FIELDS)), np.zeros(32)
+    )
 
 
 @njit(cache=True)
@@ -131,7 +132,7 @@ def adapt_23(p, st, dt):
     vt = p.vartheta
     g_prev, dec, gain = np.nan, 0.0, 0.0
     for i in range(l):
-        if p.g1[i] != g_prev:      # Gamma_1 is blockwise constant (D5): one exp per block, 5.6 -> 4.5 us/call
+        if p.g1[i] != g_prev:  # Gamma_1 is blockwise constant (D5): one exp per block, 5.6 -> 4.5 us/call
             g_prev = p.g1[i]
             dec = np.exp(-(g_prev * vt * dt))
             gain = (1.0 - dec) / vt if vt > 0.0 else g_prev * dt
@@ -143,7 +144,7 @@ def adapt_23(p, st, dt):
         gain = (1.0 - dec) / vt if vt > 0.0 else p.g2[j] * dt
         z = held[2 + j % 6]
         th = np.tanh(z / p.varpi) * z
-        psi = (1.0 - h_p) * th if j < 6 else h_p * th             # Psi of (22)
+        psi = (1.0 - h_p) * th if j < 6 else h_p * th  # Psi of (22)
         Th[j] = dec * Th[j] + gain * psi
 
 
@@ -158,9 +159,11 @@ def switching_h(p, x, tgt):
     ss = x[3] * x[3] + x[4] * x[4] + x[5] * x[5]
     vv = x[6] * x[6] + x[7] * x[7] + x[8] * x[8]
     ww = x[9] * x[9] + x[10] * x[10] + x[11] * x[11]
-    if p.sw_mode == 0:                                         # region form (D3)
-        return h_region(np.sqrt(rr), np.sqrt(vv), np.sqrt(ss), np.sqrt(ww), abs(tgt[1]), p.sw_bounds, p.sw_order)
-    chi_n = np.sqrt(rr + ss + vv + ww + tgt[1] * tgt[1])      # literal h(y), |y| = iota
+    if p.sw_mode == 0:  # region form (D3)
+        return h_region(
+            np.sqrt(rr), np.sqrt(vv), np.sqrt(ss), np.sqrt(ww), abs(tgt[1]), p.sw_bounds, p.sw_order
+        )
+    chi_n = np.sqrt(rr + ss + vv + ww + tgt[1] * tgt[1])  # literal h(y), |y| = iota
     return h_tilde(p.iota if chi_n > p.chi_eps else 0.0, p.lit_ab[0], p.lit_ab[1], p.sw_order)
 
 
@@ -178,26 +181,47 @@ def nominal_20(p, x, tgt, z2, u):
     ss = s0 * s0 + s1 * s1 + s2 * s2
     # G(sigma) (2) and G_dot along sigma_dot = G omega (D9)
     q = 1.0 - ss
-    G00, G01, G02 = 0.25 * (q + 2.0 * s0 * s0), 0.25 * (-2.0 * s2 + 2.0 * s0 * s1), 0.25 * (2.0 * s1 + 2.0 * s0 * s2)
-    G10, G11, G12 = 0.25 * (2.0 * s2 + 2.0 * s1 * s0), 0.25 * (q + 2.0 * s1 * s1), 0.25 * (-2.0 * s0 + 2.0 * s1 * s2)
-    G20, G21, G22 = 0.25 * (-2.0 * s1 + 2.0 * s2 * s0), 0.25 * (2.0 * s0 + 2.0 * s2 * s1), 0.25 * (q + 2.0 * s2 * s2)
+    G00, G01, G02 = (
+        0.25 * (q + 2.0 * s0 * s0),
+        0.25 * (-2.0 * s2 + 2.0 * s0 * s1),
+        0.25 * (2.0 * s1 + 2.0 * s0 * s2),
+    )
+    G10, G11, G12 = (
+        0.25 * (2.0 * s2 + 2.0 * s1 * s0),
+        0.25 * (q + 2.0 * s1 * s1),
+        0.25 * (-2.0 * s0 + 2.0 * s1 * s2),
+    )
+    G20, G21, G22 = (
+        0.25 * (-2.0 * s1 + 2.0 * s2 * s0),
+        0.25 * (2.0 * s0 + 2.0 * s2 * s1),
+        0.25 * (q + 2.0 * s2 * s2),
+    )
     d0 = G00 * w0 + G01 * w1 + G02 * w2
     d1 = G10 * w0 + G11 * w1 + G12 * w2
     d2 = G20 * w0 + G21 * w1 + G22 * w2
     sd = s0 * d0 + s1 * d1 + s2 * d2
-    H00, H01, H02 = 0.25 * (-2.0 * sd + 4.0 * d0 * s0), 0.25 * (-2.0 * d2 + 2.0 * (d0 * s1 + s0 * d1)), \
-        0.25 * (2.0 * d1 + 2.0 * (d0 * s2 + s0 * d2))
-    H10, H11, H12 = 0.25 * (2.0 * d2 + 2.0 * (d1 * s0 + s1 * d0)), 0.25 * (-2.0 * sd + 4.0 * d1 * s1), \
-        0.25 * (-2.0 * d0 + 2.0 * (d1 * s2 + s1 * d2))
-    H20, H21, H22 = 0.25 * (-2.0 * d1 + 2.0 * (d2 * s0 + s2 * d0)), 0.25 * (2.0 * d0 + 2.0 * (d2 * s1 + s2 * d1)), \
-        0.25 * (-2.0 * sd + 4.0 * d2 * s2)
+    H00, H01, H02 = (
+        0.25 * (-2.0 * sd + 4.0 * d0 * s0),
+        0.25 * (-2.0 * d2 + 2.0 * (d0 * s1 + s0 * d1)),
+        0.25 * (2.0 * d1 + 2.0 * (d0 * s2 + s0 * d2)),
+    )
+    H10, H11, H12 = (
+        0.25 * (2.0 * d2 + 2.0 * (d1 * s0 + s1 * d0)),
+        0.25 * (-2.0 * sd + 4.0 * d1 * s1),
+        0.25 * (-2.0 * d0 + 2.0 * (d1 * s2 + s1 * d2)),
+    )
+    H20, H21, H22 = (
+        0.25 * (-2.0 * d1 + 2.0 * (d2 * s0 + s2 * d0)),
+        0.25 * (2.0 * d0 + 2.0 * (d2 * s1 + s2 * d1)),
+        0.25 * (-2.0 * sd + 4.0 * d2 * s2),
+    )
     # C^T z1 = [r; G^T sigma], z2 = x2 + K1 C^T z1 (11)
     g0 = G00 * s0 + G10 * s1 + G20 * s2
     g1 = G01 * s0 + G11 * s1 + G21 * s2
     g2 = G02 * s0 + G12 * s1 + G22 * s2
     z2[0], z2[1], z2[2] = v0 + K1[0] * r0, v1 + K1[1] * r1, v2 + K1[2] * r2
     z2[3], z2[4], z2[5] = w0 + K1[3] * g0, w1 + K1[4] * g1, w2 + K1[5] * g2
-    c00, _, c02, c10, _, c12, c20, _, c22 = mrp_dcm_entries(s0, s1, s2)   # columns 0 and 2 of R_t^p (3)
+    c00, _, c02, c10, _, c12, c20, _, c22 = mrp_dcm_entries(s0, s1, s2)  # columns 0 and 2 of R_t^p (3)
     wt0, wt1, wt2 = c02 * nu_dot, c12 * nu_dot, c22 * nu_dot
     p0, p1, p2 = w0 + wt0, w1 + wt1, w2 + wt2
     rp0, rp1, rp2 = r0 + c00 * r_t, r1 + c10 * r_t, r2 + c20 * r_t
@@ -223,14 +247,24 @@ def nominal_20(p, x, tgt, z2, u):
     jt0 = J[0, 0] * wt0 + J[0, 1] * wt1 + J[0, 2] * wt2
     jt1 = J[1, 0] * wt0 + J[1, 1] * wt1 + J[1, 2] * wt2
     jt2 = J[2, 0] * wt0 + J[2, 1] * wt1 + J[2, 2] * wt2
-    a0, a1, a2 = c02 * nu_ddot, c12 * nu_ddot, c22 * nu_ddot              # w_t_dot
-    n3 = (J[0, 0] * k3 + J[0, 1] * k4 + J[0, 2] * k5) - (wt1 * jt2 - wt2 * jt1) \
+    a0, a1, a2 = c02 * nu_ddot, c12 * nu_ddot, c22 * nu_ddot  # w_t_dot
+    n3 = (
+        (J[0, 0] * k3 + J[0, 1] * k4 + J[0, 2] * k5)
+        - (wt1 * jt2 - wt2 * jt1)
         - (J[0, 0] * a0 + J[0, 1] * a1 + J[0, 2] * a2)
-    n4 = (J[1, 0] * k3 + J[1, 1] * k4 + J[1, 2] * k5) - (wt2 * jt0 - wt0 * jt2) \
+    )
+    n4 = (
+        (J[1, 0] * k3 + J[1, 1] * k4 + J[1, 2] * k5)
+        - (wt2 * jt0 - wt0 * jt2)
         - (J[1, 0] * a0 + J[1, 1] * a1 + J[1, 2] * a2)
-    n5 = (J[2, 0] * k3 + J[2, 1] * k4 + J[2, 2] * k5) - (wt0 * jt1 - wt1 * jt0) \
+    )
+    n5 = (
+        (J[2, 0] * k3 + J[2, 1] * k4 + J[2, 2] * k5)
+        - (wt0 * jt1 - wt1 * jt0)
         - (J[2, 0] * a0 + J[2, 1] * a1 + J[2, 2] * a2)
-    # D^ x2 = [-m omega_p x v; -C_r omega], C_r omega = J (w_t x omega) + w_t x J omega - (J omega_p) x omega (4)
+    )
+    # D^ x2 = [-m omega_p x v; -C_r omega] with (4):
+    # C_r omega = J (w_t x omega) + w_t x J omega - (J omega_p) x omega
     x0, x1, x2 = wt1 * w2 - wt2 * w1, wt2 * w0 - wt0 * w2, wt0 * w1 - wt1 * w0
     jw0 = J[0, 0] * w0 + J[0, 1] * w1 + J[0, 2] * w2
     jw1 = J[1, 0] * w0 + J[1, 1] * w1 + J[1, 2] * w2
@@ -251,14 +285,14 @@ def nominal_20(p, x, tgt, z2, u):
 
 @njit(cache=True)
 def adaptive_20(p, st, x, tgt, h, z2, u):
-    """Add the adaptive terms of (20) to u: (1 - h)(-W_hat^T Phi - Tanh(z2/varpi) eps_hat) + h(-Tanh gamma_hat).
+    """Add the adaptive terms of (20) to u: (1 - h)(-W_hat^T Phi - Tanh(z2/varpi) eps_hat) - h Tanh gamma_hat.
 
     Phi(y) with y = iota chi / |chi| (D21), chi = [x1, x2, nu], is evaluated only where it acts
     (h < 1). Keeps (h, z2, Phi) for the next (23) and fills the diagnostics.
     """
     W, Th, held, diag, wk = st.W_hat, st.Theta_hat, st.held, st.diag, st.work
     l = p.centres.shape[0]
-    phi = held[8:8 + l]
+    phi = held[8 : 8 + l]
     nn = wk[19:25]
     for j in range(6):
         nn[j] = 0.0
@@ -281,7 +315,7 @@ def adaptive_20(p, st, x, tgt, h, z2, u):
     held[1] = h
     diag[0] = h
     for j in range(6):
-        th = np.tanh(z2[j] / p.varpi)                              # Tanh(z2 / varpi), D7
+        th = np.tanh(z2[j] / p.varpi)  # Tanh(z2 / varpi), D7
         term = (1.0 - h) * (-nn[j] - th * Th[j]) + h * (-th * Th[6 + j])
         u[j] += term
         held[2 + j] = z2[j]
@@ -325,7 +359,7 @@ class BacksteppingController:
     """The paper's controller (variant ``full``) and its baselines, with their adaptive state."""
 
     def __init__(self, cfg: ScenarioConfig, variant: str | None = None, network: RBFNetwork | None = None):
-        """``network``: the RBF network of ``cfg.network`` when already built (a campaign worker caches it)."""
+        """``network``: the RBF network of ``cfg.network`` if built already (a campaign worker caches it)."""
         self.cfg = cfg
         self.variant = variant or cfg.controller.variant
         if self.variant not in VARIANT_CODE:
@@ -339,10 +373,24 @@ class BacksteppingController:
         self._g1 = nc.gamma1_per_node()
         self._g2 = nc.gamma2_diag()
         self.params = ControllerParams(
-            self.m_hat, np.ascontiguousarray(self.J_hat, dtype=float), self.K1, self.K2, int(self.code),
-            0 if sc.mode == "region" else 1, np.ascontiguousarray(sc.bounds()), int(sc.order), np.asarray(sc.literal_ab, float),
-            self.network.centres, self.network.inv_eta2, float(nc.iota), float(nc.chi_epsilon), float(nc.varpi),
-            self._g1, self._g2, float(nc.vartheta))
+            self.m_hat,
+            np.ascontiguousarray(self.J_hat, dtype=float),
+            self.K1,
+            self.K2,
+            int(self.code),
+            0 if sc.mode == "region" else 1,
+            np.ascontiguousarray(sc.bounds()),
+            int(sc.order),
+            np.asarray(sc.literal_ab, float),
+            self.network.centres,
+            self.network.inv_eta2,
+            float(nc.iota),
+            float(nc.chi_epsilon),
+            float(nc.varpi),
+            self._g1,
+            self._g2,
+            float(nc.vartheta),
+        )
         self.reset()
 
     def reset(self) -> None:

@@ -38,11 +38,14 @@ class EstimatorConfig:
 
 
     def error_arrays(self):
-        """(bias (12,) in state order [r, attitude rotation vector, v, omega], sd (4,) [r, attitude, v, omega])."""
-        bias = np.concatenate([self.position_bias_m, self.attitude_bias_rad, self.velocity_bias_mps,
-                               self.rate_bias_radps]).astype(float)
-        return bias, np.array([self.position_noise_m, self.attitude_noise_rad, self.velocity_noise_mps,
-                               self.rate_noise_radps], dtype=float)
+        """(bias (12,) in state order [r, attitude rotation vector, v, omega], sd (4,) in the same order)."""
+        bias = np.concatenate(
+            [self.position_bias_m, self.attitude_bias_rad, self.velocity_bias_mps, self.rate_bias_radps]
+        ).astype(float)
+        return bias, np.array(
+            [self.position_noise_m, self.attitude_noise_rad, self.velocity_noise_mps, self.rate_noise_radps],
+            dtype=float,
+        )
 
 
 @njit(cache=True)
@@ -63,7 +66,7 @@ def rotvec_to_dcm(phi: np.ndarray) -> np.ndarray:
 
 @njit(cache=True)
 def corrupt_into(x, bias, sd, z, out, C):
-    """out = x with biases and noise: ``bias``, ``sd`` of :meth:`EstimatorConfig.error_arrays`; C (3, 3) scratch.
+    """out = x with biases and noise (``bias``, ``sd``: :meth:`EstimatorConfig.error_arrays`); C: 3x3 scratch.
 
     z (12,) standard normals in the order :class:`EstimatorModel` draws them: r, v, omega, attitude.
     The attitude error is the rotation phi = bias + sd z composed onto sigma (as DCMs, then Shepperd).
@@ -107,10 +110,10 @@ class EstimatorModel:
         return not (self.cfg.dropout_probability > 0.0 and self.rng.random() < self.cfg.dropout_probability)
 
     def _draw_noise(self) -> np.ndarray:
-        return self.rng.standard_normal(12)         # the same numbers as four draws of 3 (r, v, omega, attitude)
+        return self.rng.standard_normal(12)  # the same numbers as four draws of 3 (r, v, omega, attitude)
 
     def predraw(self, samples: int):
-        """(kept (samples,) bool, z (samples, 12)): the draws of ``samples`` pushes, in push order (z = 0 where dropped)."""
+        """(kept (samples,) bool, z (samples, 12)): the draws of ``samples`` pushes in order (0: dropped)."""
         if not self.cfg.dropout_probability > 0.0:
             return np.ones(samples, dtype=np.bool_), self.rng.standard_normal((samples, 12))
         kept = np.zeros(samples, dtype=np.bool_)
@@ -124,7 +127,9 @@ class EstimatorModel:
     def corrupt(self, x: np.ndarray) -> np.ndarray:
         """x (12,) with noise and biases applied."""
         y = np.empty(12)
-        corrupt_into(np.asarray(x, dtype=float), self._bias, self._sd, self._draw_noise(), y, np.empty((3, 3)))
+        corrupt_into(
+            np.asarray(x, dtype=float), self._bias, self._sd, self._draw_noise(), y, np.empty((3, 3))
+        )
         return y
 
     def push(self, stamp_ns: int, x: np.ndarray, now_ns: int) -> None:
@@ -144,9 +149,16 @@ class EstimatorModel:
         return out
 
 
-def run_closed_loop_estimated(scenario, est_cfg: EstimatorConfig | None = None, *, lag_s: float | None = None,
-                              watchdog_periods: int = 5, timeout_policy: str = "hold_last", controller=None,
-                              label: str = ""):
+def run_closed_loop_estimated(
+    scenario,
+    est_cfg: EstimatorConfig | None = None,
+    *,
+    lag_s: float | None = None,
+    watchdog_periods: int = 5,
+    timeout_policy: str = "hold_last",
+    controller=None,
+    label: str = "",
+):
     """The in-process loop with the estimator model between plant and controller (lockstep rule).
 
     What the ROS nodes do in ``lockstep`` mode, step for step (docs/interfaces.md), through the
@@ -181,8 +193,15 @@ def run_closed_loop_estimated(scenario, est_cfg: EstimatorConfig | None = None, 
     K = cfg.timing.steps
     lag = lag_steps(est.cfg.delay_s if lag_s is None else lag_s, T)
     limits = cfg.actuator.limits()
-    arbiter = CommandArbiter(K, T_ns, mode="lockstep", lag_steps=lag, timeout_policy=timeout_policy,
-                             watchdog_periods=watchdog_periods, limits=limits)
+    arbiter = CommandArbiter(
+        K,
+        T_ns,
+        mode="lockstep",
+        lag_steps=lag,
+        timeout_policy=timeout_policy,
+        watchdog_periods=watchdog_periods,
+        limits=limits,
+    )
     has_h = hasattr(ctrl, "diag") and getattr(ctrl, "variant", "") != "nominal"
     t = np.arange(K + 1) * T_ns / 1e9
     x = np.empty((K + 1, 12))
@@ -220,11 +239,19 @@ def run_closed_loop_estimated(scenario, est_cfg: EstimatorConfig | None = None, 
     x[n] = plant.x
     if diverged is None:
         targets[K * T_ns] = plant.target_state()
-        est.push(K * T_ns, plant.x, K * T_ns)          # the final state is published too (its answer is not applied)
+        est.push(K * T_ns, plant.x, K * T_ns)  # the final state is published too (its answer is not applied)
         for s, y in est.pop_ready(K * T_ns):
             answer(s, y)
     state = arbiter.state[:n]
     assert not (state == StepState.NONE).any()
-    return RunSeries(t=t[:n + 1], x=x[:n + 1], u=arbiter.applied[:n], h=h[:n], label=label,
-                     diverged=diverged, meta=dict(command_state=state, dropped=est.dropped, passed=est.passed,
-                                                  lag_steps=lag, **arbiter.values()))
+    return RunSeries(
+        t=t[: n + 1],
+        x=x[: n + 1],
+        u=arbiter.applied[:n],
+        h=h[:n],
+        label=label,
+        diverged=diverged,
+        meta=dict(
+            command_state=state, dropped=est.dropped, passed=est.passed, lag_steps=lag, **arbiter.values()
+        ),
+    )

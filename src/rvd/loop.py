@@ -33,47 +33,53 @@ from .orbit import KeplerOrbit, target_array_into, target_params
 from .plant import initial_state, plant_params, rk4_steps, rk4_work
 from .safety import divergence_code, divergence_limits, divergence_reason, lag_steps, saturate_into
 
-_ANSWERED, _HELD, _LAG_FILL, _WATCHDOG = (int(StepState.ANSWERED), int(StepState.HELD), int(StepState.LAG_FILL),
-                                          int(StepState.WATCHDOG))
-CHUNK_STEPS = 250          # control steps per kernel call (progress and wall-time checks between calls)
+_ANSWERED, _HELD, _LAG_FILL, _WATCHDOG = (
+    int(StepState.ANSWERED),
+    int(StepState.HELD),
+    int(StepState.LAG_FILL),
+    int(StepState.WATCHDOG),
+)
+CHUNK_STEPS = 250  # control steps per kernel call (progress and wall-time checks between calls)
 
 
 class EstimatorArrays(NamedTuple):
     """The estimator error model and lockstep rules of a run, as the kernel takes them."""
-    mode: int               # 0: truth to the controller (run_closed_loop); 1: estimator + lockstep rules
-    bias: np.ndarray        # (12,) EstimatorConfig.error_arrays()
-    sd: np.ndarray          # (4,)
-    kept: np.ndarray        # (K + 1,) bool: sample k not dropped
-    z: np.ndarray           # (K + 1, 12) its standard normals
-    release: int            # L: the sample of step j is released at step j + L
-    lag: int                # D: command lag [steps]
-    hold_last: bool         # timeout policy
-    watchdog: int           # N [steps]
-    period_ns: int          # T [ns]
+
+    mode: int  # 0: truth to the controller (run_closed_loop); 1: estimator + lockstep rules
+    bias: np.ndarray  # (12,) EstimatorConfig.error_arrays()
+    sd: np.ndarray  # (4,)
+    kept: np.ndarray  # (K + 1,) bool: sample k not dropped
+    z: np.ndarray  # (K + 1, 12) its standard normals
+    release: int  # L: the sample of step j is released at step j + L
+    lag: int  # D: command lag [steps]
+    hold_last: bool  # timeout policy
+    watchdog: int  # N [steps]
+    period_ns: int  # T [ns]
 
 
 class LoopBuffers(NamedTuple):
     """Work buffers and the loop's carried state between chunks."""
-    work: np.ndarray        # rk4_work()
-    kin: np.ndarray         # (3, 4)
-    tgt: np.ndarray         # (6,) target now
-    tgts: np.ndarray        # (K + 1, 6) target per stamp (estimated loop)
-    ys: np.ndarray          # (K + 1, 12) corrupted samples per stamp (estimated loop)
-    u: np.ndarray           # (6,) controller output
-    ua: np.ndarray          # (6,) applied wrench
-    mask: np.ndarray        # (6,) bool
-    C: np.ndarray           # (3, 3) scratch of the estimator
-    f: np.ndarray           # (1,) [t of the last controller call (NaN: none)]
-    i: np.ndarray           # (3,) [watchdog streak, samples dropped, samples released]
+
+    work: np.ndarray  # rk4_work()
+    kin: np.ndarray  # (3, 4)
+    tgt: np.ndarray  # (6,) target now
+    tgts: np.ndarray  # (K + 1, 6) target per stamp (estimated loop)
+    ys: np.ndarray  # (K + 1, 12) corrupted samples per stamp (estimated loop)
+    u: np.ndarray  # (6,) controller output
+    ua: np.ndarray  # (6,) applied wrench
+    mask: np.ndarray  # (6,) bool
+    C: np.ndarray  # (3, 3) scratch of the estimator
+    f: np.ndarray  # (1,) [t of the last controller call (NaN: none)]
+    i: np.ndarray  # (3,) [watchdog streak, samples dropped, samples released]
 
 
 class LoopOutputs(NamedTuple):
-    t: np.ndarray           # (K + 1,) [s]
-    x: np.ndarray           # (K + 1, 12)
-    u: np.ndarray           # (K, 6) applied wrench
-    h: np.ndarray           # (K,) NaN where none
-    diag: np.ndarray        # (K, len(DIAG_FIELDS))
-    state: np.ndarray       # (K,) int8 StepState
+    t: np.ndarray  # (K + 1,) [s]
+    x: np.ndarray  # (K + 1, 12)
+    u: np.ndarray  # (K, 6) applied wrench
+    h: np.ndarray  # (K,) NaN where none
+    diag: np.ndarray  # (K, len(DIAG_FIELDS))
+    state: np.ndarray  # (K,) int8 StepState
 
 
 @njit(cache=True)
@@ -106,7 +112,7 @@ def run_steps(k0, k1, K, n_sub, x, pp, cp, cs, tp, lim, div_lim, est, b, out, ha
     """
     for k in range(k0, k1):
         out.x[k, :] = x
-        t_plant = (k * n_sub) * pp.h                        # Plant.t = k_plant * h
+        t_plant = (k * n_sub) * pp.h  # Plant.t = k_plant * h
         target_array_into(t_plant, tp, b.tgt)
         if est.mode == 0:
             out.t[k] = t_plant
@@ -124,11 +130,11 @@ def run_steps(k0, k1, K, n_sub, x, pp, cp, cs, tp, lim, div_lim, est, b, out, ha
             if k < est.lag:
                 out.state[k] = _LAG_FILL
                 b.ua[:] = 0.0
-            elif answered and k - est.release >= k - est.lag:      # a stamp in the window [t_k - D, t_k]
+            elif answered and k - est.release >= k - est.lag:  # a stamp in the window [t_k - D, t_k]
                 out.state[k] = _ANSWERED
                 b.i[0] = 0
                 b.ua[:] = b.u
-            else:                                                    # lockstep timeout
+            else:  # lockstep timeout
                 b.i[0] += 1
                 if b.i[0] >= est.watchdog:
                     out.state[k] = _WATCHDOG
@@ -136,7 +142,7 @@ def run_steps(k0, k1, K, n_sub, x, pp, cp, cs, tp, lim, div_lim, est, b, out, ha
                 else:
                     out.state[k] = _HELD
                     if not est.hold_last:
-                        b.ua[:] = 0.0                                # hold_last: the previous wrench stays
+                        b.ua[:] = 0.0  # hold_last: the previous wrench stays
         out.diag[k, :] = cs.diag
         out.u[k, :] = b.ua
         rk4_steps(x, t_plant, b.ua, n_sub, pp, b.work, b.kin)
@@ -169,13 +175,28 @@ def estimator_arrays(loop, steps: int, period_s: float) -> EstimatorArrays:
     lag = lag_steps(ec.delay_s if loop.command_lag_s is None else loop.command_lag_s, period_s)
     if not 0 <= lag < steps:
         raise ValueError(f"a command lag of {lag} steps needs more than {lag} steps")
-    return EstimatorArrays(1, bias, sd, kept, z, lag_steps(ec.delay_s, period_s), lag,
-                           loop.timeout_policy == "hold_last", int(loop.watchdog_periods),
-                           int(round(period_s * 1e9)))
+    return EstimatorArrays(
+        1,
+        bias,
+        sd,
+        kept,
+        z,
+        lag_steps(ec.delay_s, period_s),
+        lag,
+        loop.timeout_policy == "hold_last",
+        int(loop.watchdog_periods),
+        int(round(period_s * 1e9)),
+    )
 
 
-def run_compiled(cfg, loop=None, controller: BacksteppingController | None = None, label: str = "",
-                 on_chunk=None, wall_limit_s: float | None = None):
+def run_compiled(
+    cfg,
+    loop=None,
+    controller: BacksteppingController | None = None,
+    label: str = "",
+    on_chunk=None,
+    wall_limit_s: float | None = None,
+):
     """One run of scenario ``cfg`` (with the estimator and lockstep settings ``loop``, or the truth loop).
 
     Returns a :class:`rvd.simulation.RunSeries`; ``meta`` holds ``command_state`` and the estimator's
@@ -183,6 +204,7 @@ def run_compiled(cfg, loop=None, controller: BacksteppingController | None = Non
     ``wall_limit_s`` raises :class:`WallTimeExceeded` when a run computes for longer.
     """
     from .simulation import RunSeries
+
     ctrl = controller if controller is not None else BacksteppingController(cfg)
     ctrl.reset()
     T, K = cfg.timing.control_period_s, cfg.timing.steps
@@ -191,19 +213,51 @@ def run_compiled(cfg, loop=None, controller: BacksteppingController | None = Non
     est = estimator_arrays(loop, K, T)
     lim = cfg.actuator.limits()
     m = est.kept.shape[0] if est.mode else 1
-    b = LoopBuffers(rk4_work(), np.empty((3, 4)), np.empty(6), np.empty((m, 6)), np.zeros((m, 12)), np.zeros(6),
-                    np.zeros(6), np.zeros(6, dtype=np.bool_), np.empty((3, 3)), np.array([np.nan]), np.zeros(3, dtype=np.int64))
+    b = LoopBuffers(
+        rk4_work(),
+        np.empty((3, 4)),
+        np.empty(6),
+        np.empty((m, 6)),
+        np.zeros((m, 12)),
+        np.zeros(6),
+        np.zeros(6),
+        np.zeros(6, dtype=np.bool_),
+        np.empty((3, 3)),
+        np.array([np.nan]),
+        np.zeros(3, dtype=np.int64),
+    )
     n_sub = int(round(T / pp.h))
-    out = LoopOutputs(np.empty(K + 1), np.empty((K + 1, 12)), np.empty((K, 6)), np.full(K, np.nan),
-                      np.zeros((K, len(DIAG_FIELDS))), np.zeros(K, dtype=np.int8))
+    out = LoopOutputs(
+        np.empty(K + 1),
+        np.empty((K + 1, 12)),
+        np.empty((K, 6)),
+        np.full(K, np.nan),
+        np.zeros((K, len(DIAG_FIELDS))),
+        np.zeros(K, dtype=np.int8),
+    )
     x = initial_state(cfg)
     has_h = ctrl.variant != "nominal"
     div_lim = divergence_limits(cfg.divergence)
     wall0 = time.perf_counter()
     k, code = 0, 0
     while k < K and code == 0:
-        k, code = run_steps(k, min(K, k + CHUNK_STEPS), K, n_sub, x, pp, ctrl.params, ctrl.state, tp, lim, div_lim, est,
-                            b, out, has_h)
+        k, code = run_steps(
+            k,
+            min(K, k + CHUNK_STEPS),
+            K,
+            n_sub,
+            x,
+            pp,
+            ctrl.params,
+            ctrl.state,
+            tp,
+            lim,
+            div_lim,
+            est,
+            b,
+            out,
+            has_h,
+        )
         if on_chunk is not None:
             on_chunk(k, K)
         if wall_limit_s is not None and k < K and code == 0 and time.perf_counter() - wall0 > wall_limit_s:
@@ -216,15 +270,23 @@ def run_compiled(cfg, loop=None, controller: BacksteppingController | None = Non
         if code == 0:
             finish_estimated(K, x, ctrl.params, ctrl.state, tp, lim, est, b, out, has_h, (K * n_sub) * pp.h)
     else:
-        t = out.t[:n + 1]
+        t = out.t[: n + 1]
         t[n] = (n * n_sub) * pp.h
     h = out.h[:n].copy() if has_h else np.full(n, np.nan)
     meta = dict(command_state=out.state[:n].copy())
     if est.mode:
         meta.update(dropped=int(b.i[1]), passed=int(b.i[2]), lag_steps=est.lag)
     ctrl._t_last = None if np.isnan(b.f[0]) else float(b.f[0])
-    return RunSeries(t=t.copy(), x=out.x[:n + 1].copy(), u=out.u[:n].copy(), h=h, label=label,
-                     diag=out.diag[:n].copy(), meta=meta, diverged=diverged)
+    return RunSeries(
+        t=t.copy(),
+        x=out.x[: n + 1].copy(),
+        u=out.u[:n].copy(),
+        h=h,
+        label=label,
+        diag=out.diag[:n].copy(),
+        meta=meta,
+        diverged=diverged,
+    )
 
 
 class WallTimeExceeded(RuntimeError):

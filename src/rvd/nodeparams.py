@@ -42,10 +42,19 @@ class LoopConfig:
 
     def node_sections(self) -> dict:
         """The ``state_estimator`` and ``plant_sim`` sections of a parameter file for this loop."""
-        est = {k: (list(v) if isinstance(v, list) else v) for k, v in dataclasses.asdict(self.estimator).items()}
-        return {"state_estimator": {"ros__parameters": {"estimator": est}},
-                "plant_sim": {"ros__parameters": {"command_lag_s": self.lag_s(), "timeout_policy": self.timeout_policy,
-                                                  "watchdog_periods": self.watchdog_periods}}}
+        est = {
+            k: (list(v) if isinstance(v, list) else v) for k, v in dataclasses.asdict(self.estimator).items()
+        }
+        return {
+            "state_estimator": {"ros__parameters": {"estimator": est}},
+            "plant_sim": {
+                "ros__parameters": {
+                    "command_lag_s": self.lag_s(),
+                    "timeout_policy": self.timeout_policy,
+                    "watchdog_periods": self.watchdog_periods,
+                }
+            },
+        }
 
     def to_yaml(self) -> str:
         return yaml.safe_dump(self.node_sections(), sort_keys=False)
@@ -66,8 +75,11 @@ def estimator_from_dict(d: dict, prefix: str = "estimator") -> EstimatorConfig:
         if k not in names:
             raise ConfigError(f"{name}: unknown key (known: {', '.join(sorted(names))})")
         if k in _VECTORS:
-            if (not isinstance(v, (list, tuple)) or len(v) != 3
-                    or not all(_is_number(a) and math.isfinite(a) for a in v)):
+            if (
+                not isinstance(v, (list, tuple))
+                or len(v) != 3
+                or not all(_is_number(a) and math.isfinite(a) for a in v)
+            ):
                 raise ConfigError(f"{name}: must be a list of 3 finite numbers, got {v!r}")
             kw[k] = [float(a) for a in v]
         elif k == "seed":
@@ -98,7 +110,9 @@ def loop_from_dict(d: dict, prefix: str = "loop") -> LoopConfig:
         raise ConfigError(f"{_name(prefix, 'command_lag_s')}: must be a number >= 0, got {lag!r}")
     policy = d.get("timeout_policy", "hold_last")
     if policy not in TIMEOUT_POLICIES:
-        raise ConfigError(f"{_name(prefix, 'timeout_policy')}: must be one of {', '.join(TIMEOUT_POLICIES)}, got {policy!r}")
+        raise ConfigError(
+            f"{_name(prefix, 'timeout_policy')}: must be one of {', '.join(TIMEOUT_POLICIES)}, got {policy!r}"
+        )
     wd = d.get("watchdog_periods", 5)
     if isinstance(wd, bool) or not isinstance(wd, int) or wd < 1:
         raise ConfigError(f"{_name(prefix, 'watchdog_periods')}: must be an integer >= 1, got {wd!r}")
@@ -107,7 +121,7 @@ def loop_from_dict(d: dict, prefix: str = "loop") -> LoopConfig:
 
 
 def loop_from_parameter_file(doc: Any, path: str = "<yaml>") -> LoopConfig:
-    """The LoopConfig of a parameter file's ``state_estimator`` and ``plant_sim`` sections (defaults if absent).
+    """The LoopConfig of a parameter file's ``state_estimator`` and ``plant_sim`` sections (or defaults).
 
     Only the names above are read; the nodes check their other parameters themselves.
     """
@@ -139,6 +153,7 @@ def _is_number(v) -> bool:
 def load_loop(path) -> LoopConfig:
     """The LoopConfig of a parameter file (None: the defaults, the truth loop)."""
     from .config import read_parameter_file
+
     if path is None:
         return LoopConfig()
     return loop_from_parameter_file(read_parameter_file(path), str(path))

@@ -33,10 +33,18 @@ def plant_params(cfg) -> PlantParams:
     """The true model of :class:`rvd.config.ScenarioConfig` ``cfg``."""
     orbit = KeplerOrbit.from_config(cfg.orbit)
     J = np.array(cfg.spacecraft.inertia_matrix(), dtype=float)
-    amp = np.concatenate([cfg.disturbance.force_amplitude_N, cfg.disturbance.torque_amplitude_Nm]).astype(float)
-    return PlantParams(float(cfg.spacecraft.mass_kg), J, np.linalg.inv(J),
-                       np.array([orbit.mu, orbit.a, orbit.e, orbit.M0]), orbit.mean_motion * cfg.disturbance.frequency_scale,
-                       amp, float(cfg.timing.plant_step_s))
+    amp = np.concatenate([cfg.disturbance.force_amplitude_N, cfg.disturbance.torque_amplitude_Nm]).astype(
+        float
+    )
+    return PlantParams(
+        float(cfg.spacecraft.mass_kg),
+        J,
+        np.linalg.inv(J),
+        np.array([orbit.mu, orbit.a, orbit.e, orbit.M0]),
+        orbit.mean_motion * cfg.disturbance.frequency_scale,
+        amp,
+        float(cfg.timing.plant_step_s),
+    )
 
 
 def rk4_work() -> np.ndarray:
@@ -89,7 +97,7 @@ def rk4_steps(x, t0, u, n_steps, p, work, kin):
         for i in range(12):
             x[i] = x[i] + (h / 6.0) * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
         ss = x[3] * x[3] + x[4] * x[4] + x[5] * x[5]
-        if ss > 1.0:                                   # shadow set -sigma/|sigma|^2 (D16)
+        if ss > 1.0:  # shadow set -sigma/|sigma|^2 (D16)
             for i in range(3, 6):
                 x[i] = -x[i] / ss
         t = t + h
@@ -100,8 +108,15 @@ def rk4_steps(x, t0, u, n_steps, p, work, kin):
 def rk4_propagate(x, t0, u, h, n_steps, m, J, J_inv, orb, dist_n, dist_amp):
     """n_steps RK4 steps of size h [s] (may be negative) from t0 with u held: the new state (a copy)."""
     y = x.copy()
-    rk4_steps(y, t0, u, n_steps, PlantParams(m, J, J_inv, orb, dist_n, dist_amp, h), np.empty((6, 12)),
-              np.empty((3, 4)))
+    rk4_steps(
+        y,
+        t0,
+        u,
+        n_steps,
+        PlantParams(m, J, J_inv, orb, dist_n, dist_amp, h),
+        np.empty((6, 12)),
+        np.empty((3, 4)),
+    )
     return y
 
 
@@ -113,7 +128,12 @@ class Plant:
         self.cfg = cfg
         self.orbit = KeplerOrbit.from_config(cfg.orbit)
         self.params = plant_params(cfg)
-        self._orb, self._m, self._J, self._J_inv = self.params.orb, self.params.m, self.params.J, self.params.J_inv
+        self._orb, self._m, self._J, self._J_inv = (
+            self.params.orb,
+            self.params.m,
+            self.params.J,
+            self.params.J_inv,
+        )
         self._dist_amp, self._dist_n = self.params.dist_amp, self.params.dist_n
         self._target = target_params(self.orbit)
         self.h = self.params.h
@@ -135,7 +155,7 @@ class Plant:
     def step(self, u, dt: float) -> np.ndarray:
         """Advance by dt [s] (a whole number of plant steps) holding u (6,) constant; the new state."""
         n = self.substeps(dt)
-        x = np.array(self.x, dtype=float)           # a new array: callers may keep the old one
+        x = np.array(self.x, dtype=float)  # a new array: callers may keep the old one
         rk4_steps(x, self.t, np.asarray(u, dtype=float), n, self.params, self._work, self._kin)
         self.x = x
         self.k += n

@@ -90,7 +90,7 @@ def saturate_into(u, limits, out, mask):
 
 
 def saturate(u: np.ndarray, limits: np.ndarray):
-    """Clip u (6,) per axis to +-limits (6,); returns (u_clipped, mask of saturated axes) (:func:`saturate_into`)."""
+    """Clip u (6,) per axis to +-limits (6,): (u_clipped, mask of saturated axes), :func:`saturate_into`."""
     u = np.asarray(u, float)
     out, mask = np.empty(u.shape), np.empty(u.shape, dtype=np.bool_)
     saturate_into(u, np.asarray(limits, float), out, mask)
@@ -123,11 +123,11 @@ class CommandWatchdog:
         if int(periods) != periods or periods < 1:
             raise ValueError(f"watchdog periods must be an integer >= 1, got {periods!r}")
         self.periods = int(periods)
-        self.streak = 0          # consecutive steps ended without a fresh command
-        self.active = False      # zero wrench being applied
-        self.trips = 0           # times it engaged
-        self.zero_steps = 0      # steps over which it applied the zero wrench
-        self.releases = 0        # times commands came back while it was engaged
+        self.streak = 0  # consecutive steps ended without a fresh command
+        self.active = False  # zero wrench being applied
+        self.trips = 0  # times it engaged
+        self.zero_steps = 0  # steps over which it applied the zero wrench
+        self.releases = 0  # times commands came back while it was engaged
         self._fresh = False
 
     def command(self) -> None:
@@ -189,8 +189,10 @@ def divergence_reason(x, cfg) -> str | None:
     if code == DIVERGED_NON_FINITE:
         return "non-finite state"
     i = {DIVERGED_POSITION: 0, DIVERGED_VELOCITY: 6, DIVERGED_RATE: 9}[code]
-    n = float(np.sqrt(x[i:i + 3] @ x[i:i + 3]))
-    name, unit, lim = {DIVERGED_POSITION: ("|r|", "m", cfg.max_position_m),
-                       DIVERGED_VELOCITY: ("|v|", "m/s", cfg.max_velocity_mps),
-                       DIVERGED_RATE: ("|omega|", "rad/s", cfg.max_rate_radps)}[code]
+    n = float(np.sqrt(x[i : i + 3] @ x[i : i + 3]))
+    name, unit, lim = {
+        DIVERGED_POSITION: ("|r|", "m", cfg.max_position_m),
+        DIVERGED_VELOCITY: ("|v|", "m/s", cfg.max_velocity_mps),
+        DIVERGED_RATE: ("|omega|", "rad/s", cfg.max_rate_radps),
+    }[code]
     return f"{name} = {n:.3g} {unit} > {lim:g} {unit}"

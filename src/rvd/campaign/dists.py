@@ -52,8 +52,14 @@ class Distribution:
             lo, hi = a.get("low", -np.inf), a.get("high", np.inf)
             if np.isinf(lo) and np.isinf(hi):
                 return a["mean"] + a["std"] * rng.standard_normal(n)
-            return stats.truncnorm.rvs((lo - a["mean"]) / a["std"], (hi - a["mean"]) / a["std"], loc=a["mean"],
-                                       scale=a["std"], size=n, random_state=rng)
+            return stats.truncnorm.rvs(
+                (lo - a["mean"]) / a["std"],
+                (hi - a["mean"]) / a["std"],
+                loc=a["mean"],
+                scale=a["std"],
+                size=n,
+                random_state=rng,
+            )
         if self.kind == "loguniform":
             return stats.loguniform.rvs(a["low"], a["high"], size=n, random_state=rng)
         raise AssertionError(self.kind)
@@ -63,7 +69,9 @@ class Distribution:
         if self.kind == "choice":
             vals = self.args["values"]
             i = int(rng.choice(len(vals), p=self.args.get("weights")))
-            return self._apply(base, vals[i]) if self.size is None else self._apply(base, [vals[i]] * self.size)
+            return (
+                self._apply(base, vals[i]) if self.size is None else self._apply(base, [vals[i]] * self.size)
+            )
         if self.kind == "attitude":
             axis = rng.standard_normal(3)
             axis /= np.linalg.norm(axis)
@@ -117,10 +125,12 @@ class Distribution:
     def extremes(self, base):
         """(label, value) at the ends of the support (an unbounded end probed with +-1e300)."""
         if self.kind == "attitude":
-            return []                                   # every rotation is a valid attitude
+            return []  # every rotation is a valid attitude
         if self.kind == "choice":
-            return [(f"value {v!r}", self._apply(base, v if self.size is None else [v] * self.size))
-                    for v in self.args["values"]]
+            return [
+                (f"value {v!r}", self._apply(base, v if self.size is None else [v] * self.size))
+                for v in self.args["values"]
+            ]
         lo, hi = self.support()
         out = []
         for label, end in (("lowest value", lo), ("highest value", hi)):
@@ -153,8 +163,10 @@ def parse_distribution(spec, name: str, size: int | None, kind: str) -> Distribu
     if missing:
         raise ConfigError(f"{name}: dist {dist} needs {', '.join(sorted(missing))}")
     if unknown:
-        raise ConfigError(f"{name}: dist {dist}: unknown argument {sorted(unknown)[0]!r} "
-                          f"(takes {', '.join(sorted(need | opt))})")
+        raise ConfigError(
+            f"{name}: dist {dist}: unknown argument {sorted(unknown)[0]!r} "
+            f"(takes {', '.join(sorted(need | opt))})"
+        )
     if kind == "str" and dist != "choice":
         raise ConfigError(f"{name}: a text parameter takes dist: choice only")
     if kind == "int" and (dist != "choice" or mode != "value"):
@@ -191,6 +203,7 @@ def _check_args(dist, a, name, size):
     def pos(k):
         if not np.all(np.asarray(a[k]) > 0):
             raise ConfigError(f"{name}: {k} must be > 0, got {a[k]!r}")
+
     if dist in ("uniform", "loguniform") and not a["low"] < a["high"]:
         raise ConfigError(f"{name}: dist {dist} needs low < high, got {a['low']!r}, {a['high']!r}")
     if dist == "loguniform":
@@ -213,16 +226,23 @@ def _choice(args, name, mode, size, kind) -> Distribution:
     if not isinstance(vals, list) or not vals:
         raise ConfigError(f"{name}: dist choice needs a non-empty list of values")
     for v in vals:
-        ok = isinstance(v, (str, int)) if kind == "str" else (
-            isinstance(v, int) and not isinstance(v, bool) if kind == "int" else _is_number(v))
+        ok = (
+            isinstance(v, (str, int))
+            if kind == "str"
+            else (isinstance(v, int) and not isinstance(v, bool) if kind == "int" else _is_number(v))
+        )
         if not ok:
             raise ConfigError(f"{name}: choice value {v!r} does not fit this parameter ({kind})")
     if kind == "str":
         vals = [str(v) for v in vals]
     w = args.get("weights")
     if w is not None:
-        if (not isinstance(w, list) or len(w) != len(vals) or not all(_is_number(x) and x >= 0 for x in w)
-                or not sum(w) > 0):
+        if (
+            not isinstance(w, list)
+            or len(w) != len(vals)
+            or not all(_is_number(x) and x >= 0 for x in w)
+            or not sum(w) > 0
+        ):
             raise ConfigError(f"{name}: weights: {len(vals)} non-negative numbers, not all zero")
         w = [x / sum(w) for x in w]
     return Distribution("choice", {"values": vals, "weights": w}, mode, size=size)
@@ -231,8 +251,12 @@ def _choice(args, name, mode, size, kind) -> Distribution:
 def _num_or_vec(v, name, size):
     if _is_number(v) and math.isfinite(v):
         return float(v)
-    if size is not None and isinstance(v, list) and len(v) == size and all(_is_number(x) and math.isfinite(x)
-                                                                           for x in v):
+    if (
+        size is not None
+        and isinstance(v, list)
+        and len(v) == size
+        and all(_is_number(x) and math.isfinite(x) for x in v)
+    ):
         return np.array(v, dtype=float)
     raise ConfigError(f"{name}: expected a finite number{f' or a list of {size}' if size else ''}, got {v!r}")
 

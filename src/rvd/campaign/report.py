@@ -1,4 +1,5 @@
-"""``rvd-mc report``: summary.json and one self-contained HTML page (figures embedded), like ``rvd-report``."""
+"""``rvd-mc report``: summary.json and one self-contained HTML page (figures embedded), as rvd-report."""
+
 from __future__ import annotations
 
 import base64
@@ -19,11 +20,24 @@ from ..cli.report import _CSS, _table  # noqa: E402  (the style of rvd-report)
 from . import stats  # noqa: E402
 from .store import CampaignStore  # noqa: E402
 
-KEY_METRICS = ("final_position_error_m", "final_attitude_error_mrp", "settle_time_position_0p1m_s",
-               "settle_time_attitude_1e-3_s", "force_impulse_Ns", "torque_impulse_Nms")
+KEY_METRICS = (
+    "final_position_error_m",
+    "final_attitude_error_mrp",
+    "settle_time_position_0p1m_s",
+    "settle_time_attitude_1e-3_s",
+    "force_impulse_Ns",
+    "torque_impulse_Nms",
+)
 COLOURS = {"ok": "tab:green", "failed": "tab:orange", "diverged": "tab:red", "error": "black"}
-UNITS = {"r_norm": "|r| [m]", "sigma_norm": "|sigma| [-]", "v_norm": "|v| [m/s]", "omega_norm": "|omega| [rad/s]",
-         "f_norm": "|f| [N]", "tau_norm": "|tau| [N m]", "h": "h [-]"}
+UNITS = {
+    "r_norm": "|r| [m]",
+    "sigma_norm": "|sigma| [-]",
+    "v_norm": "|v| [m/s]",
+    "omega_norm": "|omega| [rad/s]",
+    "f_norm": "|f| [N]",
+    "tau_norm": "|tau| [N m]",
+    "h": "h [-]",
+}
 
 
 def summarize(store: CampaignStore) -> tuple[dict, dict]:
@@ -99,7 +113,7 @@ def fig_outcome(table: dict, params: list[str]) -> str | None:
         ax.set_yscale("log")
         ax.set_title(p, fontsize=8)
         ax.grid(True, alpha=0.3)
-    for ax in axs.ravel()[len(num):]:
+    for ax in axs.ravel()[len(num) :]:
         ax.axis("off")
     axs[0, 0].legend(fontsize=7)
     axs[0, 0].set_ylabel("final |r| [m]")
@@ -122,40 +136,81 @@ def render(store: CampaignStore, summ: dict, table: dict) -> str:
     esc = html.escape
     lo, hi = summ["success_ci95"]
     prov = doc.get("provenance", {})
-    parts = ["<!DOCTYPE html>", '<html lang="en"><head><meta charset="utf-8">',
-             f"<title>rvd campaign: {esc(camp.name)}</title><style>{_CSS}</style></head><body>",
-             f"<h1>Dispersion campaign: {esc(camp.name)}</h1>",
-             f"<p>Generated {esc(_dt.datetime.now().astimezone().isoformat(timespec='seconds'))} by rvd-mc "
-             f"{esc(__version__)} from <code>{esc(str(store.path))}</code>: {summ['runs']} of {runs} runs, seed "
-             f"{camp.seed}, git {esc(str(prov.get('git_commit', '?'))[:12])}.</p>",
-             "<h2>Outcome</h2>",
-             _table(["runs", "succeeded", "success rate", "95 % interval (Clopper-Pearson)", "wall time [s]"],
-                    [[str(summ["runs"]), str(summ["succeeded"]), _fmt(summ["success_rate"]),
-                      f"[{lo:.4f}, {hi:.4f}]", _fmt(summ["wall_s"])]]),
-             _table(list(summ["status_counts"]), [[str(v) for v in summ["status_counts"].values()]]),
-             "<p>Criteria: " + esc("; ".join(c.describe() for c in camp.criteria)) + "; no divergence.</p>",
-             "<h2>Metrics (over the runs where defined)</h2>",
-             _table(["metric", "p50", "p90", "p99", "max", "runs"],
-                    [[c] + [_fmt(v[k]) for k in ("p50", "p90", "p99", "max", "n")]
-                     for c, v in summ["percentiles"].items()])]
+    parts = [
+        "<!DOCTYPE html>",
+        '<html lang="en"><head><meta charset="utf-8">',
+        f"<title>rvd campaign: {esc(camp.name)}</title><style>{_CSS}</style></head><body>",
+        f"<h1>Dispersion campaign: {esc(camp.name)}</h1>",
+        f"<p>Generated {esc(_dt.datetime.now().astimezone().isoformat(timespec='seconds'))} by rvd-mc "
+        f"{esc(__version__)} from <code>{esc(str(store.path))}</code>: {summ['runs']} of {runs} runs, seed "
+        f"{camp.seed}, git {esc(str(prov.get('git_commit', '?'))[:12])}.</p>",
+        "<h2>Outcome</h2>",
+        _table(
+            ["runs", "succeeded", "success rate", "95 % interval (Clopper-Pearson)", "wall time [s]"],
+            [
+                [
+                    str(summ["runs"]),
+                    str(summ["succeeded"]),
+                    _fmt(summ["success_rate"]),
+                    f"[{lo:.4f}, {hi:.4f}]",
+                    _fmt(summ["wall_s"]),
+                ]
+            ],
+        ),
+        _table(list(summ["status_counts"]), [[str(v) for v in summ["status_counts"].values()]]),
+        "<p>Criteria: " + esc("; ".join(c.describe() for c in camp.criteria)) + "; no divergence.</p>",
+        "<h2>Metrics (over the runs where defined)</h2>",
+        _table(
+            ["metric", "p50", "p90", "p99", "max", "runs"],
+            [
+                [c] + [_fmt(v[k]) for k in ("p50", "p90", "p99", "max", "n")]
+                for c, v in summ["percentiles"].items()
+            ],
+        ),
+    ]
     env = fig_envelopes(store)
     if env:
         parts.append(f'<figure><img alt="envelopes" src="data:image/png;base64,{env}"></figure>')
     parts.append(f'<figure><img alt="cdfs" src="data:image/png;base64,{fig_cdfs(table)}"></figure>')
     parts.append("<h2>What drives the outcome (Spearman rank correlation)</h2>")
-    parts.append(_table(["parameter", "rho with success", "p", "rho with final |r|", "p"],
-                        [[s["parameter"], _fmt(s["rho_success"]), _fmt(s["p_success"]),
-                          _fmt(s["rho_final_position_error"]), _fmt(s["p_final_position_error"])]
-                         for s in summ["sensitivity"]]))
+    parts.append(
+        _table(
+            ["parameter", "rho with success", "p", "rho with final |r|", "p"],
+            [
+                [
+                    s["parameter"],
+                    _fmt(s["rho_success"]),
+                    _fmt(s["p_success"]),
+                    _fmt(s["rho_final_position_error"]),
+                    _fmt(s["p_final_position_error"]),
+                ]
+                for s in summ["sensitivity"]
+            ],
+        )
+    )
     out = fig_outcome(table, params)
     if out:
         parts.append(f'<figure><img alt="outcome" src="data:image/png;base64,{out}"></figure>')
     parts.append("<h2>Worst runs</h2>")
-    parts.append(_table(["run", "status", "reason", "final |r| [m]", "final |sigma|", "re-run"],
-                        [[str(w["run"]), w["status"], w["reason"], _fmt(w["final_position_error_m"]),
-                          _fmt(w["final_attitude_error_mrp"]), w["command"]] for w in summ["worst_runs"]]))
+    parts.append(
+        _table(
+            ["run", "status", "reason", "final |r| [m]", "final |sigma|", "re-run"],
+            [
+                [
+                    str(w["run"]),
+                    w["status"],
+                    w["reason"],
+                    _fmt(w["final_position_error_m"]),
+                    _fmt(w["final_attitude_error_mrp"]),
+                    w["command"],
+                ]
+                for w in summ["worst_runs"]
+            ],
+        )
+    )
     parts.append("<h2>Campaign file (as run)</h2>")
     import yaml
+
     parts.append(f"<pre>{esc(yaml.safe_dump(doc, sort_keys=False))}</pre>")
     parts.append("</body></html>")
     return "\n".join(parts) + "\n"

@@ -68,7 +68,9 @@ def retained_series(run, names, every: int, samples: int) -> np.ndarray:
 def _network(nodes, iota, spread_factor, seed):
     """Centres and spreads are a function of these four numbers: built once per worker."""
     from ..config import NetworkConfig
-    return RBFNetwork.from_config(NetworkConfig(nodes=nodes, iota=iota, spread_factor=spread_factor, seed=seed))
+    return RBFNetwork.from_config(
+        NetworkConfig(nodes=nodes, iota=iota, spread_factor=spread_factor, seed=seed)
+    )
 
 
 def _controller(cfg) -> BacksteppingController:
@@ -86,8 +88,9 @@ def run_one(camp: Campaign, index: int) -> RunResult:
         d = draw_run(camp, index)
         row.update(d.columns())
         cfg = d.scenario
-        run = run_compiled(cfg, d.loop if d.loop.active() else None, _controller(cfg),
-                           wall_limit_s=camp.wall_limit_s)
+        run = run_compiled(
+            cfg, d.loop if d.loop.active() else None, _controller(cfg), wall_limit_s=camp.wall_limit_s
+        )
         m = flat_metrics(run.metrics())
         row.update(m)
         if run.diverged:
@@ -106,7 +109,7 @@ def run_one(camp: Campaign, index: int) -> RunResult:
         series = retained_series(run, camp.series, every, samples_per_run(camp))
     except WallTimeExceeded as exc:
         row["status"], row["reason"] = "error", f"wall-time limit: {exc}"
-    except Exception as exc:                          # noqa: BLE001 - a run's failure is data, not a crash
+    except Exception as exc:  # noqa: BLE001 - a run's failure is data, not a crash
         tb = traceback.extract_tb(exc.__traceback__)
         where = f" ({tb[-1].filename.rsplit('/', 1)[-1]}:{tb[-1].lineno})" if tb else ""
         row["status"], row["reason"] = "error", f"{type(exc).__name__}: {exc}{where}"
@@ -129,13 +132,14 @@ def warm_up() -> None:
     from ..config import ScenarioConfig
     from ..nodeparams import LoopConfig
     from ..estimation import EstimatorConfig
+
     cfg = ScenarioConfig().with_overrides(timing={"duration_s": 0.2}, network={"nodes": 2})
     run_compiled(cfg)
     run_compiled(cfg, LoopConfig(EstimatorConfig(position_noise_m=1e-3, delay_s=0.1)))
 
 
 def _pool_init():
-    signal.signal(signal.SIGINT, signal.SIG_IGN)      # Ctrl-C is the parent's: it stops the campaign
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's: it stops the campaign
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     warm_up()
 
@@ -149,12 +153,13 @@ def run_local(camp: Campaign, indices, workers: int):
             yield run_one(camp, i)
         return
     import multiprocessing as mp
+
     ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
     pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_pool_init)
     try:
         pending = set()
         it = iter(indices)
-        for i in it:                                    # keep a few runs queued per worker, not all of them
+        for i in it:  # keep a few runs queued per worker, not all of them
             pending.add(pool.submit(run_one, camp, i))
             if len(pending) >= 4 * workers:
                 break
@@ -172,16 +177,20 @@ def run_local(camp: Campaign, indices, workers: int):
 def run_dask(camp: Campaign, indices, scheduler: str | None, workers: int):
     """Yield :class:`RunResult` as runs finish on a Dask cluster (``scheduler`` address, or a local one)."""
     from distributed import Client, LocalCluster, as_completed
+
     cluster = None
     if scheduler:
         client = Client(scheduler)
     else:
-        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
-                               dashboard_address=None)
+        cluster = LocalCluster(
+            n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None
+        )
         client = Client(cluster)
     try:
         client.run(warm_up)
-        futures = [client.submit(run_one, camp, i, key=f"rvd-run-{camp.seed}-{i}", pure=False) for i in indices]
+        futures = [
+            client.submit(run_one, camp, i, key=f"rvd-run-{camp.seed}-{i}", pure=False) for i in indices
+        ]
         try:
             for f in as_completed(futures):
                 yield f.result()

@@ -5,7 +5,8 @@ A campaign file (YAML, read by :func:`rvd.yamlio.load`)::
     runs: 1000                       # run indices 0 .. runs-1
     seed: 20261215                   # campaign seed: run i's draw depends on (seed, i) only
     base: paper.yaml                 # an rvd-sim --config file (path relative to this file), or inline:
-    # base: {/**: {ros__parameters: {scenario: {...}}}, state_estimator: {ros__parameters: {estimator: {...}}}}
+    # base: {/**: {ros__parameters: {scenario: {...}}},
+    #        state_estimator: {ros__parameters: {estimator: {...}}}}
     dispersions:                     # parameter path -> distribution (drawn in this order)
       scenario.initial_state.r_m: {dist: box, half_width: 5.0, mode: offset}
       scenario.spacecraft.mass_kg: {dist: uniform, low: 0.9, high: 1.1, mode: scale}
@@ -20,6 +21,7 @@ Parameter paths: ``scenario.<section>.<field>`` (:class:`rvd.config.ScenarioConf
 (``command_lag_s``, ``timeout_policy``, ``watchdog_periods``): the names of a parameter file.
 Every problem is a :class:`rvd.config.ConfigError` naming it, raised before any run starts.
 """
+
 from __future__ import annotations
 
 import copy
@@ -37,8 +39,11 @@ from ..yamlio import load as load_yaml
 from .dists import Distribution, parse_distribution
 
 KEYS = ("runs", "seed", "base", "dispersions", "criteria", "retain", "wall_limit_s", "csv", "name")
-DEFAULT_CRITERIA = {"final_position_error_m": {"lt": 0.01}, "final_attitude_error_mrp": {"lt": 1e-3},
-                    "settle_time_position_0p1m_s": {"le": 120.0}}
+DEFAULT_CRITERIA = {
+    "final_position_error_m": {"lt": 0.01},
+    "final_attitude_error_mrp": {"lt": 1e-3},
+    "settle_time_position_0p1m_s": {"le": 120.0},
+}
 SERIES = ("r_norm", "sigma_norm", "v_norm", "omega_norm", "f_norm", "tau_norm", "h")
 DEFAULT_SERIES = ("r_norm", "sigma_norm", "f_norm", "tau_norm", "h")
 LOOP_FIELDS = {"command_lag_s": float, "timeout_policy": str, "watchdog_periods": int}
@@ -61,6 +66,7 @@ def metric_columns() -> list[str]:
 @dataclass(frozen=True)
 class Criterion:
     """column OP bound, OP in lt, le, gt, ge; a missing (None) value never meets it."""
+
     column: str
     op: str
     bound: float
@@ -68,7 +74,9 @@ class Criterion:
     def met(self, v) -> bool:
         if v is None or not math.isfinite(v):
             return False
-        return {"lt": v < self.bound, "le": v <= self.bound, "gt": v > self.bound, "ge": v >= self.bound}[self.op]
+        return {"lt": v < self.bound, "le": v <= self.bound, "gt": v > self.bound, "ge": v >= self.bound}[
+            self.op
+        ]
 
     def describe(self) -> str:
         return f"{self.column} {dict(lt='<', le='<=', gt='>', ge='>=')[self.op]} {self.bound:g}"
@@ -76,9 +84,9 @@ class Criterion:
 
 @dataclass(frozen=True)
 class Dispersion:
-    path: str                   # parameter path
+    path: str  # parameter path
     dist: Distribution
-    size: int | None            # vector length of the field, None for a scalar
+    size: int | None  # vector length of the field, None for a scalar
 
     def columns(self) -> list[str]:
         return [self.path] if self.size is None else [f"{self.path}_{i}" for i in range(self.size)]
@@ -88,9 +96,9 @@ class Dispersion:
 class Campaign:
     runs: int
     seed: int
-    base_doc: dict                          # the base parameter document (rvd-sim --config shape)
-    scenario: dict                          # ScenarioConfig.to_dict() of the base
-    loop: LoopConfig                        # estimator and lockstep settings of the base
+    base_doc: dict  # the base parameter document (rvd-sim --config shape)
+    scenario: dict  # ScenarioConfig.to_dict() of the base
+    loop: LoopConfig  # estimator and lockstep settings of the base
     dispersions: list[Dispersion]
     criteria: list[Criterion]
     series: tuple[str, ...] = DEFAULT_SERIES
@@ -124,10 +132,12 @@ def parse_campaign(doc: Any, root: Path, name: str = "<campaign>") -> Campaign:
     for k in doc:
         if k not in KEYS:
             hint = difflib.get_close_matches(str(k), KEYS, n=1)
-            raise ConfigError(f"{name}: {k}: unknown key{f' (did you mean {hint[0]!r}?)' if hint else ''} "
-                              f"(known: {', '.join(KEYS)})")
+            raise ConfigError(
+                f"{name}: {k}: unknown key{f' (did you mean {hint[0]!r}?)' if hint else ''} "
+                f"(known: {', '.join(KEYS)})"
+            )
     runs = _int(doc.get("runs", 100), f"{name}: runs", 1, MAX_RUNS)
-    seed = _int(doc.get("seed", 0), f"{name}: seed", 0, 2 ** 63 - 1)
+    seed = _int(doc.get("seed", 0), f"{name}: seed", 0, 2**63 - 1)
     base_doc = _base_document(doc.get("base"), root, name)
     cfg = ScenarioConfig.from_dict(scenario_section(base_doc, f"{name}: base"))
     loop = loop_from_parameter_file(base_doc, f"{name}: base")
@@ -136,8 +146,16 @@ def parse_campaign(doc: Any, root: Path, name: str = "<campaign>") -> Campaign:
     if not isinstance(disp_doc, dict):
         raise ConfigError(f"{name}: dispersions: expected a mapping of parameter paths to distributions")
     dispersions = [_dispersion(path, spec, scen, loop, name) for path, spec in disp_doc.items()]
-    camp = Campaign(runs=runs, seed=seed, base_doc=base_doc, scenario=scen, loop=loop, dispersions=dispersions,
-                    criteria=_criteria(doc.get("criteria"), name), raw=dict(doc, base=base_doc))
+    camp = Campaign(
+        runs=runs,
+        seed=seed,
+        base_doc=base_doc,
+        scenario=scen,
+        loop=loop,
+        dispersions=dispersions,
+        criteria=_criteria(doc.get("criteria"), name),
+        raw=dict(doc, base=base_doc),
+    )
     _retain(doc.get("retain"), camp, name)
     wl = doc.get("wall_limit_s")
     if wl is not None and (not _number(wl) or not wl > 0):
@@ -154,6 +172,7 @@ def parse_campaign(doc: Any, root: Path, name: str = "<campaign>") -> Campaign:
 
 # --- parts ------------------------------------------------------------------------------------
 
+
 def _base_document(base, root: Path, name: str) -> dict:
     if base is None:
         return {"/**": {"ros__parameters": {"scenario": {}}}}
@@ -165,7 +184,9 @@ def _base_document(base, root: Path, name: str) -> dict:
         return doc
     if isinstance(base, dict):
         return base
-    raise ConfigError(f"{name}: base: expected a scenario file path or an inline parameter file, got {base!r}")
+    raise ConfigError(
+        f"{name}: base: expected a scenario file path or an inline parameter file, got {base!r}"
+    )
 
 
 def resolve(path: str, scenario: dict, loop: LoopConfig, name: str = "<campaign>"):
@@ -181,12 +202,16 @@ def resolve(path: str, scenario: dict, loop: LoopConfig, name: str = "<campaign>
             return est[parts[1]]
     elif parts[0] == "plant_sim" and len(parts) == 2 and parts[1] in LOOP_FIELDS:
         return loop.node_sections()["plant_sim"]["ros__parameters"][parts[1]]
-    known = ([f"scenario.{s}.{f}" for s, sec in scenario.items() for f in sec]
-             + [f"estimator.{f}" for f in loop.node_sections()["state_estimator"]["ros__parameters"]["estimator"]]
-             + [f"plant_sim.{f}" for f in LOOP_FIELDS])
+    known = (
+        [f"scenario.{s}.{f}" for s, sec in scenario.items() for f in sec]
+        + [f"estimator.{f}" for f in loop.node_sections()["state_estimator"]["ros__parameters"]["estimator"]]
+        + [f"plant_sim.{f}" for f in LOOP_FIELDS]
+    )
     hint = difflib.get_close_matches(path, known, n=1, cutoff=0.5)
-    raise ConfigError(f"{name}: dispersions: {path}: unknown parameter path"
-                      f"{f' (did you mean {hint[0]!r}?)' if hint else ''}")
+    raise ConfigError(
+        f"{name}: dispersions: {path}: unknown parameter path"
+        f"{f' (did you mean {hint[0]!r}?)' if hint else ''}"
+    )
 
 
 def _dispersion(path, spec, scenario, loop, name) -> Dispersion:
@@ -196,30 +221,46 @@ def _dispersion(path, spec, scenario, loop, name) -> Dispersion:
     if path == "estimator.seed":
         raise ConfigError(f"{name}: dispersions: estimator.seed: drawn per run from (seed, run) already")
     size = len(base) if isinstance(base, list) else None
-    kind = "str" if isinstance(base, str) else "int" if isinstance(base, int) and not isinstance(base, bool) else "num"
+    kind = (
+        "str"
+        if isinstance(base, str)
+        else "int"
+        if isinstance(base, int) and not isinstance(base, bool)
+        else "num"
+    )
     dist = parse_distribution(spec, f"{name}: dispersions: {path}", size, kind)
     if path == "scenario.initial_state.sigma" and dist.kind != "attitude" and dist.mode != "value":
-        raise ConfigError(f"{name}: dispersions: {path}: an attitude is dispersed with dist: attitude "
-                          "(a rotation about a random axis) or set with mode: value")
+        raise ConfigError(
+            f"{name}: dispersions: {path}: an attitude is dispersed with dist: attitude "
+            "(a rotation about a random axis) or set with mode: value"
+        )
     if dist.kind == "attitude" and path != "scenario.initial_state.sigma":
-        raise ConfigError(f"{name}: dispersions: {path}: dist attitude applies to scenario.initial_state.sigma only")
+        raise ConfigError(
+            f"{name}: dispersions: {path}: dist attitude applies to scenario.initial_state.sigma only"
+        )
     return Dispersion(path, dist, size)
 
 
 def _criteria(doc, name) -> list[Criterion]:
     doc = DEFAULT_CRITERIA if doc is None else doc
     if not isinstance(doc, dict):
-        raise ConfigError(f"{name}: criteria: expected a mapping of metric columns to bounds, e.g. "
-                          "final_position_error_m: {lt: 0.01}")
+        raise ConfigError(
+            f"{name}: criteria: expected a mapping of metric columns to bounds, e.g. "
+            "final_position_error_m: {lt: 0.01}"
+        )
     cols = metric_columns()
     out = []
     for col, bounds in doc.items():
         if col not in cols:
             hint = difflib.get_close_matches(str(col), cols, n=1)
-            raise ConfigError(f"{name}: criteria: {col}: not a metric column"
-                              f"{f' (did you mean {hint[0]!r}?)' if hint else ''} (known: {', '.join(cols)})")
+            raise ConfigError(
+                f"{name}: criteria: {col}: not a metric column"
+                f"{f' (did you mean {hint[0]!r}?)' if hint else ''} (known: {', '.join(cols)})"
+            )
         if not isinstance(bounds, dict) or not bounds:
-            raise ConfigError(f"{name}: criteria: {col}: expected bounds such as {{lt: 0.01}} (lt, le, gt, ge)")
+            raise ConfigError(
+                f"{name}: criteria: {col}: expected bounds such as {{lt: 0.01}} (lt, le, gt, ge)"
+            )
         for op, b in bounds.items():
             if op not in ("lt", "le", "gt", "ge"):
                 raise ConfigError(f"{name}: criteria: {col}.{op}: unknown comparison (lt, le, gt, ge)")
@@ -235,16 +276,23 @@ def _retain(doc, camp: Campaign, name) -> None:
     if not isinstance(doc, dict) or set(doc) - {"series", "period_s"}:
         raise ConfigError(f"{name}: retain: expected {{series: [...], period_s: 1.0}}")
     series = doc.get("series", list(DEFAULT_SERIES))
-    if not isinstance(series, list) or any(s not in SERIES for s in series) or len(set(series)) != len(series):
-        raise ConfigError(f"{name}: retain.series: a list of distinct names out of {', '.join(SERIES)}, got {series!r}")
+    if (
+        not isinstance(series, list)
+        or any(s not in SERIES for s in series)
+        or len(set(series)) != len(series)
+    ):
+        raise ConfigError(
+            f"{name}: retain.series: a list of distinct names out of {', '.join(SERIES)}, got {series!r}"
+        )
     period = doc.get("period_s", 1.0)
     if not _number(period) or not period > 0:
         raise ConfigError(f"{name}: retain.period_s: must be a number > 0, got {period!r}")
     T = camp.scenario["timing"]["control_period_s"]
     n = period / T
     if abs(n - round(n)) > 1e-9 or round(n) < 1:
-        raise ConfigError(f"{name}: retain.period_s: {period:g} s is not a whole number of control periods "
-                          f"of {T:g} s")
+        raise ConfigError(
+            f"{name}: retain.period_s: {period:g} s is not a whole number of control periods of {T:g} s"
+        )
     camp.series, camp.retain_period_s = tuple(series), float(period)
 
 
@@ -255,16 +303,22 @@ def _check_support(d: Dispersion, camp: Campaign, name: str) -> None:
         try:
             with_values(camp, {d.path: value})
         except ConfigError as exc:
-            raise ConfigError(f"{name}: dispersions: {d.path}: the distribution can leave the valid range "
-                              f"({label}: {exc})") from None
+            raise ConfigError(
+                f"{name}: dispersions: {d.path}: the distribution can leave the valid range ({label}: {exc})"
+            ) from None
 
 
 def with_values(camp: Campaign, values: dict[str, Any]) -> tuple[ScenarioConfig, LoopConfig]:
     """The base with the parameter paths set to ``values``: (scenario, loop), both validated."""
     from ..nodeparams import loop_from_dict
+
     scen = copy.deepcopy(camp.scenario)
-    loop = {"estimator": loop_estimator_dict(camp.loop), "command_lag_s": camp.loop.command_lag_s,
-            "timeout_policy": camp.loop.timeout_policy, "watchdog_periods": camp.loop.watchdog_periods}
+    loop = {
+        "estimator": loop_estimator_dict(camp.loop),
+        "command_lag_s": camp.loop.command_lag_s,
+        "timeout_policy": camp.loop.timeout_policy,
+        "watchdog_periods": camp.loop.watchdog_periods,
+    }
     for path, v in values.items():
         parts = path.split(".")
         if parts[0] == "scenario":

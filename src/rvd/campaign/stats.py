@@ -69,8 +69,10 @@ def sensitivity(table: dict, params: list[str]) -> list[dict]:
         rho_e = _spearman(x[fin], err[fin])
         out.append({"parameter": p, "rho_success": rho_s[0], "p_success": rho_s[1],
                     "rho_final_position_error": rho_e[0], "p_final_position_error": rho_e[1]})
-    key = (lambda d: (-(abs(d["rho_success"]) if d["rho_success"] is not None else -1.0),
-                      -(abs(d["rho_final_position_error"]) if d["rho_final_position_error"] is not None else -1.0)))
+    key = lambda d: (
+        -(abs(d["rho_success"]) if d["rho_success"] is not None else -1.0),
+        -(abs(d["rho_final_position_error"]) if d["rho_final_position_error"] is not None else -1.0),
+    )
     return sorted(out, key=key)
 
 
@@ -83,19 +85,36 @@ def _spearman(a, b):
 
 def worst_runs(table: dict, n: int = 10) -> list[dict]:
     """The n worst runs: errors, then diverged, then failed, then ok; within each the largest final error."""
-    order = sorted(range(len(table["run"])), key=lambda i: (
-        STATUS_ORDER.index(table["status"][i]),
-        -(table["final_position_error_m"][i] if np.isfinite(table["final_position_error_m"][i]) else np.inf)))
-    return [{"run": int(table["run"][i]), "status": table["status"][i], "reason": table["reason"][i] or "",
-             "final_position_error_m": _f(table["final_position_error_m"][i]),
-             "final_attitude_error_mrp": _f(table["final_attitude_error_mrp"][i])} for i in order[:n]]
+    order = sorted(
+        range(len(table["run"])),
+        key=lambda i: (
+            STATUS_ORDER.index(table["status"][i]),
+            -(
+                table["final_position_error_m"][i]
+                if np.isfinite(table["final_position_error_m"][i])
+                else np.inf
+            ),
+        ),
+    )
+    return [
+        {
+            "run": int(table["run"][i]),
+            "status": table["status"][i],
+            "reason": table["reason"][i] or "",
+            "final_position_error_m": _f(table["final_position_error_m"][i]),
+            "final_attitude_error_mrp": _f(table["final_attitude_error_mrp"][i]),
+        }
+        for i in order[:n]
+    ]
 
 
 def rerun_command(directory: str | Path, run: int) -> str:
     return f"rvd-mc extract {directory} --run {run} -o run{run}.yaml && rvd-sim --config run{run}.yaml"
 
 
-def summary(table: dict, params: list[str], wall_s: float | None = None, directory: str | Path = "DIR") -> dict:
+def summary(
+    table: dict, params: list[str], wall_s: float | None = None, directory: str | Path = "DIR"
+) -> dict:
     """The keys of ``summary.json`` (see docs/campaigns.md)."""
     n = len(table["run"])
     k = int(np.count_nonzero(table["status"] == "ok"))
@@ -104,7 +123,10 @@ def summary(table: dict, params: list[str], wall_s: float | None = None, directo
     for w in worst:
         w["command"] = rerun_command(directory, w["run"])
     return {
-        "runs": n, "succeeded": k, "success_rate": k / n if n else None, "success_ci95": [lo, hi],
+        "runs": n,
+        "succeeded": k,
+        "success_rate": k / n if n else None,
+        "success_ci95": [lo, hi],
         "ci_method": CI_METHOD,
         "status_counts": {s: int(np.count_nonzero(table["status"] == s)) for s in STATUS_ORDER[::-1]},
         "percentiles": {c: percentiles(table[c]) for c in metric_columns() if c in table},
@@ -119,6 +141,7 @@ def envelopes(series: np.ndarray) -> dict[str, np.ndarray]:
     out = {}
     with np.errstate(all="ignore"):
         import warnings
+
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)
             for p in ENVELOPE:
@@ -133,7 +156,9 @@ def paired(a: dict, b: dict, params: list[str]) -> dict:
     for p in params:
         if p not in a or p not in b:
             raise ValueError(f"parameter {p} is dispersed in one campaign only")
-        same = (a[p] == b[p]) if a[p].dtype == object else ((a[p] == b[p]) | (np.isnan(a[p]) & np.isnan(b[p])))
+        same = (
+            (a[p] == b[p]) if a[p].dtype == object else ((a[p] == b[p]) | (np.isnan(a[p]) & np.isnan(b[p])))
+        )
         if not np.all(same):
             raise ValueError(f"not the same draws: {p} differs (same seed and dispersions needed)")
     ok_a, ok_b = a["status"] == "ok", b["status"] == "ok"
@@ -149,11 +174,24 @@ def paired(a: dict, b: dict, params: list[str]) -> dict:
             continue
         nz = d[d != 0]
         p = float(stats.wilcoxon(nz).pvalue) if nz.size >= 10 else None
-        metrics[c] = {"n": int(d.size), "mean": float(d.mean()), "median": float(np.median(d)),
-                      "p10": float(np.percentile(d, 10)), "p90": float(np.percentile(d, 90)),
-                      "b_lower": float(np.mean(d < 0)), "p_wilcoxon": p}
-    return {"runs": int(len(a["run"])), "success_a": int(ok_a.sum()), "success_b": int(ok_b.sum()),
-            "ok_a_only": only_a, "ok_b_only": only_b, "p_mcnemar": float(mc), "metrics": metrics}
+        metrics[c] = {
+            "n": int(d.size),
+            "mean": float(d.mean()),
+            "median": float(np.median(d)),
+            "p10": float(np.percentile(d, 10)),
+            "p90": float(np.percentile(d, 90)),
+            "b_lower": float(np.mean(d < 0)),
+            "p_wilcoxon": p,
+        }
+    return {
+        "runs": int(len(a["run"])),
+        "success_a": int(ok_a.sum()),
+        "success_b": int(ok_b.sum()),
+        "ok_a_only": only_a,
+        "ok_b_only": only_b,
+        "p_mcnemar": float(mc),
+        "metrics": metrics,
+    }
 
 
 def _f(v):

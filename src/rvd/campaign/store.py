@@ -98,7 +98,11 @@ class CampaignStore:
             raise ConfigError(str(exc)) from None
         if not isinstance(doc, dict) or not {"campaign", "runs"} <= set(doc):
             raise ConfigError(f"{self.path}/campaign.yaml: not written by rvd-mc (no campaign and runs)")
-        return parse_campaign(doc["campaign"], self.path, str(self.path / "campaign.yaml")), int(doc["runs"]), doc
+        return (
+            parse_campaign(doc["campaign"], self.path, str(self.path / "campaign.yaml")),
+            int(doc["runs"]),
+            doc,
+        )
 
     # --- rows -------------------------------------------------------------------------------
     def done(self) -> dict[int, dict]:
@@ -122,12 +126,14 @@ class CampaignStore:
         """runs.parquet (and runs.csv) from the journal, sorted by run."""
         import pyarrow as pa
         import pyarrow.parquet as pq
+
         rows = [r for _, r in sorted(self.done().items())]
         table = pa.table(table_columns(camp, rows), schema=table_schema(camp, rows))
         pq.write_table(table, self.path / "runs.parquet.tmp")
         (self.path / "runs.parquet.tmp").replace(self.path / "runs.parquet")
         if csv or camp.csv:
             import pyarrow.csv as pcsv
+
             pcsv.write_csv(table, self.path / "runs.csv")
         return self.path / "runs.parquet"
 
@@ -178,6 +184,7 @@ def column_order(camp: Campaign, rows) -> list[str]:
 def table_schema(camp: Campaign, rows):
     """Arrow types: metrics and wall_s float64, counters and run int64, text for status and reason."""
     import pyarrow as pa
+
     fields = []
     for c in column_order(camp, rows):
         if c == "run" or c in COUNTERS or c == "estimator.seed":
@@ -188,12 +195,16 @@ def table_schema(camp: Campaign, rows):
             t = pa.float64()
         else:
             vals = [r.get(c) for r in rows if r.get(c) is not None]
-            t = (pa.string() if vals and isinstance(vals[0], str) else
-                 pa.int64() if vals and all(isinstance(v, int) for v in vals) else pa.float64())
+            t = (
+                pa.string()
+                if vals and isinstance(vals[0], str)
+                else pa.int64()
+                if vals and all(isinstance(v, int) for v in vals)
+                else pa.float64()
+            )
         fields.append(pa.field(c, t))
     return pa.schema(fields)
 
 
 def table_columns(camp: Campaign, rows) -> dict[str, list]:
     return {c: [r.get(c) for r in rows] for c in column_order(camp, rows)}
-

@@ -110,17 +110,25 @@ def cmd_run(args) -> int:
         store.add_session(wall, finished - len(done))
         store.write_table(camp)
     if interrupted:
-        print(f"{PROG}: interrupted: {finished} of {n} runs done; `{PROG} run {args.campaign} --out {args.out} "
-              f"--resume` finishes the campaign", file=sys.stderr)
+        print(
+            f"{PROG}: interrupted: {finished} of {n} runs done; `{PROG} run {args.campaign} --out {args.out} "
+            f"--resume` finishes the campaign",
+            file=sys.stderr,
+        )
         return exitcodes.INTERRUPTED
     from ..campaign.report import summarize
+
     summ, _ = summarize(store)
     lo, hi = summ["success_ci95"]
-    print(f"{summ['succeeded']} of {summ['runs']} runs met the criteria: {100 * summ['success_rate']:.1f} % "
-          f"(95 % CI {100 * lo:.1f} .. {100 * hi:.1f} %); {summ['status_counts']}; this session {wall:.1f} s, "
-          f"{(finished - len(done)) / wall * 60:.0f} runs/min")
-    print(f"wrote {args.out}/runs.parquet and summary.json; `{PROG} report {args.out}` writes the HTML report",
-          file=sys.stderr)
+    print(
+        f"{summ['succeeded']} of {summ['runs']} runs met the criteria: {100 * summ['success_rate']:.1f} % "
+        f"(95 % CI {100 * lo:.1f} .. {100 * hi:.1f} %); {summ['status_counts']}; this session {wall:.1f} s, "
+        f"{(finished - len(done)) / wall * 60:.0f} runs/min"
+    )
+    print(
+        f"wrote {args.out}/runs.parquet and summary.json; `{PROG} report {args.out}` writes the HTML report",
+        file=sys.stderr,
+    )
     return exitcodes.OK
 
 
@@ -131,6 +139,7 @@ def _raise_interrupt(signum, frame):
 def cmd_report(args) -> int:
     from ..campaign.report import write_report
     from ..campaign.store import CampaignStore
+
     store = CampaignStore(args.dir)
     try:
         if not (store.path / "runs.parquet").exists():
@@ -140,8 +149,10 @@ def cmd_report(args) -> int:
     except ConfigError as exc:
         return _err(str(exc))
     lo, hi = summ["success_ci95"]
-    print(f"success {summ['succeeded']} / {summ['runs']} ({100 * summ['success_rate']:.1f} %, 95 % CI "
-          f"{100 * lo:.1f} .. {100 * hi:.1f} %)")
+    print(
+        f"success {summ['succeeded']} / {summ['runs']} ({100 * summ['success_rate']:.1f} %, 95 % CI "
+        f"{100 * lo:.1f} .. {100 * hi:.1f} %)"
+    )
     print(f"wrote {store.path / 'summary.json'} and {path}", file=sys.stderr)
     return exitcodes.OK
 
@@ -149,6 +160,7 @@ def cmd_report(args) -> int:
 def cmd_extract(args) -> int:
     from ..campaign.draws import draw_run
     from ..campaign.store import CampaignStore
+
     store = CampaignStore(args.dir)
     try:
         camp, runs, _ = store.load()
@@ -159,13 +171,18 @@ def cmd_extract(args) -> int:
         if row is not None:
             for k, v in d.columns().items():
                 if k in row and row[k] != v:
-                    raise ConfigError(f"run {args.run}: {k} draws {v!r} here but {row[k]!r} in the table "
-                                      "(another rvd version?)")
+                    raise ConfigError(
+                        f"run {args.run}: {k} draws {v!r} here but {row[k]!r} in the table "
+                        "(another rvd version?)"
+                    )
     except ConfigError as exc:
         return _err(str(exc))
-    text = (f"# Run {args.run} of the campaign {store.path} (seed {camp.seed}), extracted by {PROG}.\n"
-            f"# rvd-sim --config {args.o} reproduces its row; ./scripts/demo.sh --config {args.o} runs it over DDS.\n"
-            + d.parameter_file())
+    text = (
+        f"# Run {args.run} of the campaign {store.path} (seed {camp.seed}), extracted by {PROG}.\n"
+        f"# rvd-sim --config {args.o} reproduces its row; "
+        f"./scripts/demo.sh --config {args.o} runs it over DDS.\n"
+        + d.parameter_file()
+    )
     try:
         Path(args.o).write_text(text)
     except OSError as exc:
@@ -177,6 +194,7 @@ def cmd_extract(args) -> int:
 def cmd_compare(args) -> int:
     from ..campaign import stats
     from ..campaign.store import CampaignStore
+
     try:
         a, b = CampaignStore(args.dir_a), CampaignStore(args.dir_b)
         camp_a, _, _ = a.load()
@@ -185,11 +203,15 @@ def cmd_compare(args) -> int:
         res = stats.paired(ta, tb, [c for c in camp_a.param_columns() if c in ta])
     except (ConfigError, ValueError, OSError) as exc:
         return _err(f"cannot compare: {exc}")
-    print(f"{res['runs']} paired runs: success A {res['success_a']}, B {res['success_b']}; ok in A only "
-          f"{res['ok_a_only']}, in B only {res['ok_b_only']} (McNemar exact p = {res['p_mcnemar']:.3g})")
+    print(
+        f"{res['runs']} paired runs: success A {res['success_a']}, B {res['success_b']}; ok in A only "
+        f"{res['ok_a_only']}, in B only {res['ok_b_only']} (McNemar exact p = {res['p_mcnemar']:.3g})"
+    )
     w = max(len(k) for k in res["metrics"]) + 2
-    print("metric (B - A)".ljust(w) + "".join(h.rjust(12) for h in ("median", "mean", "p10", "p90", "B lower",
-                                                                        "p Wilcoxon")))
+    print(
+        "metric (B - A)".ljust(w)
+        + "".join(h.rjust(12) for h in ("median", "mean", "p10", "p90", "B lower", "p Wilcoxon"))
+    )
     for k, m in res["metrics"].items():
         vals = [m["median"], m["mean"], m["p10"], m["p90"], m["b_lower"], m["p_wilcoxon"]]
         print(k.ljust(w) + "".join(("-" if v is None else f"{v:.4g}").rjust(12) for v in vals))
@@ -204,11 +226,16 @@ def main(argv=None) -> int:
     r = sub.add_parser("run", help="run a campaign")
     r.add_argument("campaign", type=Path, metavar="CAMPAIGN.yaml")
     r.add_argument("--out", type=Path, required=True, metavar="DIR", help="campaign directory")
-    r.add_argument("--runs", type=int, help="the first N runs of the campaign's draws (default: the file's runs)")
+    r.add_argument(
+        "--runs", type=int, help="the first N runs of the campaign's draws (default: the file's runs)"
+    )
     r.add_argument("--workers", type=int, help="worker processes (default: all cores)")
     r.add_argument("--engine", choices=("local", "dask"), default="local")
-    r.add_argument("--scheduler", metavar="ADDRESS", help="Dask scheduler, e.g. tcp://host:8786 (default: a "
-                   "local cluster of --workers processes)")
+    r.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        help="Dask scheduler, e.g. tcp://host:8786 (default: a local cluster of --workers processes)",
+    )
     r.add_argument("--resume", action="store_true", help="finish the campaign in DIR")
     r.set_defaults(fn=cmd_run)
     s = sub.add_parser("report", help="summary.json and report.html of a campaign")
