@@ -70,59 +70,10 @@ def _ctrl_new(p, st, x, tgt, K, u):
 
 
 @njit(cache=False)
-def _ctrl_old(
-    x,
-    tgt,
-    K,
-    m_hat,
-    J_hat,
-    K1,
-    K2,
-    variant,
-    sw_mode,
-    sw_bounds,
-    sw_order,
-    lit_ab,
-    centres,
-    inv_eta2,
-    iota,
-    chi_eps,
-    varpi,
-    g1,
-    g2,
-    vartheta,
-    W_hat,
-    Theta_hat,
-    held,
-    diag,
-):
+def _ctrl_old(x, tgt, K, args):
+    """The original kernel's 24 positional arguments: x, tgt, dt, then ``args``."""
     for k in range(K):
-        ref.controller_step(
-            x,
-            tgt,
-            0.1,
-            m_hat,
-            J_hat,
-            K1,
-            K2,
-            variant,
-            sw_mode,
-            sw_bounds,
-            sw_order,
-            lit_ab,
-            centres,
-            inv_eta2,
-            iota,
-            chi_eps,
-            varpi,
-            g1,
-            g2,
-            vartheta,
-            W_hat,
-            Theta_hat,
-            held,
-            diag,
-        )
+        ref.controller_step(x, tgt, 0.1, *args)
 
 
 def timed(fn) -> float:
@@ -203,38 +154,10 @@ class Kernels:
         c = ref.RefController(self.cfg, "nn")
         c.compute(0.0, self.x, self.tgt.as_array())
         nc = self.cfg.network
-        return (
-            timed(
-                lambda: _ctrl_old(
-                    self.x,
-                    self.tgt.as_array(),
-                    self.K,
-                    c.m_hat,
-                    c.J_hat,
-                    c.K1,
-                    c.K2,
-                    2,
-                    c._sw_mode,
-                    c._sw_bounds,
-                    self.cfg.switching.order,
-                    c._lit_ab,
-                    c.network.centres,
-                    c.network.inv_eta2,
-                    nc.iota,
-                    nc.chi_epsilon,
-                    nc.varpi,
-                    c._g1,
-                    c._g2,
-                    nc.vartheta,
-                    c.W_hat,
-                    c.Theta_hat,
-                    c._held,
-                    c.diag,
-                )
-            )
-            / self.K
-            * 1e6
-        )
+        args = (c.m_hat, c.J_hat, c.K1, c.K2, 2, c._sw_mode, c._sw_bounds, self.cfg.switching.order, c._lit_ab,
+                c.network.centres, c.network.inv_eta2, nc.iota, nc.chi_epsilon, nc.varpi, c._g1, c._g2,
+                nc.vartheta, c.W_hat, c.Theta_hat, c._held, c.diag)
+        return timed(lambda: _ctrl_old(self.x, self.tgt.as_array(), self.K, args)) / self.K * 1e6
 
     def plant_call_new(self):
         p = self.plant
