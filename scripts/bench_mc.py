@@ -111,52 +111,28 @@ class Kernels:
             f()  # compile
 
     def plant_new(self):
-        x = self.plant.x.copy()
-        return (
-            timed(lambda: _plant_new(x, self.plant.params, self.work, self.kin, self.K, self.n_sub, self.u))
-            / (self.K * self.n_sub)
-            * 1e6
-        )
+        x, per, p = self.plant.x.copy(), self.K * self.n_sub, self.plant.params
+        return timed(lambda: _plant_new(x, p, self.work, self.kin, self.K, self.n_sub, self.u)) / per * 1e6
 
     def plant_old(self):
-        p = self.plant
-        return (
-            timed(
-                lambda: _plant_old(
-                    p.x.copy(),
-                    self.K,
-                    self.n_sub,
-                    p.h,
-                    p._m,
-                    p._J,
-                    p._J_inv,
-                    p._orb,
-                    p._dist_n,
-                    p._dist_amp,
-                    self.u,
-                )
-            )
-            / (self.K * self.n_sub)
-            * 1e6
-        )
+        p, per = self.plant, self.K * self.n_sub
+        args = (p.h, p._m, p._J, p._J_inv, p._orb, p._dist_n, p._dist_amp, self.u)
+        return timed(lambda: _plant_old(p.x.copy(), self.K, self.n_sub, *args)) / per * 1e6
 
     def ctrl_new(self):
         c = self.ctrl
         c.reset()
         c.compute(0.0, self.x, self.tgt)
-        return (
-            timed(lambda: _ctrl_new(c.params, c.state, self.x, self.tgt.as_array(), self.K, np.empty(6)))
-            / self.K
-            * 1e6
-        )
+        return timed(lambda: _ctrl_new(c.params, c.state, self.x, self.tgt.as_array(), self.K, np.empty(6))) \
+            / self.K * 1e6
 
     def ctrl_old(self):
         c = ref.RefController(self.cfg, "nn")
         c.compute(0.0, self.x, self.tgt.as_array())
         nc = self.cfg.network
-        args = (c.m_hat, c.J_hat, c.K1, c.K2, 2, c._sw_mode, c._sw_bounds, self.cfg.switching.order, c._lit_ab,
-                c.network.centres, c.network.inv_eta2, nc.iota, nc.chi_epsilon, nc.varpi, c._g1, c._g2,
-                nc.vartheta, c.W_hat, c.Theta_hat, c._held, c.diag)
+        args = (c.m_hat, c.J_hat, c.K1, c.K2, 2, c._sw_mode, c._sw_bounds, self.cfg.switching.order,
+                c._lit_ab, c.network.centres, c.network.inv_eta2, nc.iota, nc.chi_epsilon, nc.varpi, c._g1,
+                c._g2, nc.vartheta, c.W_hat, c.Theta_hat, c._held, c.diag)
         return timed(lambda: _ctrl_old(self.x, self.tgt.as_array(), self.K, args)) / self.K * 1e6
 
     def plant_call_new(self):

@@ -149,16 +149,9 @@ class EstimatorModel:
         return out
 
 
-def run_closed_loop_estimated(
-    scenario,
-    est_cfg: EstimatorConfig | None = None,
-    *,
-    lag_s: float | None = None,
-    watchdog_periods: int = 5,
-    timeout_policy: str = "hold_last",
-    controller=None,
-    label: str = "",
-):
+def run_closed_loop_estimated(scenario, est_cfg: EstimatorConfig | None = None, *, lag_s: float | None = None,
+                              watchdog_periods: int = 5, timeout_policy: str = "hold_last", controller=None,
+                              label: str = ""):
     """The in-process loop with the estimator model between plant and controller (lockstep rule).
 
     What the ROS nodes do in ``lockstep`` mode, step for step (docs/interfaces.md), through the
@@ -193,15 +186,8 @@ def run_closed_loop_estimated(
     K = cfg.timing.steps
     lag = lag_steps(est.cfg.delay_s if lag_s is None else lag_s, T)
     limits = cfg.actuator.limits()
-    arbiter = CommandArbiter(
-        K,
-        T_ns,
-        mode="lockstep",
-        lag_steps=lag,
-        timeout_policy=timeout_policy,
-        watchdog_periods=watchdog_periods,
-        limits=limits,
-    )
+    arbiter = CommandArbiter(K, T_ns, mode="lockstep", lag_steps=lag, timeout_policy=timeout_policy,
+                             watchdog_periods=watchdog_periods, limits=limits)
     has_h = hasattr(ctrl, "diag") and getattr(ctrl, "variant", "") != "nominal"
     t = np.arange(K + 1) * T_ns / 1e9
     x = np.empty((K + 1, 12))
@@ -239,19 +225,11 @@ def run_closed_loop_estimated(
     x[n] = plant.x
     if diverged is None:
         targets[K * T_ns] = plant.target_state()
-        est.push(K * T_ns, plant.x, K * T_ns)  # the final state is published too (its answer is not applied)
+        est.push(K * T_ns, plant.x, K * T_ns)          # the final state is published too (its answer is not applied)
         for s, y in est.pop_ready(K * T_ns):
             answer(s, y)
     state = arbiter.state[:n]
     assert not (state == StepState.NONE).any()
-    return RunSeries(
-        t=t[: n + 1],
-        x=x[: n + 1],
-        u=arbiter.applied[:n],
-        h=h[:n],
-        label=label,
-        diverged=diverged,
-        meta=dict(
-            command_state=state, dropped=est.dropped, passed=est.passed, lag_steps=lag, **arbiter.values()
-        ),
-    )
+    return RunSeries(t=t[:n + 1], x=x[:n + 1], u=arbiter.applied[:n], h=h[:n], label=label,
+                     diverged=diverged, meta=dict(command_state=state, dropped=est.dropped, passed=est.passed,
+                                                  lag_steps=lag, **arbiter.values()))

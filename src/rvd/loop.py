@@ -175,28 +175,13 @@ def estimator_arrays(loop, steps: int, period_s: float) -> EstimatorArrays:
     lag = lag_steps(ec.delay_s if loop.command_lag_s is None else loop.command_lag_s, period_s)
     if not 0 <= lag < steps:
         raise ValueError(f"a command lag of {lag} steps needs more than {lag} steps")
-    return EstimatorArrays(
-        1,
-        bias,
-        sd,
-        kept,
-        z,
-        lag_steps(ec.delay_s, period_s),
-        lag,
-        loop.timeout_policy == "hold_last",
-        int(loop.watchdog_periods),
-        int(round(period_s * 1e9)),
-    )
+    return EstimatorArrays(1, bias, sd, kept, z, lag_steps(ec.delay_s, period_s), lag,
+                           loop.timeout_policy == "hold_last", int(loop.watchdog_periods),
+                           int(round(period_s * 1e9)))
 
 
-def run_compiled(
-    cfg,
-    loop=None,
-    controller: BacksteppingController | None = None,
-    label: str = "",
-    on_chunk=None,
-    wall_limit_s: float | None = None,
-):
+def run_compiled(cfg, loop=None, controller: BacksteppingController | None = None, label: str = "",
+                 on_chunk=None, wall_limit_s: float | None = None):
     """One run of scenario ``cfg`` (with the estimator and lockstep settings ``loop``, or the truth loop).
 
     Returns a :class:`rvd.simulation.RunSeries`; ``meta`` holds ``command_state`` and the estimator's
@@ -213,51 +198,20 @@ def run_compiled(
     est = estimator_arrays(loop, K, T)
     lim = cfg.actuator.limits()
     m = est.kept.shape[0] if est.mode else 1
-    b = LoopBuffers(
-        rk4_work(),
-        np.empty((3, 4)),
-        np.empty(6),
-        np.empty((m, 6)),
-        np.zeros((m, 12)),
-        np.zeros(6),
-        np.zeros(6),
-        np.zeros(6, dtype=np.bool_),
-        np.empty((3, 3)),
-        np.array([np.nan]),
-        np.zeros(3, dtype=np.int64),
-    )
+    b = LoopBuffers(rk4_work(), np.empty((3, 4)), np.empty(6), np.empty((m, 6)), np.zeros((m, 12)),
+                    np.zeros(6), np.zeros(6), np.zeros(6, dtype=np.bool_), np.empty((3, 3)),
+                    np.array([np.nan]), np.zeros(3, dtype=np.int64))
     n_sub = int(round(T / pp.h))
-    out = LoopOutputs(
-        np.empty(K + 1),
-        np.empty((K + 1, 12)),
-        np.empty((K, 6)),
-        np.full(K, np.nan),
-        np.zeros((K, len(DIAG_FIELDS))),
-        np.zeros(K, dtype=np.int8),
-    )
+    out = LoopOutputs(np.empty(K + 1), np.empty((K + 1, 12)), np.empty((K, 6)), np.full(K, np.nan),
+                      np.zeros((K, len(DIAG_FIELDS))), np.zeros(K, dtype=np.int8))
     x = initial_state(cfg)
     has_h = ctrl.variant != "nominal"
     div_lim = divergence_limits(cfg.divergence)
     wall0 = time.perf_counter()
     k, code = 0, 0
     while k < K and code == 0:
-        k, code = run_steps(
-            k,
-            min(K, k + CHUNK_STEPS),
-            K,
-            n_sub,
-            x,
-            pp,
-            ctrl.params,
-            ctrl.state,
-            tp,
-            lim,
-            div_lim,
-            est,
-            b,
-            out,
-            has_h,
-        )
+        k, code = run_steps(k, min(K, k + CHUNK_STEPS), K, n_sub, x, pp, ctrl.params, ctrl.state, tp, lim,
+                            div_lim, est, b, out, has_h)
         if on_chunk is not None:
             on_chunk(k, K)
         if wall_limit_s is not None and k < K and code == 0 and time.perf_counter() - wall0 > wall_limit_s:
@@ -270,23 +224,15 @@ def run_compiled(
         if code == 0:
             finish_estimated(K, x, ctrl.params, ctrl.state, tp, lim, est, b, out, has_h, (K * n_sub) * pp.h)
     else:
-        t = out.t[: n + 1]
+        t = out.t[:n + 1]
         t[n] = (n * n_sub) * pp.h
     h = out.h[:n].copy() if has_h else np.full(n, np.nan)
     meta = dict(command_state=out.state[:n].copy())
     if est.mode:
         meta.update(dropped=int(b.i[1]), passed=int(b.i[2]), lag_steps=est.lag)
     ctrl._t_last = None if np.isnan(b.f[0]) else float(b.f[0])
-    return RunSeries(
-        t=t.copy(),
-        x=out.x[: n + 1].copy(),
-        u=out.u[:n].copy(),
-        h=h,
-        label=label,
-        diag=out.diag[:n].copy(),
-        meta=meta,
-        diverged=diverged,
-    )
+    return RunSeries(t=t.copy(), x=out.x[:n + 1].copy(), u=out.u[:n].copy(), h=h, label=label,
+                     diag=out.diag[:n].copy(), meta=meta, diverged=diverged)
 
 
 class WallTimeExceeded(RuntimeError):

@@ -123,11 +123,11 @@ class CommandWatchdog:
         if int(periods) != periods or periods < 1:
             raise ValueError(f"watchdog periods must be an integer >= 1, got {periods!r}")
         self.periods = int(periods)
-        self.streak = 0  # consecutive steps ended without a fresh command
-        self.active = False  # zero wrench being applied
-        self.trips = 0  # times it engaged
-        self.zero_steps = 0  # steps over which it applied the zero wrench
-        self.releases = 0  # times commands came back while it was engaged
+        self.streak = 0          # consecutive steps ended without a fresh command
+        self.active = False      # zero wrench being applied
+        self.trips = 0           # times it engaged
+        self.zero_steps = 0      # steps over which it applied the zero wrench
+        self.releases = 0        # times commands came back while it was engaged
         self._fresh = False
 
     def command(self) -> None:

@@ -13,7 +13,7 @@ draws each element independently, or one value for all with ``common: true``.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from scipy import stats
@@ -40,7 +40,6 @@ class Distribution:
     common: bool = False
     size: int | None = None           # vector length of the field
     angle: "Distribution | None" = None
-    extra: dict = field(default_factory=dict)
 
     # --- drawing --------------------------------------------------------------------------
     def sample(self, rng: np.random.Generator, n: int = 1) -> np.ndarray:

@@ -14,7 +14,7 @@ import signal
 import time
 import traceback
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
@@ -33,7 +33,6 @@ class RunResult:
     index: int
     row: dict                                  # table columns of the run
     series: np.ndarray | None = None           # (len(campaign.series), samples) or None
-    extra: dict = field(default_factory=dict)
 
 
 def flat_metrics(m: dict) -> dict:

@@ -32,7 +32,7 @@ def read_table(path: str | Path) -> dict[str, np.ndarray]:
     out = {}
     for name in t.column_names:
         col = t.column(name)
-        if col.type in ("string", "large_string") or str(col.type) in ("string", "large_string"):
+        if str(col.type) in ("string", "large_string"):
             out[name] = np.array(col.to_pylist(), dtype=object)
         else:
             out[name] = np.array([np.nan if v is None else v for v in col.to_pylist()], dtype=float)
