@@ -108,9 +108,8 @@ def test_tables_equal_for_1_and_2_workers_and_dask(tmp_path):
 
 
 def test_resume_after_sigint_equals_an_uninterrupted_campaign(tmp_path):
-    c = campaign(
-        tmp_path, runs=60, base={"/**": {"ros__parameters": {"scenario": {"timing": {"duration_s": 40.0}}}}}
-    )
+    base = {"/**": {"ros__parameters": {"scenario": {"timing": {"duration_s": 40.0}}}}}
+    c = campaign(tmp_path, runs=240, base=base)         # ~1 s of runs: SIGINT lands in the middle
     mc("run", c, "--out", tmp_path / "full", "--workers", 2)
     out = tmp_path / "cut"
     p = subprocess.Popen(
@@ -131,7 +130,7 @@ def test_resume_after_sigint_equals_an_uninterrupted_campaign(tmp_path):
     assert p.returncode == 130, err
     assert "Traceback" not in err and "--resume" in err
     done = len(journal.read_text().splitlines())
-    assert 5 <= done < 60, done  # interrupted in the middle
+    assert 5 <= done < 240, done  # interrupted in the middle
     assert len(table(out)["run"]) == done  # the table of what finished
     mc("run", c, "--out", out, "--workers", 2, "--resume")
     same_runs(table(out), table(tmp_path / "full"))
@@ -139,7 +138,7 @@ def test_resume_after_sigint_equals_an_uninterrupted_campaign(tmp_path):
         np.load(out / "series.npy"), np.load(tmp_path / "full" / "series.npy"), equal_nan=True
     )
     sessions = json.loads((out / "sessions.json").read_text())
-    assert len(sessions) == 2 and sum(s["runs"] for s in sessions) == 60
+    assert len(sessions) == 2 and sum(s["runs"] for s in sessions) == 240
 
 
 def test_extracted_run_reproduces_its_row_with_rvd_sim(tmp_path):
