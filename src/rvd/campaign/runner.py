@@ -19,6 +19,7 @@ from functools import lru_cache
 
 import numpy as np
 
+from ..arbiter import StepState
 from ..backstepping import BacksteppingController
 from ..loop import WallTimeExceeded, run_compiled
 from ..rbfnn import RBFNetwork
@@ -100,8 +101,8 @@ def run_one(camp: Campaign, index: int) -> RunResult:
             row["reason"] = ("not " + "; not ".join(missed)) if missed else ""
         state = run.meta["command_state"]
         row["steps"] = int(len(run.u))
-        row["held_steps"] = int(np.count_nonzero(state == 2))
-        row["watchdog_steps"] = int(np.count_nonzero(state == 4))
+        row["held_steps"] = int(np.count_nonzero(state == StepState.HELD))
+        row["watchdog_steps"] = int(np.count_nonzero(state == StepState.WATCHDOG))
         row["dropped_samples"] = int(run.meta.get("dropped", 0))
         T = cfg.timing.control_period_s
         every = int(round(camp.retain_period_s / T))
