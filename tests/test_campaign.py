@@ -360,3 +360,14 @@ def test_compare_pairs_campaigns_on_the_same_draws(tmp_path):
     )
     out = mc("compare", tmp_path / "full", tmp_path / "s", check=False)
     assert out.returncode == 2 and "not the same draws" in out.stderr
+
+
+@pytest.mark.parametrize("extra,message", [(["--workers", "0"], "--workers: must be >= 1"),
+                                           (["--runs", "0"], "--runs: must be >= 1"),
+                                           (["--scheduler", "tcp://127.0.0.1:1"], "--scheduler needs --engine dask"),
+                                           (["--resume"], "not a campaign directory")])
+def test_bad_command_lines_are_refused(tmp_path, capsys, extra, message):
+    from rvd.cli.mc import main
+    assert main(["run", str(campaign(tmp_path)), "--out", str(tmp_path / "d"), *extra]) == 2
+    err = capsys.readouterr().err
+    assert message in err and len(err.strip().splitlines()) == 1 and not (tmp_path / "d").exists()

@@ -64,7 +64,7 @@ def cmd_run(args) -> int:
                 raise ConfigError(f"--runs: must be >= 1, got {n}")
         if args.engine == "local" and args.scheduler:
             raise ConfigError("--scheduler needs --engine dask")
-        workers = args.workers or os.cpu_count() or 1
+        workers = args.workers if args.workers is not None else (os.cpu_count() or 1)
         if workers < 1:
             raise ConfigError(f"--workers: must be >= 1, got {workers}")
         _check_draws(camp, n)
