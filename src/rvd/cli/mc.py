@@ -25,6 +25,7 @@ from ..config import ConfigError
 from ..progress import Progress
 
 PROG = "rvd-mc"
+TABLE_PERIOD_S = 30.0        # runs.parquet is rewritten from the journal this often during a campaign
 
 
 def _err(msg: str, code: int = exitcodes.USAGE) -> int:
@@ -91,6 +92,7 @@ def cmd_run(args) -> int:
     prog.set(len(done), **counts)
     interrupted = False
     previous = signal.signal(signal.SIGTERM, _raise_interrupt)
+    next_table = time.monotonic() + TABLE_PERIOD_S
     try:
         for res in engine:
             writer.add(res)
@@ -98,6 +100,9 @@ def cmd_run(args) -> int:
             if st in counts:
                 counts[st] += 1
             prog.update(1, **counts)
+            if time.monotonic() >= next_table:          # a long campaign's table is readable while it runs
+                store.write_table(camp)
+                next_table = time.monotonic() + TABLE_PERIOD_S
     except KeyboardInterrupt:
         interrupted = True
     finally:
@@ -142,9 +147,8 @@ def cmd_report(args) -> int:
 
     store = CampaignStore(args.dir)
     try:
-        if not (store.path / "runs.parquet").exists():
-            store.load()
-            raise ConfigError(f"{args.dir}: no runs.parquet yet (run the campaign first)")
+        camp, _, _ = store.load()
+        store.write_table(camp)                 # from the journal: after a crash too
         summ, path = write_report(store, args.out)
     except ConfigError as exc:
         return _err(str(exc))
