@@ -7,7 +7,8 @@ Files of ``DIR``:
 * ``runs.jsonl``: one JSON line per finished run, appended and flushed as each run finishes (the
   journal: a crash or Ctrl-C loses only the runs in flight); ``--resume`` runs what is not in it;
 * ``runs.parquet`` (and ``runs.csv`` on request): the table, one row per run sorted by ``run``, written
-  from the journal at the end of a session (pandas, polars and pyarrow read it directly);
+  from the journal every 30 s, at the end of a session and by ``rvd-mc report`` (pandas, polars and
+  pyarrow read it directly);
 * ``series.npy``: the retained series, one array (runs, series, samples) float64, NaN where a run has
   no value (not run yet, or ended early), written in place through a memory map; ``series.json``
   names the series and their sample times;
