@@ -13,7 +13,8 @@ RUN apt-get update \
 
 # Same versions as pyproject.toml (numba 0.68.1 accepts the apt numpy, >= 1.22).
 RUN pip3 install --no-cache-dir --break-system-packages \
-        numba==0.68.1 mcap==1.6.0 mcap-ros2-support==0.6.0 zstandard==0.26.0 lz4==4.4.5 tqdm==4.70.1
+        numba==0.68.1 mcap==1.6.0 mcap-ros2-support==0.6.0 zstandard==0.26.0 lz4==4.4.5 tqdm==4.70.1 \
+        pyarrow==26.0.1 dask==2026.11.0 distributed==2026.11.0
 
 # Only what the image needs (no .venv, no local build/, install/, log/, runs/).
 WORKDIR /ws
