@@ -23,7 +23,7 @@ from pathlib import Path
 
 from .. import exitcodes
 from ..config import VARIANTS, ConfigError, read_parameter_file
-from .description import CONTROLLERS, RECORDER_PLACEMENTS, RunDescription
+from .description import CONTROLLERS, RECORDER_PLACEMENTS, RunDescription, node_sections
 from .domain import DomainError, validate
 from .params import GUARD_POLICIES, check_parameter_file
 
@@ -103,8 +103,11 @@ def description_from_args(args) -> RunDescription:
     from ..cli.sim import scenario_from_args
 
     controller = args.controller if args.controller in CONTROLLERS else "adaptive"
+    base = {}
     if args.config is not None:
-        check_parameter_file(read_parameter_file(args.config), str(args.config))
+        doc = read_parameter_file(args.config)
+        check_parameter_file(doc, str(args.config))
+        base = node_sections(doc)                  # the file's node sections reach the nodes (lose to options)
     cfg = scenario_from_args(args)
     if not args.speed_factor > 0:
         raise ValueError("--speed-factor must be > 0")
@@ -126,10 +129,10 @@ def description_from_args(args) -> RunDescription:
                           record=not args.no_record, recorder_placement=args.recorder,
                           guard_policy=args.intrusion_policy,
                           controller_nodes=tuple(args.controller_node) if args.controller_node else None,
-                          plant=plant, estimator=estimator, controller_params=ctl)
+                          plant=plant, estimator=estimator, controller_params=ctl, base=base)
     # the node parameters the command line made: checked as the nodes will check them
     from .params import NODE_PARAMETERS, check_values
-    for node, values in (("plant_sim", desc.plant_values()), ("state_estimator", desc.estimator)):
+    for node, values in (("plant_sim", desc.plant_values()), ("state_estimator", desc.estimator_values())):
         check_values(node, NODE_PARAMETERS[node], values)
     return desc
 

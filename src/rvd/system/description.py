@@ -110,13 +110,17 @@ class RunDescription:
         return roles
 
     # --- the parameters ------------------------------------------------------------------------
+    def estimator_values(self) -> dict:
+        """state_estimator's parameters: a user's file, then what the caller gave."""
+        return {**self.base.get("state_estimator", {}), **self.estimator}
+
     def plant_values(self) -> dict:
         """plant_sim's parameters: the run's choices, then what the caller gave."""
         p = dict(self.base.get("plant_sim", {}))
         p.update(mode=self.mode, speed_factor=float(self.speed_factor))
         if self.record:
             p["wait_for_subscribers"] = 1
-        delay = float(self.estimator.get("estimator.delay_s", 0.0))
+        delay = float(self.estimator_values().get("estimator.delay_s", 0.0))
         if delay > 0:
             p["command_lag_s"] = delay                    # lockstep needs the estimator's delay
         if self.controller == "external":
@@ -126,7 +130,7 @@ class RunDescription:
 
     def controller_values(self) -> dict:
         c = dict(self.base.get(VARIANT_NODE, {}))
-        delay = float(self.estimator.get("estimator.delay_s", 0.0))
+        delay = float(self.estimator_values().get("estimator.delay_s", 0.0))
         if delay > 0:                                     # a delayed estimate must not count as stale
             c["guard.max_age_s"] = max(GuardConfig().max_age_s, delay + 2 * self.cfg.timing.control_period_s)
         c.update(self.controller_params)
@@ -143,8 +147,7 @@ class RunDescription:
         """The run's parameter file (every node's section; the guard's roles in each)."""
         roles = self.role_nodes()
         common = {"graph_guard.policy": self.guard_policy, **{f"graph_guard.{r}": n for r, n in roles.items()}}
-        nodes = {"plant_sim": self.plant_values(),
-                 "state_estimator": {**self.base.get("state_estimator", {}), **self.estimator},
+        nodes = {"plant_sim": self.plant_values(), "state_estimator": self.estimator_values(),
                  VARIANT_NODE: self.controller_values()}
         if self.record:
             nodes[RECORDER] = self.recorder_values()
@@ -161,6 +164,13 @@ def _truthy(text: str, name: str) -> bool:
     return str(text).lower() == "true"
 
 
+def node_sections(doc) -> dict:
+    """{node: flat values} of a checked parameter file's node sections (their scenario names left out)."""
+    from .params import flatten_section
+    return {node: {k: v for k, v in flatten_section(sec["ros__parameters"] or {}).items()
+                   if not k.startswith("scenario")} for node, sec in doc.items() if node != "/**"}
+
+
 def from_arguments(values: dict) -> RunDescription:
     """The run that ``rendezvous.launch.py`` describes: its launch arguments (strings) over its ``params_file``.
 
@@ -170,12 +180,12 @@ def from_arguments(values: dict) -> RunDescription:
     the argument for a bad value.
     """
     from ..config import read_parameter_file
-    from .params import check_parameter_file, flatten_section
+    from .params import check_parameter_file
 
     path = values["params_file"]
     doc = read_parameter_file(path)
     cfg = check_parameter_file(doc, path)
-    base = {node: flatten_section(sec["ros__parameters"] or {}) for node, sec in doc.items() if node != "/**"}
+    base = node_sections(doc)
     choice = values.get("controller", "full")
     controller = choice if choice in CONTROLLERS else "adaptive"
     over = {"gains": values.get("gains", cfg.controller.gains)}
