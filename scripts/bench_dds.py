@@ -28,19 +28,18 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-import rvd_system  # noqa: E402
-
-from rvd.config import ScenarioConfig  # noqa: E402
-from rvd.simulation import run_closed_loop  # noqa: E402
+from rvd.config import ScenarioConfig
+from rvd.simulation import run_closed_loop
+from rvd.system import domain as domains
+from rvd.system.description import RunDescription
+from rvd.system.launcher import Workspace, run
 
 
 def one_run(cfg, domain_id, ws) -> dict:
     with tempfile.TemporaryDirectory(prefix='rvd_bench_') as tmp:
         t0 = time.monotonic()
-        out = rvd_system.run_system(cfg, mode='lockstep', out_dir=Path(tmp), domain_id=domain_id, ws=ws,
-                                    timeout_s=600, log=lambda s: None)
+        out = run(RunDescription(cfg, record=False), out_dir=Path(tmp) / 'run', domain_id=domain_id, ws=ws,
+                  timeout_s=600, log=lambda s: None, echo=False)
         total = time.monotonic() - t0
     r = out.results
     if r is None or not r['complete']:
@@ -57,11 +56,11 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument('--duration', type=float, default=200.0, help='simulated time [s]')
     p.add_argument('--repeats', type=int, default=1)
-    p.add_argument('--domain-id', type=int, help='ROS_DOMAIN_ID (default: $ROS_DOMAIN_ID, else 100 + pid %% 100)')
+    p.add_argument('--domain-id', type=int, help='ROS_DOMAIN_ID (default: a free one of this machine, leased)')
     args = p.parse_args(argv)
-    ws = rvd_system.Workspace()
+    ws = Workspace()
     ws.ensure_built(lambda s: print(s, file=sys.stderr))
-    domain = rvd_system.default_domain_id() if args.domain_id is None else args.domain_id
+    domain = domains.lease(args.domain_id)
     base = ScenarioConfig().with_overrides(timing={'duration_s': args.duration})
     out = {}
     for tag, period in (('10hz', 0.1), ('100hz', 0.01)):
@@ -81,6 +80,7 @@ def main(argv=None) -> int:
             out['dds_final_state_rel_err_10hz'] = float(f'{err:.3g}')
     out.update({'dds_duration_s': args.duration, 'dds_repeats': args.repeats, 'dds_executor': 'EventsExecutor',
                 'dds_rmw': os.environ.get('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp (default)')})
+    domain.release()
     print(json.dumps(out))
     return 0
 

@@ -16,7 +16,7 @@ Prints one JSON object:
   the target at the top). ``recorder_levels`` lists every rate: target, achieved, sent, recorded.
 * ``recording_overhead_pct``: 100 (1 - RTF_recorded / RTF_plain), RTF = simulated / wall time
   of the 10 Hz lockstep loop (the plant's loop_wall_s) of the paper scenario (``--duration`` s),
-  run by rvd_system.run_system without and with the recorder in its default placement
+  run by rvd.system.launcher.run without and with the recorder in its default placement
   (composed into the plant's process), in ``--repeats`` back-to-back groups (plain, composed,
   standalone, then the reverse order, alternately): the median over the groups of the
   per-group figure (grouping cancels most of the drift of a shared machine's load);
@@ -41,12 +41,11 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / 'ros2_ws' / 'src' / 'rvd_ros'))
-
-import rvd_system  # noqa: E402
-
-from rvd.config import ScenarioConfig  # noqa: E402
+from rvd.config import ScenarioConfig
+from rvd.system import domain as domains
+from rvd.system.description import RunDescription
+from rvd.system.launcher import Workspace, run, start_node, stop_processes
+from rvd.system.params import params_file_text
 
 PUBLISHER = r'''
 import json, struct, sys, time
@@ -91,18 +90,17 @@ rclpy.shutdown()
 '''
 
 
-def throughput(ws, domain: int, rates: list[int], level_s: float) -> dict:
-    env = ws.environment(domain)
+def throughput(ws, domain: domains.Lease, rates: list[int], level_s: float) -> dict:
+    env = ws.environment(domain.domain_id)
     with tempfile.TemporaryDirectory(prefix='rvd_bench_rec_') as tmp:
         tmp = Path(tmp)
         params = tmp / 'params.yaml'
-        from rvd_ros.params import params_file_text
         params.write_text(params_file_text(None, {'bag_recorder': {
             'topics': [f'/bench/odom_{r}' for r in rates], 'topic_regex': '', 'last_topics': [],
             'output_dir': str(tmp), 'bag_name': 'bench', 'use_sim_time': False}}))
         procs = {}
         try:
-            procs['bag_recorder'] = rvd_system.start_node(ws, 'bag_recorder', params, env, tmp / 'logs')
+            procs['bag_recorder'] = start_node(ws, 'bag_recorder', params, env, tmp / 'logs')
             pub = subprocess.Popen([sys.executable, '-c', PUBLISHER, json.dumps(rates), str(level_s)], env=env,
                                    stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
             procs['publisher'] = pub
@@ -117,9 +115,9 @@ def throughput(ws, domain: int, rates: list[int], level_s: float) -> dict:
             levels = json.loads(pub.stdout.readline())['levels']
             pub.wait(timeout=60)
             time.sleep(0.5)
-            codes = rvd_system.stop_processes({'bag_recorder': procs.pop('bag_recorder')})
+            codes = stop_processes({'bag_recorder': procs.pop('bag_recorder')})
         finally:
-            rvd_system.stop_processes(procs)
+            stop_processes(procs)
         if codes['bag_recorder'] != 0:
             raise SystemExit(f'bench_recorder_dds: the recorder exited with {codes}:\n{log.read_text()[-2000:]}')
         info = yaml.safe_load((tmp / 'bench' / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
@@ -139,12 +137,13 @@ def throughput(ws, domain: int, rates: list[int], level_s: float) -> dict:
 KINDS = ('plain', 'composed', 'standalone')     # no recorder; bag_recorder in the plant's process; in its own
 
 
-def loop_rtf(ws, domain: int, duration: float, kind: str) -> float:
+def loop_rtf(ws, domain: domains.Lease, duration: float, kind: str) -> float:
     cfg = ScenarioConfig().with_overrides(timing={'duration_s': duration})
     with tempfile.TemporaryDirectory(prefix='rvd_bench_ovh_') as tmp:
-        out = rvd_system.run_system(cfg, mode='lockstep', out_dir=Path(tmp) / 'run', domain_id=domain, ws=ws,
-                                    timeout_s=600, log=lambda s: None, record=kind != 'plain',
-                                    recorder_placement='standalone' if kind == 'standalone' else 'composed')
+        desc = RunDescription(cfg, record=kind != 'plain',
+                              recorder_placement='standalone' if kind == 'standalone' else 'composed')
+        out = run(desc, out_dir=Path(tmp) / 'run', domain_id=domain, ws=ws, timeout_s=600, log=lambda s: None,
+                  echo=False)
         complete = kind == 'plain' or (Path(tmp) / 'run' / 'metadata.yaml').exists()
     r = out.results
     if r is None or not r['complete'] or not complete or any(c != 0 for c in out.exit_codes.values()):
@@ -159,12 +158,12 @@ def main(argv=None) -> int:
     p.add_argument('--duration', type=float, default=500.0, help='simulated time of the overhead runs [s]')
     p.add_argument('--repeats', type=int, default=7,
                    help='groups of overhead runs (without recorder, composed, standalone)')
-    p.add_argument('--domain-id', type=int, help='ROS_DOMAIN_ID (default: $ROS_DOMAIN_ID, else 100 + pid %% 100)')
+    p.add_argument('--domain-id', type=int, help='ROS_DOMAIN_ID (default: a free one of this machine, leased)')
     p.add_argument('--workspace-base', type=Path, help='colcon build/install/log below this directory')
     args = p.parse_args(argv)
-    ws = rvd_system.Workspace.under(args.workspace_base) if args.workspace_base else rvd_system.Workspace()
+    ws = Workspace.under(args.workspace_base) if args.workspace_base else Workspace()
     ws.ensure_built(lambda s: print(s, file=sys.stderr))
-    domain = rvd_system.default_domain_id() if args.domain_id is None else args.domain_id
+    domain = domains.lease(args.domain_id)
     out = throughput(ws, domain, sorted(args.rates), args.level_s)
     rtf = {k: [] for k in KINDS}
     for i in range(args.repeats):          # groups in the order ABC, CBA, ABC, ...: a drift of the load cancels

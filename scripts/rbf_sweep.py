@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""RBF design study (NOTES item 4): sweep the spread factor and the node count for both gain sets.
+"""RBF design study (D4): sweep the spread factor and the node count for both gain sets.
 
 Prints one row per setting: final errors, settle time and effort of the ``full``
 controller on the paper scenario. The README's table and the default

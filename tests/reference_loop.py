@@ -37,7 +37,7 @@ def mrp_G(sigma):
 
 @njit(cache=True)
 def mrp_G_dot(sigma, sigma_dot):
-    """dG/dt along sigma_dot (NOTES item 9)."""
+    """dG/dt along sigma_dot (D9)."""
     return 0.25 * (-2.0 * (sigma @ sigma_dot) * np.eye(3) + 2.0 * skew(sigma_dot)
                    + 2.0 * (np.outer(sigma_dot, sigma) + np.outer(sigma, sigma_dot)))
 
@@ -108,7 +108,7 @@ def model_terms(x, m, J, r_t, nu_dot, nu_ddot, mu):
     S_wt = skew(w_t)
     r_p = r + R[:, 0] * r_t          # r + R_t^p r_t, r_t = [r_t, 0, 0]
     rp3 = (r_p @ r_p) ** 1.5
-    vt_dot = R[:, 0] * (-mu / (r_t * r_t))  # R_t^p v_t_dot (NOTES item 11)
+    vt_dot = R[:, 0] * (-mu / (r_t * r_t))  # R_t^p v_t_dot (D11)
 
     A = np.zeros((6, 6))
     A[0:3, 0:3] = -S_wp
@@ -164,7 +164,7 @@ def relative_derivative(x, u, d, m, J, J_inv, r_t, nu_dot, nu_ddot, mu):
 
 @njit(cache=True)
 def disturbance(t, n, amp):
-    """§5 disturbances [f_d; tau_d] = (1 + sin nt + cos nt) amp (NOTES item 15)."""
+    """§5 disturbances [f_d; tau_d] = (1 + sin nt + cos nt) amp (D15)."""
     return (1.0 + np.sin(n * t) + np.cos(n * t)) * amp
 
 
@@ -179,7 +179,7 @@ def rk4_propagate(x, t0, u, h, n_steps, m, J, J_inv, orb, dist_n, dist_amp):
     """Integrate n_steps RK4 steps of size h [s] from t0 with u held constant.
 
     ``orb`` = [mu, a, e, M0]. After each step sigma is switched to its shadow
-    set when |sigma| > 1 (NOTES item 16). Returns the new state.
+    set when |sigma| > 1 (D16). Returns the new state.
     """
     x = x.copy()
     t = t0
@@ -242,9 +242,9 @@ def backstepping_terms(x, tgt, m, J, K1):
     CTz1 = CT @ z1
     alpha = -K1 * CTz1                             # alpha = -K1 C^T z1
     z2 = x[6:12] - alpha                           # (11)
-    Cdot = np.zeros((6, 6))                        # NOTES item 9
+    Cdot = np.zeros((6, 6))                        # D9
     Cdot[3:6, 3:6] = mrp_G_dot(x[3:6], mrp_G(x[3:6]) @ x[9:12])
-    inner = np.ascontiguousarray(Cdot.T) @ z1 + CT @ (A @ z1 + C @ z2 - C @ (K1 * CTz1))  # Lambda = A (NOTES 8)
+    inner = np.ascontiguousarray(Cdot.T) @ z1 + CT @ (A @ z1 + C @ z2 - C @ (K1 * CTz1))  # Lambda = A (D8)
     N1 = M @ (K1 * inner) + N                      # (15)
     return z1, z2, CT, D, N1
 
@@ -290,12 +290,12 @@ def controller_step(x, tgt, dt, m_hat, J_hat, K1, K2, variant, sw_mode, sw_bound
         h = 0.0
     else:
         chi_n = np.sqrt(x @ x + tgt[1] * tgt[1])
-        if sw_mode == 0:                               # region form (NOTES item 3)
+        if sw_mode == 0:                               # region form (D3)
             h = h_region(np.sqrt(x[0:3] @ x[0:3]), np.sqrt(x[6:9] @ x[6:9]), np.sqrt(x[3:6] @ x[3:6]),
                          np.sqrt(x[9:12] @ x[9:12]), abs(tgt[1]), sw_bounds, sw_order)
         else:                                          # literal h(y), |y| = iota
             h = h_tilde(iota if chi_n > chi_eps else 0.0, lit_ab[0], lit_ab[1], sw_order)
-    th = np.tanh(z2 / varpi)                           # Tanh(z2 / varpi), NOTES item 7
+    th = np.tanh(z2 / varpi)                           # Tanh(z2 / varpi), D7
     nn_out = np.zeros(6)
     phi = np.zeros(l)
     if h < 1.0:                                        # the network is only evaluated where it acts
@@ -303,7 +303,7 @@ def controller_step(x, tgt, dt, m_hat, J_hat, K1, K2, variant, sw_mode, sw_bound
         chi[0:12] = x
         chi[12] = tgt[1]
         chi_n = np.sqrt(chi @ chi)
-        y = iota * chi / max(chi_n, chi_eps)           # NOTES item 21
+        y = iota * chi / max(chi_n, chi_eps)           # D21
         phi = rbf_phi(y, centres, inv_eta2)
         nn_out = W_hat.T @ phi
     alpha_an = -nn_out - th * Theta_hat[0:6]

@@ -88,7 +88,7 @@ def test_eq15_holds_to_round_off_with_exact_model(setup):
 
 
 def test_u0_is_the_same_for_every_variant(setup):
-    """With W_hat(0) = 0 and Theta_hat(0) = 0 the adaptive terms vanish at t = 0 (NOTES)."""
+    """With W_hat(0) = 0 and Theta_hat(0) = 0 the adaptive terms vanish at t = 0 (D6)."""
     cfg, plant = setup
     plant.reset()
     tg = plant.target_state()

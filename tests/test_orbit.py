@@ -13,7 +13,7 @@ def orbit():
 
 
 def test_paper_orbit_numbers(orbit):
-    """NOTES item 1: perigee radius R_E + 400 km, e = 0.3."""
+    """D1: perigee radius R_E + 400 km, e = 0.3."""
     assert orbit.a == pytest.approx((6378137.0 + 400e3) / 0.7)
     assert orbit.mean_motion == pytest.approx(6.63e-4, rel=2e-3)
     assert orbit.period == pytest.approx(9483.0, rel=1e-3)

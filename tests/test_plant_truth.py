@@ -8,7 +8,7 @@ piecewise constant over each 0.1 s period, plus the §5 disturbances, drive
 both. The relative state is then formed from the inertial states and compared
 with the plant's own (8)-(9) RK4 propagation. The motion is large (about
 0.3 rad/s, many turns) so the plant's MRP shadow switch is exercised many
-times. NOTES: the paper's dynamics agree with truth to ~5e-8 m over 200 s.
+times. (The paper's dynamics agree with truth to ~5e-8 m over 200 s with D11 and D12.)
 """
 import numpy as np
 import pytest

@@ -114,12 +114,12 @@ def test_sigkill_controller_watchdog_engages_then_loop_recovers(workspace, tmp_p
     assert {"jitter_rms_s", "overruns", "late_commands", "watchdog_trips"} <= set(listener.plant_status[-1][1])
     ok, rn, sn = converged(r["x"])
     assert ok, f"after the restart (t = {k_back / 10:.1f} s) the pursuer ends at |r| = {rn:.3f} m, |sigma| = {sn:.4f}"
-    if True:                                                         # the recorder kept recording
-        topics = bag_messages(tmp_path / "bag")
-        assert len(topics["/rvd/relative/truth"]) >= K + 1
-        w = np.array(topics["/rvd/wrench_cmd"]) / 1e9                 # log time = sim time of receipt
-        assert w.min() < k_c / 10 and w.max() > (k_back + 100) / 10
-        assert len(topics["/rvd/plant/status"]) >= 3
+    # the recorder kept recording
+    topics = bag_messages(tmp_path / "bag")
+    assert len(topics["/rvd/relative/truth"]) >= K + 1
+    w = np.array(topics["/rvd/wrench_cmd"]) / 1e9                 # log time = sim time of receipt
+    assert w.min() < k_c / 10 and w.max() > (k_back + 100) / 10
+    assert len(topics["/rvd/plant/status"]) >= 3
 
 
 # --- garbage on the estimate topic -----------------------------------------------------------

@@ -1,4 +1,4 @@
-"""Switching function (Definition 1, NOTES item 3) and RBF network shapes."""
+"""Switching function (Definition 1, D3) and RBF network shapes."""
 import numpy as np
 import pytest
 from hypothesis import given
@@ -54,7 +54,7 @@ def test_region_switching_is_zero_inside_and_one_outside():
 
 
 def test_literal_h_is_identically_one_for_the_paper_numbers():
-    """NOTES item 3: |y| = iota = 30 >= b = 28."""
+    """D3: |y| = iota = 30 >= b = 28."""
     assert h_tilde(30.0, 5.0, 28.0, 2) == 1.0
 
 

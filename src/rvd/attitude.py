@@ -37,7 +37,7 @@ def mrp_G(sigma):
 
 @njit(cache=True)
 def mrp_G_dot(sigma, sigma_dot):
-    """dG/dt along sigma_dot (NOTES item 9)."""
+    """dG/dt along sigma_dot (D9)."""
     return 0.25 * (-2.0 * (sigma @ sigma_dot) * np.eye(3) + 2.0 * skew(sigma_dot)
                    + 2.0 * (np.outer(sigma_dot, sigma) + np.outer(sigma, sigma_dot)))
 

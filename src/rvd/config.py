@@ -49,7 +49,7 @@ VARIANTS = ("full", "robust", "nn", "nominal")
 
 @dataclass
 class OrbitConfig:
-    """Target orbit (§5, NOTES items 1-2). Angles [rad]."""
+    """Target orbit (§5, D1-D2). Angles [rad]."""
     mu_m3ps2: float = _num(3.986e14, positive=True)
     earth_radius_m: float = _num(6378137.0, positive=True)
     perigee_altitude_m: float = _num(400e3, nonneg=True)
@@ -82,7 +82,7 @@ def _estimate_default():
 
 @dataclass
 class DisturbanceConfig:
-    """§5 disturbances (1 + sin(k n t) + cos(k n t)) * amplitude, pb components (NOTES 15)."""
+    """§5 disturbances (1 + sin(k n t) + cos(k n t)) * amplitude, pb components (D15)."""
     force_amplitude_N: list = _vec([0.1, 0.2, 0.15], 3)
     torque_amplitude_Nm: list = _vec([0.1, 0.2, 0.15], 3)
     frequency_scale: float = _num(1.0, nonneg=True)  # k: multiples of the target's mean motion n
@@ -90,7 +90,7 @@ class DisturbanceConfig:
 
 @dataclass
 class InitialStateConfig:
-    """Relative state at t = 0 (§5; omega in rad/s, NOTES item 13), pb components."""
+    """Relative state at t = 0 (§5; omega in rad/s, D13), pb components."""
     r_m: list = _vec([20.0, 10.0, -10.0], 3)
     v_mps: list = _vec([0.5, -0.5, 0.1], 3)
     sigma: list = _vec([-0.3, -0.4, 0.2], 3)
@@ -119,13 +119,13 @@ class ControllerConfig:
 
 @dataclass
 class NetworkConfig:
-    """RBF network (§2.2, §5; NOTES items 4-7).
+    """RBF network (§2.2, §5; D4-D7).
 
     Centres: ``nodes`` points uniform on the sphere |y| = iota in R^13 (seeded).
     Spread eta = spread_factor x the median nearest-neighbour distance of the
     centres (the default comes from ``scripts/rbf_sweep.py``, see README).
     gamma1: per-node gains given as k values for k equal blocks of nodes
-    (NOTES item 5). gamma2: one value (times I_12) or 12.
+    (D5). gamma2: one value (times I_12) or 12.
     """
     nodes: int = _num(200, positive=True)
     iota: float = _num(30.0, positive=True)
@@ -135,7 +135,7 @@ class NetworkConfig:
     gamma2: list = _vec([0.2], lengths=(1, 12), positive=True)
     vartheta: float = _num(0.01, nonneg=True)
     varpi: float = _num(0.01, positive=True)
-    chi_epsilon: float = _num(1e-12, positive=True)  # guard of chi/|chi| at chi = 0 (NOTES 21)
+    chi_epsilon: float = _num(1e-12, positive=True)  # guard of chi/|chi| at chi = 0 (D21)
 
     def validate(self, prefix: str) -> None:
         if self.nodes % len(self.gamma1):
@@ -151,7 +151,7 @@ class NetworkConfig:
 
 @dataclass
 class SwitchingConfig:
-    """Switching function h (Definition 1, NOTES item 3).
+    """Switching function h (Definition 1, D3).
 
     mode ``region``: one h~(inner, outer, n) per group (|r|, |v|, |sigma|, |omega|, |nu|),
     each bound pair [Omega_n2 bound, Omega_n1 bound], combined as h = 1 - prod(1 - h_g).
@@ -442,19 +442,25 @@ def scenario_section(doc: Any, path: str = "<yaml>") -> dict:
             raise ConfigError(f"{path}: {node}.scenario: expected a mapping, got {type(scen).__name__}")
         # dotted names (scenario.orbit.x: 1) are allowed too, as ROS allows them
         dotted = unflatten({k: v for k, v in params.items() if k.startswith("scenario.")})
-        scen = _deep_merge(scen, dotted, "scenario")
-        merged = _deep_merge(merged, scen, "scenario")
+        try:
+            scen = _deep_merge(scen, dotted, "scenario", twice=f"given twice in section {node!r}")
+        except ConfigError as exc:
+            raise ConfigError(f"{path}: {exc}") from None
+        merged = _deep_merge(merged, scen, "scenario")      # a node's section overrides /**
     return merged
 
 
-def _deep_merge(a: dict, b: dict, prefix: str) -> dict:
+def _deep_merge(a: dict, b: dict, prefix: str, twice: str = "") -> dict:
+    """``a`` updated by ``b`` recursively; ``twice``: a key both give with different values is that error."""
     out = dict(a)
     for k, v in b.items():
         here = out.get(k)
         if isinstance(v, dict) and isinstance(here, dict):
-            out[k] = _deep_merge(here, v, f"{prefix}.{k}")
+            out[k] = _deep_merge(here, v, f"{prefix}.{k}", twice)
         elif (isinstance(v, dict)) != (isinstance(here, dict)) and k in out:
             raise ConfigError(f"{prefix}.{k}: given both as a value and as a section")
+        elif twice and k in out and here != v:
+            raise ConfigError(f"{prefix}.{k}: {twice} with different values ({here!r} and {v!r})")
         else:
             out[k] = v
     return out

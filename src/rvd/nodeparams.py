@@ -4,12 +4,12 @@ A run over DDS is the scenario (``/**: scenario``) plus what ``state_estimator``
 are told: the estimator's error model (``state_estimator: estimator.*``) and the lockstep rules
 (``plant_sim: command_lag_s``, ``timeout_policy``, ``watchdog_periods``). :class:`LoopConfig` holds
 them for the in-process loop, so that one parameter file means the same run to ``rvd-sim``,
-``rvd-mc extract`` and ``demo.sh``. The nodes check the same names and ranges (``rvd_ros.params``).
+``rvd-mc extract`` and ``demo.sh``. Every value is checked by the nodes' own rules
+(:mod:`rvd.system.params`).
 """
 from __future__ import annotations
 
 import dataclasses
-import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -17,9 +17,10 @@ import yaml
 
 from .config import ConfigError, parameter_sections, unflatten
 from .estimation import EstimatorConfig
+from .system.params import ESTIMATOR_PARAMETERS, PLANT_PARAMETERS, estimator_config
 
-TIMEOUT_POLICIES = ("hold_last", "zero")
-_VECTORS = ("position_bias_m", "attitude_bias_rad", "velocity_bias_mps", "rate_bias_radps")
+#: The plant parameters that change the in-process loop (their defaults and checks: PLANT_PARAMETERS).
+PLANT_KEYS = ("command_lag_s", "timeout_policy", "watchdog_periods")
 
 
 @dataclass
@@ -64,60 +65,43 @@ def _name(prefix: str, key: str) -> str:
     return f"{prefix}.{key}" if prefix else key
 
 
+def _checked(table: dict, param: str, v, label: str):
+    """``v`` checked by the node table's own rule for ``param`` (rvd.system.params: one validator)."""
+    spec = table[param]
+    if isinstance(spec.default, float) and isinstance(v, int) and not isinstance(v, bool):
+        v = float(v)
+    err = spec.check(v)
+    if err:
+        raise ConfigError(f"{label}: {err}")
+    return v
+
+
 def estimator_from_dict(d: dict, prefix: str = "estimator") -> EstimatorConfig:
     """Strict EstimatorConfig: unknown names, wrong types or ranges raise ConfigError naming the field."""
     if not isinstance(d, dict):
         raise ConfigError(f"{prefix}: expected a mapping, got {type(d).__name__}")
     names = {f.name for f in dataclasses.fields(EstimatorConfig)}
-    kw: dict[str, Any] = {}
+    values = {n: spec.default for n, spec in ESTIMATOR_PARAMETERS.items() if n.startswith("estimator.")}
     for k, v in d.items():
-        name = _name(prefix, k)
         if k not in names:
-            raise ConfigError(f"{name}: unknown key (known: {', '.join(sorted(names))})")
-        if k in _VECTORS:
-            if (
-                not isinstance(v, (list, tuple))
-                or len(v) != 3
-                or not all(_is_number(a) and math.isfinite(a) for a in v)
-            ):
-                raise ConfigError(f"{name}: must be a list of 3 finite numbers, got {v!r}")
-            kw[k] = [float(a) for a in v]
-        elif k == "seed":
-            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
-                raise ConfigError(f"{name}: must be an integer >= 0, got {v!r}")
-            kw[k] = v
-        elif k == "dropout_probability":
-            if not _is_number(v) or not 0.0 <= v < 1.0:
-                raise ConfigError(f"{name}: must be a probability in [0, 1), got {v!r}")
-            kw[k] = float(v)
-        else:
-            if not _is_number(v) or not math.isfinite(v) or v < 0:
-                raise ConfigError(f"{name}: must be a number >= 0, got {v!r}")
-            kw[k] = float(v)
-    return EstimatorConfig(**kw)
+            raise ConfigError(f"{_name(prefix, k)}: unknown key (known: {', '.join(sorted(names))})")
+        values[f"estimator.{k}"] = _checked(ESTIMATOR_PARAMETERS, f"estimator.{k}", v, _name(prefix, k))
+    return estimator_config(values)
 
 
 def loop_from_dict(d: dict, prefix: str = "loop") -> LoopConfig:
     """LoopConfig from ``{estimator: {...}, command_lag_s, timeout_policy, watchdog_periods}`` (strict)."""
     if not isinstance(d, dict):
         raise ConfigError(f"{prefix or 'loop'}: expected a mapping, got {type(d).__name__}")
-    known = ("estimator", "command_lag_s", "timeout_policy", "watchdog_periods")
+    known = ("estimator",) + PLANT_KEYS
     for k in d:
         if k not in known:
             raise ConfigError(f"{_name(prefix, k)}: unknown key (known: {', '.join(known)})")
-    lag = d.get("command_lag_s")
-    if lag is not None and (not _is_number(lag) or not math.isfinite(lag) or lag < 0):
-        raise ConfigError(f"{_name(prefix, 'command_lag_s')}: must be a number >= 0, got {lag!r}")
-    policy = d.get("timeout_policy", "hold_last")
-    if policy not in TIMEOUT_POLICIES:
-        raise ConfigError(
-            f"{_name(prefix, 'timeout_policy')}: must be one of {', '.join(TIMEOUT_POLICIES)}, got {policy!r}"
-        )
-    wd = d.get("watchdog_periods", 5)
-    if isinstance(wd, bool) or not isinstance(wd, int) or wd < 1:
-        raise ConfigError(f"{_name(prefix, 'watchdog_periods')}: must be an integer >= 1, got {wd!r}")
+    plant = {k: _checked(PLANT_PARAMETERS, k, d[k], _name(prefix, k)) for k in PLANT_KEYS
+             if d.get(k) is not None}
     est = estimator_from_dict(d.get("estimator") or {}, _name(prefix, "estimator"))
-    return LoopConfig(est, None if lag is None else float(lag), policy, wd)
+    return LoopConfig(est, plant.get("command_lag_s"), plant.get("timeout_policy", "hold_last"),
+                      plant.get("watchdog_periods", 5))
 
 
 def loop_from_parameter_file(doc: Any, path: str = "<yaml>") -> LoopConfig:
@@ -137,17 +121,13 @@ def loop_from_parameter_file(doc: Any, path: str = "<yaml>") -> LoopConfig:
     if est:
         d["estimator"] = est
     plant = sections.get("plant_sim", {})
-    for k in ("command_lag_s", "timeout_policy", "watchdog_periods"):
+    for k in PLANT_KEYS:
         if k in plant:
             d[k] = plant[k]
     try:
         return loop_from_dict(d, "")
     except ConfigError as exc:
         raise ConfigError(f"{path}: {exc}") from None
-
-
-def _is_number(v) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool)
 
 
 def load_loop(path) -> LoopConfig:

@@ -1,4 +1,4 @@
-"""Smooth switching function h of Definition 1 and its two uses (NOTES item 3)."""
+"""Smooth switching function h of Definition 1 and its two uses (D3)."""
 from __future__ import annotations
 
 import numpy as np

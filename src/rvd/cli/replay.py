@@ -37,7 +37,8 @@ from pathlib import Path
 import numpy as np
 
 from .. import exitcodes
-from ..config import VARIANTS, ConfigError, load_scenario
+from ..config import VARIANTS, ConfigError
+from ..system.params import load_scenario_checked
 from ..recording.losses import Losses
 from ..recording.runs import WRENCH_AXES, bag_scenario, first_by_stamp, read_stamped
 from ..safety import EstimateAdmission, GuardConfig
@@ -186,7 +187,7 @@ def _cmd_rerun(args, extra: list[str]) -> int:
         if reader is None:
             return exitcodes.FAILURE
         if args.config is not None:
-            cfg = load_scenario(args.config)
+            cfg = load_scenario_checked(args.config)
         else:
             cfg = bag_scenario(reader)
             if cfg is None:

@@ -12,7 +12,8 @@ import sys
 from pathlib import Path
 
 from .. import budget, exitcodes
-from ..config import GAIN_PRESETS, VARIANTS, ConfigError, load_scenario
+from ..config import GAIN_PRESETS, VARIANTS, ConfigError
+from ..system.params import load_scenario_checked
 from ..loop import run_compiled
 from ..metrics import format_table
 from ..nodeparams import load_loop
@@ -32,7 +33,7 @@ def scenario_from_args(args, variants=VARIANTS):
         over["controller"]["variant"] = args.controller
     if args.duration is not None:
         over["timing"]["duration_s"] = args.duration
-    cfg = load_scenario(args.config, **over)
+    cfg = load_scenario_checked(args.config, **over)
     budget.check(cfg, force=getattr(args, "force", False))
     return cfg
 

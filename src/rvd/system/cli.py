@@ -16,7 +16,6 @@ from __future__ import annotations
 import argparse
 import os
 import shlex
-import signal
 import sys
 from dataclasses import fields
 from pathlib import Path
@@ -94,10 +93,6 @@ def parse_assignments(items) -> dict:
     return out
 
 
-def _sigterm_as_interrupt(signum, frame):
-    raise KeyboardInterrupt
-
-
 def description_from_args(args) -> RunDescription:
     """The run the command line asks for; ConfigError / ValueError naming the bad option."""
     from ..cli.sim import scenario_from_args
@@ -130,19 +125,29 @@ def description_from_args(args) -> RunDescription:
                           guard_policy=args.intrusion_policy,
                           controller_nodes=tuple(args.controller_node) if args.controller_node else None,
                           plant=plant, estimator=estimator, controller_params=ctl, base=base)
-    # the node parameters the command line made: checked as the nodes will check them
-    from .params import NODE_PARAMETERS, check_values
-    for node, values in (("plant_sim", desc.plant_values()), ("state_estimator", desc.estimator_values())):
-        check_values(node, NODE_PARAMETERS[node], values)
+    # the run's whole parameter file, checked as the nodes will check it: a bad value is one line, before any build
+    from ..yamlio import loads
+    check_parameter_file(loads(desc.params_text(), "the run's parameters"), "the run's parameters")
     return desc
 
 
 def main(argv=None) -> int:
+    """demo.sh: exit codes of rvd.exitcodes; Ctrl-C or SIGTERM at any phase gives 130."""
+    from .launcher import interrupts_recorded
+
+    with interrupts_recorded():
+        try:
+            return _main(argv)
+        except KeyboardInterrupt:          # between the phases (e.g. while the metrics are printed)
+            print("[rvd] interrupted", file=sys.stderr, flush=True)
+            return exitcodes.INTERRUPTED
+
+
+def _main(argv) -> int:
     from ..metrics import format_table
     from .launcher import RunError, Workspace, run, summary_lines
 
     log = lambda s: print(s, file=sys.stderr, flush=True)  # noqa: E731
-    signal.signal(signal.SIGTERM, _sigterm_as_interrupt)
     try:
         args = build_parser().parse_args(argv)
         explicit = args.domain_id if args.domain_id is not None else os.environ.get("ROS_DOMAIN_ID") or None

@@ -23,6 +23,7 @@ import sys
 import tempfile
 import threading
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from datetime import datetime
 from pathlib import Path
@@ -39,6 +40,42 @@ PACKAGES = (PACKAGE, PD_PACKAGE)
 EXECUTABLES = {PACKAGE: ("plant_sim", "state_estimator", "adaptive_controller", RECORDER, "bag_player", "compose"),
                PD_PACKAGE: ("pd_controller",)}
 _CONSOLE_LEVELS = re.compile(r"^\[(WARN|ERROR|FATAL)\]")
+
+
+# --- Ctrl-C ------------------------------------------------------------------------------
+
+_SIGNALLED = threading.Event()
+
+
+def _interrupt(signum, frame):
+    _SIGNALLED.set()
+    raise KeyboardInterrupt
+
+
+@contextmanager
+def interrupts_recorded():
+    """SIGINT and SIGTERM raise KeyboardInterrupt and are remembered.
+
+    Python swallows an exception raised inside some callbacks ("Exception ignored in ...", as
+    in logging's at-fork handler, see :func:`spawn`): :func:`interrupt_point` raises it again,
+    so no Ctrl-C is lost.
+    """
+    _SIGNALLED.clear()
+    try:
+        previous = {s: signal.signal(s, _interrupt) for s in (signal.SIGINT, signal.SIGTERM)}
+    except ValueError:                       # not the main thread: signals stay as they are
+        previous = {}
+    try:
+        yield
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)
+
+
+def interrupt_point() -> None:
+    """Raise KeyboardInterrupt if a signal arrived whose KeyboardInterrupt was swallowed."""
+    if _SIGNALLED.is_set():
+        raise KeyboardInterrupt
 
 
 class RunError(RuntimeError):
@@ -101,15 +138,17 @@ class Workspace:
                "--install-base", str(self.install), "--packages-up-to", *PACKAGES,
                "--event-handlers", "console_direct-", "console_start_end+"]
         t0 = time.time()
-        proc = subprocess.Popen(cmd, cwd=self.src.parent, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                                start_new_session=True)
+        proc = spawn(cmd, cwd=self.src.parent, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                     start_new_session=True)
         lines = []
         try:
             for line in proc.stdout:                    # colcon's "Starting >>> pkg" / "Finished <<< pkg [2.1s]"
+                interrupt_point()
                 lines.append(line)
                 if log and (line.startswith(("Starting", "Finished", "Failed", "Summary"))):
                     log(f"[colcon] {line.rstrip()} ({time.time() - t0:.0f} s)")
             code = proc.wait()
+            interrupt_point()
         except KeyboardInterrupt:
             proc.send_signal(signal.SIGINT)
             proc.wait()
@@ -164,12 +203,34 @@ def command(ws: Workspace, package: str, exe: str, params_file: Path, extra=(), 
     return cmd + list(extra)
 
 
+_STOP_SIGNALS = {signal.SIGINT, signal.SIGTERM}
+
+
+def spawn(cmd, *, die_with_parent: bool = False, **popen) -> subprocess.Popen:
+    """``subprocess.Popen`` with SIGINT and SIGTERM held back while it forks.
+
+    A Ctrl-C then arrives just after, where KeyboardInterrupt can be caught: raised inside
+    fork's callbacks (logging's at-fork lock handler), Python swallowed it with a printed
+    traceback and the run went on. The child starts with both signals as usual.
+    """
+    def child():
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, _STOP_SIGNALS)
+        if die_with_parent:
+            _die_with_parent()
+
+    held = signal.pthread_sigmask(signal.SIG_BLOCK, _STOP_SIGNALS)
+    try:
+        return subprocess.Popen(cmd, preexec_fn=child, **popen)
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, held)
+
+
 def start_process(cmd: list[str], env: dict, log_path: Path) -> subprocess.Popen:
     """Start one process in its own session (Ctrl-C on the terminal reaches only the launcher), output to a log."""
     log_path.parent.mkdir(parents=True, exist_ok=True)
     with open(log_path, "wb") as out:
-        return subprocess.Popen(cmd, env=env, stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT,
-                                start_new_session=True, preexec_fn=_die_with_parent)
+        return spawn(cmd, env=env, stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT,
+                     start_new_session=True, die_with_parent=True)
 
 
 def start_node(ws: Workspace, node: str, params_file: Path, env: dict, log_dir: Path, extra=(),
@@ -336,6 +397,7 @@ def run(desc: RunDescription, *, out_dir: Path | None = None, domain_id: int | d
         f"output in {out_dir}{f' (recorded, recorder {desc.recorder_placement})' if desc.record else ''}")
     procs: dict[str, subprocess.Popen] = {}
     logs: dict[str, Path] = {}
+    pids: dict[str, int] = {}
     interrupted = False
     failure = None
     recorder_died = False
@@ -347,6 +409,7 @@ def run(desc: RunDescription, *, out_dir: Path | None = None, domain_id: int | d
             cmd = command(ws, spec.package, spec.executable, pfile, args=spec.args, sim_time=spec.sim_time)
             logs[spec.name] = out_dir / "logs" / f"{spec.name}.log"
             procs[spec.name] = start_process(cmd, env, logs[spec.name])
+            interrupt_point()
         if echo:
             echoer = LogEcho(logs, log)
         if desc.controller == "external":
@@ -360,6 +423,7 @@ def run(desc: RunDescription, *, out_dir: Path | None = None, domain_id: int | d
             on_started(procs)
         plant = procs["plant_sim"]
         while plant.poll() is None:
+            interrupt_point()
             dead = [n for n, p in procs.items() if p.poll() is not None and n not in (RECORDER, "plant_sim")]
             if RECORDER in procs and procs[RECORDER].poll() is not None and not recorder_died:
                 recorder_died = True
@@ -411,7 +475,7 @@ def run(desc: RunDescription, *, out_dir: Path | None = None, domain_id: int | d
         metrics = compute_metrics(results["t"], results["x"], results["u"], results["h"],
                                   diverged_at_s=float(div) if div is not None and np.isfinite(div) else None)
     warnings = echoer.lines if echoer is not None else []
-    return RunOutcome(out_dir=out_dir, results=results, metrics=metrics, exit_codes=codes, pids=pids if procs else {},
+    return RunOutcome(out_dir=out_dir, results=results, metrics=metrics, exit_codes=codes, pids=pids,
                       domain_id=lease.domain_id, interrupted=interrupted, label=desc.label(), logs=logs,
                       bag=out_dir if desc.record and _bag_written(out_dir) else None, results_path=found,
                       warnings=warnings)

@@ -16,7 +16,8 @@ import re
 from dataclasses import MISSING, dataclass, fields
 from typing import Any, Callable
 
-from ..config import ROS_PARAMETERS, ConfigError, ScenarioConfig, parameter_sections, scenario_section, unflatten
+from ..config import (ROS_PARAMETERS, ConfigError, ScenarioConfig, load_scenario, parameter_sections,
+                      read_parameter_file, scenario_section, unflatten)
 from ..estimation import EstimatorConfig
 from ..safety import GuardConfig
 from ..yamlio import dumps
@@ -316,6 +317,17 @@ def check_parameter_file(doc: Any, path: str = "<yaml>", nodes=None) -> Scenario
         except ConfigError as exc:
             raise ConfigError(f"{path}: {node}: {exc}") from None
     return cfg
+
+
+def load_scenario_checked(path, **overrides) -> ScenarioConfig:
+    """``rvd.config.load_scenario`` after checking every node section of the file too.
+
+    The commands that take a ``--config`` (``rvd-sim``, ``rvd-replay``, ``demo.sh``) read the
+    same files, so each refuses a typo in any section, even one only another command uses.
+    """
+    if path is not None:
+        check_parameter_file(read_parameter_file(path), str(path))
+    return load_scenario(path, **overrides)
 
 
 # --- the parameter file of a run ------------------------------------------------------------
