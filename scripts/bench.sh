@@ -1,11 +1,11 @@
 #!/usr/bin/env bash
 # Benchmarks, run on purpose (not part of the test suite). Prints one JSON object merging
-# the core, DDS, recorder and campaign benchmarks that exist.
-# Usage: ./scripts/bench.sh [core|codec|dds|recorder|recorder_dds|mc ...]
+# the codec, DDS, recorder and campaign benchmarks (docs/benchmarks.md).
+# Usage: ./scripts/bench.sh [codec|dds|recorder|recorder_dds|mc ...]
 set -euo pipefail
 source "$(dirname "$0")/_env.sh"
 cd "$ROOT"
-parts=("$@"); [ ${#parts[@]} -gt 0 ] || parts=(core codec dds recorder recorder_dds mc)
+parts=("$@"); [ ${#parts[@]} -gt 0 ] || parts=(codec dds recorder recorder_dds mc)
 tmp=$(mktemp -d); trap 'rm -rf "$tmp"' EXIT
 for p in "${parts[@]}"; do
     script="scripts/bench_${p}.py"

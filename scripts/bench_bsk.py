@@ -6,8 +6,10 @@ attitude-feedback tutorial set-up (spacecraft hub with two-body Earth gravity, R
 inertial3D guidance, attTrackingError and mrpFeedback at 0.1 s through extForceTorque), 200 s, the
 state message retained at 1 Hz; dispersions as ANCHORS.md: initial position +-10 %, mass +-5 %;
 ``Controller`` with a process pool, as shipped (its 1 s sleep per retained run included).
+``--sim-only``: the same simulation without the framework, one process (runs/min per core).
 
     python scripts/bench_bsk.py [--runs 40] [--workers 2]      # prints runs/min
+    python scripts/bench_bsk.py --sim-only [--runs 10]
 """
 from __future__ import annotations
 
@@ -112,9 +114,21 @@ def basilisk_runs_per_min(runs: int = 40, workers: int = 2) -> float:
         shutil.rmtree(tmp, ignore_errors=True)
 
 
+def basilisk_sim_runs_per_min(runs: int = 10) -> float:
+    """The simulation alone, one process, no framework (no dispersion, retention or sleep): runs/min per core."""
+    walls = []
+    for _ in range(runs):
+        t0 = time.perf_counter()
+        execute(create_sim())
+        walls.append(time.perf_counter() - t0)
+    return round(60.0 / float(np.median(walls)), 1)
+
+
 if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=40)
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--sim-only", action="store_true",
+                    help="time the simulation alone (runs/min on one core, median of --runs)")
     a = ap.parse_args()
-    print(basilisk_runs_per_min(a.runs, a.workers))
+    print(basilisk_sim_runs_per_min(a.runs) if a.sim_only else basilisk_runs_per_min(a.runs, a.workers))

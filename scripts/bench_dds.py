@@ -14,7 +14,8 @@ ROS_DOMAIN_ID, localhost only, the paper scenario for ``--duration`` s, lockstep
 * ``dds_controller_compute_ms_median_*``: ctrl.compute alone, from the status topic;
 * ``dds_final_state_rel_err_10hz``: |x_K - x_K(run_closed_loop)| / |x_K(run_closed_loop)|.
 
-With ``--repeats N`` each figure is the median over N runs.
+With ``--repeats N`` each figure is the median over N runs; ``_spread`` holds [p25, p75] of the
+real-time factors and cycle medians.
 """
 from __future__ import annotations
 
@@ -67,6 +68,9 @@ def main(argv=None) -> int:
         cfg = base.with_overrides(timing={'control_period_s': period})
         runs = [one_run(cfg, domain, ws) for _ in range(args.repeats)]
         med = {k: float(np.median([r[k] for r in runs])) for k in runs[0] if k != 'x_final'}
+        for k in ('realtime_factor', 'cycle_ms_median'):
+            q1, q3 = np.percentile([r[k] for r in runs], [25, 75])
+            out.setdefault('_spread', {})[f'{k}_{tag}'] = [round(float(q1), 3), round(float(q3), 3)]
         out[f'dds_lockstep_realtime_factor_{tag}'] = round(med['realtime_factor'], 2)
         suffix = '' if tag == '10hz' else '_100hz'
         out[f'dds_cycle_ms_median{suffix}'] = round(med['cycle_ms_median'], 3)

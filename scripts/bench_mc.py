@@ -14,9 +14,13 @@ kernels and loop (tests/reference_loop.py) in the same run.
   cores, wall time of the whole campaign (pool start and kernel loading included);
   ``mc_runs_per_min_per_worker``: per worker count 1..N, and ``mc_scaling_efficiency`` (rate N / (N rate 1));
   ``pool_runs_per_min_before``: the original loop in a plain multiprocessing.Pool(N), as issue 10 measured;
-* ``basilisk_*``: only where ``bsk`` is importable (see docs/campaigns.md).
+* ``basilisk_*`` (only with a Python that has ``bsk``, ``--basilisk-python``; see docs/campaigns.md):
+  ``basilisk_sim_runs_per_min_per_core``, its simulation alone in one process, against our one-worker
+  rate (``ratio_to_basilisk_sim_per_core``: the honest comparison of the computing), and
+  ``basilisk_framework_runs_per_min``, its Monte Carlo framework as shipped (with its 1 s sleep per
+  retained run) on all cores, against ``mc_runs_per_min`` (``ratio_to_basilisk_framework``).
 
-    python scripts/bench_mc.py [--runs 200] [--repeats 3] [--quick]
+    python scripts/bench_mc.py [--runs 200] [--repeats 3] [--quick] [--basilisk-python PY]
 """
 from __future__ import annotations
 
@@ -178,14 +182,25 @@ def campaign_rate(camp, workers: int, runs: int) -> float:
     return n / (time.perf_counter() - t0) * 60.0
 
 
-def basilisk_rate(runs: int, workers: int):
-    try:
-        import Basilisk  # noqa: F401
-    except ImportError:
-        return None
-    from bench_bsk import basilisk_runs_per_min  # scripts/bench_bsk.py (only with bsk installed)
+def basilisk_python(given: str | None) -> str | None:
+    """The Python that has Basilisk: --basilisk-python, $RVD_BASILISK_PYTHON, or this one if it imports it.
 
-    return basilisk_runs_per_min(runs, workers)
+    Basilisk pins older matplotlib, pandas, pillow and tqdm than this project: give it a venv of its
+    own (``python3 -m venv /tmp/bsk && /tmp/bsk/bin/pip install bsk``).
+    """
+    given = given or os.environ.get("RVD_BASILISK_PYTHON")
+    if given:
+        return given
+    return sys.executable if importlib.util.find_spec("Basilisk") is not None else None
+
+
+def basilisk(py: str, *args) -> float:
+    """scripts/bench_bsk.py run by ``py``: its runs/min."""
+    import subprocess
+
+    out = subprocess.run([py, str(Path(__file__).with_name("bench_bsk.py")), *args], capture_output=True,
+                         text=True, check=True, timeout=1800)
+    return float(out.stdout.strip().splitlines()[-1])
 
 
 def main():
@@ -196,6 +211,7 @@ def main():
     ap.add_argument(
         "--quick", action="store_true", help="fewer runs and repeats (a smoke test of the script)"
     )
+    ap.add_argument("--basilisk-python", help="a Python with bsk installed (default: $RVD_BASILISK_PYTHON)")
     a = ap.parse_args()
     if a.quick:
         a.runs, a.repeats = 20, 2
@@ -206,6 +222,7 @@ def main():
     k = Kernels()
     ref.run_closed_loop(cfg.with_overrides(timing={"duration_s": 1.0}))
     m: dict[str, list] = {}
+    bsk_py = basilisk_python(a.basilisk_python)
 
     def add(name, v):
         m.setdefault(name, []).append(v)
@@ -226,6 +243,9 @@ def main():
         for w in range(1, a.workers + 1):
             add(f"mc_runs_per_min_workers_{w}", campaign_rate(camp, w, a.runs))
         add("pool_runs_per_min_before", pool_rate_before(a.workers, max(20, a.runs // 5)))
+        if bsk_py:
+            add("basilisk_sim_runs_per_min_per_core", basilisk(bsk_py, "--sim-only", "--runs", "5"))
+            add("basilisk_framework_runs_per_min", basilisk(bsk_py, "--runs", "40", "--workers", str(a.workers)))
     out = {name: stat(v) for name, v in m.items()}
     per_worker = {w: out.pop(f"mc_runs_per_min_workers_{w}") for w in range(1, a.workers + 1)}
     res = {
@@ -240,10 +260,12 @@ def main():
         "workers": a.workers,
         "_spread": {**out, **{f"mc_runs_per_min_workers_{w}": s for w, s in per_worker.items()}},
     }
-    bsk = basilisk_rate(40, a.workers)
-    if bsk is not None:
-        res["basilisk_runs_per_min"] = bsk
-        res["ratio_to_basilisk"] = round(res["mc_runs_per_min"] / bsk, 1)
+    if bsk_py:
+        sim, fw = out["basilisk_sim_runs_per_min_per_core"]["median"], out["basilisk_framework_runs_per_min"]["median"]
+        res["basilisk_sim_runs_per_min_per_core"] = sim
+        res["basilisk_framework_runs_per_min"] = fw
+        res["ratio_to_basilisk_sim_per_core"] = round(per_worker[1]["median"] / sim, 1)
+        res["ratio_to_basilisk_framework"] = round(res["mc_runs_per_min"] / fw, 1)
     print(json.dumps(res))
 
 

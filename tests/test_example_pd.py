@@ -112,6 +112,15 @@ def _imports(path: Path):
             yield node.module
 
 
+def test_its_copy_of_the_wire_names_is_the_interface():
+    """The package keeps its own topic names (it depends on no rvd code): they must be rvd.wire's."""
+    from rvd_example_pd import pd_controller_node as node
+
+    from rvd import wire
+    assert (node.ESTIMATE_TOPIC, node.TARGET_TOPIC, node.WRENCH_TOPIC, node.BODY_FRAME) == \
+        (wire.ESTIMATE_TOPIC, wire.TARGET_TOPIC, wire.WRENCH_TOPIC, wire.BODY_FRAME)
+
+
 def test_package_imports_nothing_from_rvd():
     sources = sorted(PKG.rglob("*.py"))
     assert PKG / "rvd_example_pd" / "pd_law.py" in sources and PKG / "setup.py" in sources
@@ -120,7 +129,7 @@ def test_package_imports_nothing_from_rvd():
         assert not [m for m in mods if m == "rvd" or m.startswith("rvd.")], path
         text = path.read_text()
         assert not re.search(r"""(import_module|__import__)\(\s*['"]rvd['".]""", text), path
-        assert "src/rvd" not in text and "sys.path" not in text or path.parent.name == "test", path
+        assert "src/rvd" not in text and "sys.path" not in text, path
 
 
 def test_pd_law_needs_only_numpy():
@@ -305,6 +314,7 @@ def test_running_node_answers_with_the_estimate_stamp_and_holds_on_nan():
         else:
             pytest.fail("pd_controller never answered with the target's terms")
 
+        u_prev = None
         for k in range(4):
             stamp_ns = 10 ** 9 * 7 + 100_000_000 * k           # 7.0 s, 7.1 s, ...
             fields = list(estimate_fields(plant.x))

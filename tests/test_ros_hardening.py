@@ -28,8 +28,8 @@ import time
 
 import numpy as np
 import pytest
-from ros_harness import (PY, Participant, cli_env, fresh_domain, relative_state_msg, run_system, set_stamp,
-                         start_node, wait_for, wrench_msg, write_params)
+from ros_harness import (PY, Participant, cli_env, fresh_domain, run_system, set_stamp,
+                         start_node, wait_for, write_params)
 
 from rvd import exitcodes
 from rvd.cdr import OdometryWriter
@@ -373,9 +373,12 @@ def test_cold_start_the_bag_holds_every_message_from_step_0(workspace, tmp_path)
     K = 100
     with AnyReader([tmp_path / "bag" / "bag_0.mcap"]) as reader:
         counts = {c.topic: c.msgcount for c in reader.connections}
+        status = [c for c in reader.connections if c.topic == STATUS_TOPIC]
+        step_statuses = sum(any(kv.key == "h" for kv in reader.deserialize(raw, c.msgtype).status[0].values)
+                            for c, _, raw in reader.messages(connections=status))
     steps = int(r["handshake_publishes"]) + K + int(r["retransmissions"])
     assert counts[WRENCH_TOPIC] >= K + 1 and counts[TRUTH_TOPIC] == steps, counts
-    assert counts[ESTIMATE_TOPIC] == steps and counts[STATUS_TOPIC] == K + 1, counts
+    assert counts[ESTIMATE_TOPIC] == steps and step_statuses == K + 1, counts     # one per answered stamp
     assert sys.platform.startswith("linux")
 
 

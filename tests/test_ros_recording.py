@@ -118,12 +118,17 @@ def test_rosbags_reads_what_the_nodes_published(recorded, as_file):
     # step 0 once per handshake publish, then one per step, and a step again for each retransmission
     step_msgs = int(r["handshake_publishes"]) + K + int(r["retransmissions"])
     expected = {CLOCK: step_msgs, TARGET: step_msgs, TRUTH: step_msgs, ESTIMATE: step_msgs,
-                WRENCH: recorded["answered"] + recorded["repeated"], STATUS: recorded["answered"]}
+                WRENCH: recorded["answered"] + recorded["repeated"]}
     assert recorded["answered"] == K + 1                   # every stamp, the final state's included
     for topic, n in expected.items():
         assert conns[topic].msgtype == TYPES[topic]
         assert conns[topic].msgcount == n, topic
         assert len(msgs[topic]) == n, topic
+    # the controller's status: one per answered stamp (with h), and its counters (without h) now and then
+    with_h = [m for _, m in msgs[STATUS] if any(kv.key == "h" for kv in m.status[0].values)]
+    counters = [m for _, m in msgs[STATUS] if not any(kv.key == "h" for kv in m.status[0].values)]
+    assert len(with_h) == recorded["answered"] and conns[STATUS].msgtype == TYPES[STATUS]
+    assert counters and {kv.value for kv in counters[-1].status[0].values if kv.key == "answered"} == {str(K + 1)}
     T_ns = 100_000_000
     x, u, h = r["x"], r["u"], r["h"]
     truth = {}
@@ -142,7 +147,7 @@ def test_rosbags_reads_what_the_nodes_published(recorded, as_file):
         if k < K:                                          # the answer to the final state is not applied
             np.testing.assert_array_equal(wrench_to_array(m), u[k], err_msg=f"wrench k={k}")
     status_h = {}
-    for _, m in msgs[STATUS]:
+    for m in with_h:
         values = {kv.key: kv.value for kv in m.status[0].values}
         status_h[ns(m.header.stamp) // T_ns] = float(values["h"])
     np.testing.assert_array_equal([status_h[k] for k in range(K)], h)
@@ -210,6 +215,12 @@ def test_offline_replay_and_report_reproduce_the_live_run(recorded, tmp_path):
     assert rep.returncode == 0, rep.stdout + rep.stderr
     live = json.loads((recorded["dir"] / "metrics.json").read_text())
     from_bag = json.loads((tmp_path / "report" / "metrics.json").read_text())
+    # the step statuses' values travel with the bag (the counters statuses are no steps): the network's output too
+    from rvd.backstepping import DIAG_FIELDS
+    from rvd.recording.runs import load_run
+    series, _, _ = load_run(recorded["dir"])
+    assert series.diag_fields == (*DIAG_FIELDS, "compute_time_s") and np.isfinite(series.diag).all()
+    np.testing.assert_array_equal(series.h, recorded["results"]["h"])
     assert live.keys() == from_bag.keys()
     for k in live:
         if live[k] is None or isinstance(live[k], dict):

@@ -107,6 +107,7 @@
         <profile ns="/" node="pd_controller">
           <topics publish="ALLOW">
             <topic>/rvd/wrench_cmd</topic>
+            <topic>/rvd/controller/status</topic>
             <topic>/rosout</topic>
             <topic>/parameter_events</topic>
           </topics>

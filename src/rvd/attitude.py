@@ -160,6 +160,3 @@ def quat_to_dcm(q):
     return mrp_to_dcm(quat_to_mrp(q))
 
 
-def mrp_angle(sigma) -> float:
-    """Principal rotation angle [rad] of an MRP: 4 atan(|sigma|) for |sigma| <= 1."""
-    return float(4.0 * np.arctan(np.linalg.norm(mrp_to_short(np.asarray(sigma, dtype=float)))))

@@ -407,10 +407,6 @@ class BacksteppingController:
         controller_step(self.params, self.state, np.asarray(x, dtype=float), target.as_array(), dt, u)
         return u
 
-    def diagnostics(self) -> dict:
-        """Named values of the last step (h, |Ŵ|, network output, robust term, Θ̂)."""
-        return dict(zip(DIAG_FIELDS, self.diag.tolist()))
-
 
 def d_star(x, target: TargetState, cfg: ScenarioConfig, d_true) -> np.ndarray:
     """The lumped uncertainty d* = d - D~ x2 - N~1 of (16), from the true and estimated models."""

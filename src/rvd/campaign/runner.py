@@ -26,7 +26,6 @@ from ..rbfnn import RBFNetwork
 from .draws import draw_run
 from .spec import Campaign, metric_columns
 
-STATUSES = ("ok", "failed", "diverged", "error")
 
 
 @dataclass

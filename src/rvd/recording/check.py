@@ -62,13 +62,6 @@ class CheckReport:
         """The problem codes, in the order found."""
         return [p.code for p in self.problems]
 
-    def headline(self) -> str:
-        """One line: clean, or how many problems and the first."""
-        if self.ok:
-            return f"{self.bag}: OK ({sum(f.messages for f in self.files)} messages)"
-        more = f" (+{len(self.problems) - 1} more)" if len(self.problems) > 1 else ""
-        return f"{self.bag}: DAMAGED, {len(self.problems)} problem(s): {self.problems[0].text}{more}"
-
     def as_dict(self) -> dict[str, Any]:
         return {"bag": self.bag, "ok": self.ok,
                 "files": [vars(f) for f in self.files],

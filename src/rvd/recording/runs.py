@@ -450,7 +450,8 @@ def load_run(bag: Bag, *, state: str = "truth", label: str | None = None,
     x = np.array([s.value for s in states.values()])
     steps = stamps[:-1]
     u, w_matched = _sample_wrenches(by_stamp(msgs[WRENCH_TOPIC]), steps)
-    kept, fields = numeric_statuses(msgs[STATUS_TOPIC], losses)
+    # the controller's step statuses carry h; its counters statuses (no h) describe the node, not a step
+    kept, fields = numeric_statuses([s for s in msgs[STATUS_TOPIC] if "h" in s.value], losses)
     h, diag, diag_fields, s_matched, variants = _sample_statuses(by_stamp(kept), fields, steps)
     variant = variants.pop() if len(variants) == 1 else cfg.controller.variant
     if variant == "nominal":

@@ -63,7 +63,6 @@ from rvd.recording.problems import Problem, hex32
 
 MAGIC = b"\x89MCAP0\r\n"
 FOOTER_BYTES = RECORD_HEADER + 20  # [B] a Footer record
-DATA_END_BYTES = RECORD_HEADER + 4  # [B] a DataEnd record
 _U64 = struct.Struct("<Q")
 #: Records found between chunks in a data section, besides Chunk and DataEnd.
 _DATA_RECORDS = (Opcode.METADATA, Opcode.MESSAGE_INDEX, Opcode.SCHEMA, Opcode.CHANNEL,

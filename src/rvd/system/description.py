@@ -27,7 +27,6 @@ VARIANT_NODE = "adaptive_controller"
 CONTROLLERS = ("adaptive", "pd", "external")     # what --controller names besides the variants
 RECORDER_PLACEMENTS = ("composed", "standalone")
 EXTERNAL_STARTUP_TIMEOUT_S = 600.0               # controller external: how long the plant waits for one
-SIM_TIME_NODES = ("state_estimator", VARIANT_NODE, PD_NODE, RECORDER)
 
 
 @dataclass(frozen=True)
@@ -40,14 +39,6 @@ class ProcessSpec:
     args: tuple = ()             # executable arguments before --ros-args
     own_params_file: bool = False   # reads the package's own parameter file (the example PD), not the run's
     sim_time: bool = False
-
-    @property
-    def role_of_primary(self) -> str:
-        return ROLE_OF.get(self.nodes[0], "")
-
-
-ROLE_OF = {"plant_sim": "plant", "state_estimator": "estimator", VARIANT_NODE: "controller", PD_NODE: "controller",
-           RECORDER: "recorder"}
 
 
 @dataclass

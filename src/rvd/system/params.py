@@ -229,7 +229,7 @@ RECORDER_PARAMETERS = {
     "discovery_period_s": NodeParameter(0.1, _positive, "wall time [s] between looks at the graph for new topics"),
     "batch_period_s": NodeParameter(0.005, _positive, "wall time [s] between takes of what the subscriptions hold "
                                                       "(at most queue_depth messages per topic meanwhile)"),
-    "last_topics": NodeParameter(["/rvd/relative/truth"], _string_list,
+    "last_topics": NodeParameter([TRUTH_TOPIC], _string_list,
                                  "subscribed only once every other topic of `topics` is subscribed and matched "
                                  "with all its publishers (so a plant waiting for the recorder on them starts "
                                  "with the recorder listening everywhere)"),

@@ -33,6 +33,8 @@ from rclpy.serialization import deserialize_message
 
 from .pd_law import PDParams, TargetRates, pd_wrench
 
+# The wire interface as docs/interfaces.md states it: this package depends on no rvd code on purpose
+# (a third-party controller), so it keeps its own copy of the names (tests/test_example_pd.py checks them).
 ESTIMATE_TOPIC = '/rvd/relative/estimate'
 TARGET_TOPIC = '/rvd/target/odom'
 WRENCH_TOPIC = '/rvd/wrench_cmd'

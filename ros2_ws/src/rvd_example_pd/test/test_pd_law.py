@@ -4,16 +4,11 @@ They check the conventions of the wire interface (quaternion -> MRP -> DCM), the
 error paths, and the equilibrium: at zero error the wrench is the feedforward only.
 """
 import math
-import os
-import sys
 
 import numpy as np
 import pytest
 
-sys.path.insert(0, os.path.join(os.path.dirname(__file__), '..'))
-
-from rvd_example_pd.pd_law import (PDParams, TargetRates, mrp_to_dcm, pd_wrench,  # noqa: E402
-                                   quat_to_mrp, saturate)
+from rvd_example_pd.pd_law import PDParams, TargetRates, mrp_to_dcm, pd_wrench, quat_to_mrp, saturate
 
 TARGET = TargetRates(r_t=6778137.0, r_dot=0.0, nu_dot=math.sqrt(3.986e14 * 6778137.0 * 1.3) / 6778137.0 ** 2)
 

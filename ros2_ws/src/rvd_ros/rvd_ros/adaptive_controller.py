@@ -67,7 +67,7 @@ COUNTER_KEYS = (('answered', 'repeated', 'accepted') + tuple(f'refused_{r}' for 
                 + tuple(f'refused_target_{r}' for r in TARGET_REASONS)
                 + ('rejected_targets', 'saturated_steps', 'saturated_fraction', 'non_finite_outputs', 'callback_errors',
                    'intrusions', 'lifecycle_state'))
-REFUSAL_STATUS_PERIOD_S = 0.1
+COUNTER_STATUS_PERIOD_S = (0.1, 1.0)   # the counters status: at most every 0.1 s when they changed, at least every 1 s
 
 
 class AdaptiveController(LifecycleNode):
@@ -97,11 +97,13 @@ class AdaptiveController(LifecycleNode):
         self._log_limit = Refusals()
         self.answered = self.repeated = self.missed = self.unanswered_no_target = 0
         self.saturated_steps = self.non_finite_outputs = 0
-        self._t_refusal_status = 0.0
+        self._t_counters = 0.0
+        self._counters_mark = None
+        self.K_ns = self.T_ns * self.cfg.timing.steps
         self._wrench = WrenchEncoder()
-        self._status, self._status_kv = self._status_message(STEP_KEYS + COUNTER_KEYS, DiagnosticStatus.OK)
-        self._refusal, self._refusal_kv = self._status_message(COUNTER_KEYS, DiagnosticStatus.WARN)
-        self.graph = GraphGuard(self, p, lambda _i: self._publish_refusal(force=True))
+        self._status, self._status_kv = self._status_message(STEP_KEYS, DiagnosticStatus.OK)
+        self._counters, self._counters_kv = self._status_message(COUNTER_KEYS, DiagnosticStatus.OK)
+        self.graph = GraphGuard(self, p, lambda _i: self._publish_counters(force=True))
         self._forget_run()
         self.create_service(SetBool, '~/enable', self._on_enable)
         self.create_service(Trigger, '~/reset', self._on_reset)
@@ -302,10 +304,10 @@ class AdaptiveController(LifecycleNode):
             self.unanswered_no_target += 1
 
     def _refused(self, reason: str, text: str) -> None:
-        """Log at a limited rate (one line per reason every 5 s) and publish a refusal status."""
+        """Log at a limited rate (one line per reason every 5 s); the counters status says it."""
         if self._log_limit.count(reason):
             self.get_logger().warning(text)
-        self._publish_refusal()
+        self._publish_counters()
 
     def _answer(self, stamp: int, fields, x: np.ndarray, tgt: TargetState) -> None:
         for old in [s for s in self._pending if s < stamp]:       # older ones can no longer be answered in order
@@ -342,8 +344,8 @@ class AdaptiveController(LifecycleNode):
             if self.ctrl.variant == 'nominal':
                 kv['h'].value = 'nan'                # no switching function: h undefined
             kv['compute_time_s'].value = repr(dt)
-            self._fill_counters(kv)
             self._pub_status.publish(st)
+            self._publish_counters(force=stamp >= self.K_ns)     # the final state's answer: the final counters
 
     # --- status -----------------------------------------------------------------
     def counters(self) -> dict:
@@ -360,22 +362,34 @@ class AdaptiveController(LifecycleNode):
                 'callback_errors': callback_errors(self),
                 'intrusions': len(self.graph.intrusions), 'lifecycle_state': self._state}
 
-    def _fill_counters(self, kv: dict) -> None:
+    def _mark(self) -> tuple:
+        """What changes when something goes wrong (not the answers themselves)."""
+        return (self.admission.refusals.total + self.decode_refusals.total, self.target_refusals.total,
+                self.unanswered_no_target, self.missed, self.non_finite_outputs, self.saturated_steps,
+                callback_errors(self), len(self.graph.intrusions))
+
+    def _publish_counters(self, force: bool = False) -> None:
+        """The counters status (no h: the plant keeps it as this node's counters): when they changed, at
+        most every 0.1 s; at least every 1 s; at once when ``force`` (an intrusion, the final state)."""
+        if self._pub_status is None or not self._publish_status:
+            return
+        now = time.monotonic()
+        mark = self._mark()
+        quiet, every = COUNTER_STATUS_PERIOD_S
+        since = now - self._t_counters
+        if not (force or since >= every or (mark != self._counters_mark and since >= quiet)):
+            return
+        self._t_counters, self._counters_mark = now, mark
+        st = self._counters
+        set_stamp(st.header.stamp, self.get_clock().now().nanoseconds)
+        kv = self._counters_kv
         for key, v in self.counters().items():
             kv[key].value = repr(v) if isinstance(v, float) else str(v)
-
-    def _publish_refusal(self, force: bool = False) -> None:
-        """A status with the counters only (no h: the plant ignores it), at most every 0.1 s."""
-        now = time.monotonic()
-        if self._pub_status is None or not self._publish_status or (
-                not force and now - self._t_refusal_status < REFUSAL_STATUS_PERIOD_S):
-            return
-        self._t_refusal_status = now
-        st = self._refusal
-        set_stamp(st.header.stamp, self.get_clock().now().nanoseconds)
-        self._fill_counters(self._refusal_kv)
-        st.status[0].message = (f'intruded: {self.graph.intrusions[-1].text()}' if self.graph.intrusions
-                                else 'estimate refused')
+        refused = mark[0] + mark[1]
+        status = st.status[0]
+        status.level = DiagnosticStatus.WARN if (refused or mark[7]) else DiagnosticStatus.OK
+        status.message = (f'intruded: {self.graph.intrusions[-1].text()}' if self.graph.intrusions
+                          else f'{refused} inputs refused' if refused else 'counters')
         self._pub_status.publish(st)
 
     def close(self, interrupted: bool) -> None:

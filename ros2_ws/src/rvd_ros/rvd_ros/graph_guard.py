@@ -76,7 +76,6 @@ class GraphGuard:
         self._duplicate_since: dict[str, float] = {}    # gid -> wall time it was first a second one of its name
         self._adopt = False                             # the plant waits to learn its controller's name
         self._on_intrusion = on_intrusion
-        self.looks = 0
         if self.policy != "off":
             self._timer = node.create_timer(values["graph_guard.period_s"], self.look, clock=_steady())
 
@@ -104,7 +103,6 @@ class GraphGuard:
 
     def look(self) -> list[Intrusion]:
         """One look at the graph; the new intrusions (also reported to ``on_intrusion``)."""
-        self.looks += 1
         self._try_adopt()
         new = []
         now = self._time_s()

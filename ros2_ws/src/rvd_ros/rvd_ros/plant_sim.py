@@ -269,7 +269,7 @@ class PlantSim(Node):
             if self.status_refusals.count(exc.reason):
                 self.get_logger().warning(f'controller status refused: {exc}')
             return
-        if 'h' not in values:                                 # a refusal status of the controller: counters only
+        if 'h' not in values:                                 # the controller's counters status
             self._keep_peer('controller', values)
             return
         i, rem = divmod(stamp, self.T_ns)
@@ -295,7 +295,6 @@ class PlantSim(Node):
             if not same:
                 self.status_refusals.count('conflict')
             return
-        self._keep_peer('controller', values)
         self.h[i], self.compute_s[i] = h, c
         self._status_seen[i] = True
         self.counters['statuses_received'] += 1
