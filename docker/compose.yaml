@@ -5,7 +5,8 @@
 # Exactly one controller profile at a time: both controllers answer /rvd/relative/estimate (the graph
 # guard of every node accepts either as the controller; one profile at a time keeps it to one).
 # The services are the processes of rvd.system.description.RunDescription(controller=..., record=True,
-# recorder_placement="standalone") (tests/test_docker_files.py checks them against it). See docker/README.md.
+# recorder_placement="standalone", view=True, view_placement="standalone") (tests/test_docker_files.py checks
+# them against it). See docker/README.md.
 name: rvd
 
 x-ros: &ros
@@ -44,17 +45,18 @@ services:
       bash -c 'test -d /keystore/enclaves/rvd ||
       ros2 security generate_artifacts -k /keystore -p /ws/docker/security/policy.xml'
 
-  plant_sim:                   # the clock source: runs on wall time, publishes /clock
+  plant_sim:                   # the clock source: runs on wall time, publishes /clock; with it, the 3D scene
     <<: *ros
     command: >-
-      ros2 run rvd_ros plant_sim --ros-args --enclave /rvd/plant_sim
+      ros2 run rvd_ros compose plant_sim scene_publisher --ros-args --enclave /rvd/plant_sim
       --params-file /ws/ros2_ws/install/rvd_ros/share/rvd_ros/config/scenario.yaml
-      -p plant_sim:graph_guard.controller:=[adaptive_controller,pd_controller]
-      -p plant_sim:wait_for_subscribers:=1
+      -p graph_guard.controller:=[adaptive_controller,pd_controller]
+      -p plant_sim:wait_for_subscribers:=2
     depends_on:
       keystore: {condition: service_completed_successfully}
       state_estimator: {condition: service_started}
       bag_recorder: {condition: service_started}
+      live_view: {condition: service_started}
 
   state_estimator:
     <<: *ros
@@ -74,6 +76,18 @@ services:
     volumes:
       - keystore:/keystore
       - ../runs:/ws/runs       # bags land in the repository's runs/ on the host
+
+  live_view:                   # Foxglove WebSocket server: open ws://127.0.0.1:8765 on the host
+    <<: *ros
+    command: >-
+      ros2 run rvd_ros live_view --ros-args --enclave /rvd/live_view
+      --params-file /ws/ros2_ws/install/rvd_ros/share/rvd_ros/config/scenario.yaml
+      -p live_view:graph_guard.controller:=[adaptive_controller,pd_controller]
+      -p live_view:address:=0.0.0.0
+    ports:
+      # 0.0.0.0 inside the container is what a port mapping needs; the host side stays on 127.0.0.1.
+      # Writing "8765:8765" instead would expose the view (unauthenticated) to the host's network.
+      - "127.0.0.1:8765:8765"
 
   adaptive_controller:
     <<: *ros

@@ -35,7 +35,7 @@ from rosgraph_msgs.msg import Clock
 from rvd import cdr, codec
 from rvd.config import ScenarioConfig, load_scenario
 from rvd.orbit import KeplerOrbit, TargetState, lvlh_dcm
-from rvd.system.params import COMMON_PARAMETERS, NODE_PARAMETERS, SHIPPED_HEADER, params_file_text
+from rvd.system.params import COMMON_PARAMETERS, NODE_PARAMETERS, SHIPPED_HEADER, WALL_TIME_NODES, params_file_text
 from rvd.wire import ns_to_seconds, relative_state_fields, relative_state_from_fields, seconds_to_ns
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -310,4 +310,4 @@ def test_shipped_parameter_file_is_the_dataclass_defaults():
         params = flat(doc[node]["ros__parameters"])
         expected = {k: p.default for k, p in {**COMMON_PARAMETERS, **spec}.items()}
         assert {k: v for k, v in params.items() if k != "use_sim_time"} == expected
-        assert params.get("use_sim_time", False) == (node != "plant_sim")
+        assert params.get("use_sim_time", False) == (node not in WALL_TIME_NODES)

@@ -35,10 +35,11 @@ COMPOSE = DOCKER / "compose.yaml"
 DOCKERFILE = DOCKER / "Dockerfile"
 SRC_WS = ROOT / "ros2_ws" / "src"
 
-ALWAYS_ON = ("plant_sim", "state_estimator", "bag_recorder")
+ALWAYS_ON = ("plant_sim", "state_estimator", "bag_recorder", "live_view")
 CONTROLLER_PROFILES = {"adaptive": "adaptive_controller", "pd": "pd_controller"}
 EXPECTED = {  # service -> (package, executable)
-    "plant_sim": ("rvd_ros", "plant_sim"),
+    "plant_sim": ("rvd_ros", "compose"),           # plant_sim with the scene_publisher composed into it
+    "live_view": ("rvd_ros", "live_view"),
     "state_estimator": ("rvd_ros", "state_estimator"),
     "bag_recorder": ("rvd_ros", "bag_recorder"),
     "adaptive_controller": ("rvd_ros", "adaptive_controller"),
@@ -204,8 +205,8 @@ def test_service_params_file_exists_where_the_image_has_it(service):
     params = yaml.safe_load(repo_file.read_text())
     assert isinstance(params, dict) and any("ros__parameters" in (v or {}) for v in params.values()), repo_file
     pairs = [ros_args[i + 1] for i, a in enumerate(ros_args[:-1]) if a == "-p"]
-    if service == "plant_sim":      # the clock source runs on wall time and publishes /clock
-        assert "use_sim_time:=true" not in pairs, "plant_sim must not follow its own /clock"
+    if service in ("plant_sim", "live_view"):   # the clock source (wall time), and a view that reads stamps only
+        assert "use_sim_time:=true" not in pairs, f"{service} must not follow /clock"
     else:
         assert "use_sim_time:=true" in pairs, f"{service}: needs -p use_sim_time:=true"
 
@@ -274,14 +275,16 @@ def test_compose_builds_the_image_from_the_repository():
 
 @pytest.mark.parametrize("profile,controller", [("adaptive", "adaptive"), ("pd", "pd")])
 def test_compose_runs_the_processes_of_the_run_description(profile, controller):
-    """Each profile's node services are exactly RunDescription(...).processes() (standalone recorder)."""
+    """Each profile's node services are exactly RunDescription(...).processes() (standalone recorder and view)."""
     from rvd.config import ScenarioConfig
     from rvd.system.description import RunDescription
 
-    desc = RunDescription(ScenarioConfig(), controller=controller, record=True, recorder_placement="standalone")
+    desc = RunDescription(ScenarioConfig(), controller=controller, record=True, recorder_placement="standalone",
+                          view=True, view_placement="standalone")
     expected = {(p.package, p.executable, p.args) for p in desc.processes()}
     active = {n for n, s in node_services().items() if not s.get("profiles") or profile in s["profiles"]}
-    got = {(pkg, exe, ()) for pkg, exe, _ in (ros2_run(n) for n in active)}
+    got = {(pkg, exe, tuple(a for a in args[:args.index("--ros-args")]))
+           for pkg, exe, args in (ros2_run(n) for n in active)}
     assert got == expected, (profile, got ^ expected)
 
 
@@ -289,9 +292,11 @@ def test_compose_runs_the_processes_of_the_run_description(profile, controller):
 
 POLICY = DOCKER / "security" / "policy.xml"
 INTERFACES = ROOT / "docs" / "interfaces.md"
+OPERATOR = ROOT / "docs" / "operator.md"        # the scene topic's row, until interfaces.md has it
 NODE_ENCLAVE = {"plant_sim": "/rvd/plant_sim", "state_estimator": "/rvd/state_estimator",
                 "adaptive_controller": "/rvd/adaptive_controller", "pd_controller": "/rvd/pd_controller",
-                "bag_recorder": "/rvd/bag_recorder"}
+                "bag_recorder": "/rvd/bag_recorder", "live_view": "/rvd/live_view",
+                "scene_publisher": "/rvd/plant_sim"}       # composed into the plant's process: its enclave
 
 
 def policy_permissions():
@@ -318,10 +323,11 @@ def policy_permissions():
 
 
 def documented_topics():
-    """{topic: publisher node} from the QoS table of docs/interfaces.md."""
+    """{topic: publisher node} from the QoS tables of docs/interfaces.md (and docs/operator.md)."""
     rows = re.findall(r"^\| `(/[^`]+)` \| [^|]+ \| ([a-z_]+) \|", INTERFACES.read_text(), re.M)
     assert rows, "no topic table in docs/interfaces.md"
-    return dict(rows)
+    extra = re.findall(r"^\| `(/[^`]+)` \| [^|]+ \| ([a-z_]+) \|", OPERATOR.read_text(), re.M)
+    return {**dict(extra), **dict(rows)}
 
 
 def _allowed(patterns, topic):

@@ -5,7 +5,8 @@
       ros2 security generate_artifacts -k /keystore -p /ws/docker/security/policy.xml
   and starts every node with its enclave (ros2 run ... - -ros-args - -enclave /rvd/<node>) when
   RVD_SECURITY=true. What it grants, in short: only the controllers publish /rvd/wrench_cmd, only
-  the plant publishes /clock, the target and the truth, only the estimator the estimate; every
+  the plant publishes /clock, the target and the truth, only the plant's process (its enclave, with the
+  composed scene_publisher) the scene /rvd/scene, only the estimator the estimate; live_view publishes nothing; every
   node has the ROS graph's own topics and services (rosout, parameters, type descriptions).
   tests/test_docker_files.py checks it against docs/interfaces.md. Topic names are absolute.
 -->
@@ -37,6 +38,31 @@
             <service>~/set_parameters_atomically</service>
             <service>~/get_type_description</service>
           </services>
+        </profile>
+        <profile ns="/" node="scene_publisher">
+          <topics publish="ALLOW">
+            <topic>/rvd/scene</topic>
+            <topic>/rosout</topic>
+            <topic>/parameter_events</topic>
+          </topics>
+          <topics subscribe="ALLOW">
+            <topic>/parameter_events</topic>
+          </topics>
+          <services reply="ALLOW">
+            <service>~/describe_parameters</service>
+            <service>~/get_parameter_types</service>
+            <service>~/get_parameters</service>
+            <service>~/list_parameters</service>
+            <service>~/set_parameters</service>
+            <service>~/set_parameters_atomically</service>
+            <service>~/get_type_description</service>
+          </services>
+        </profile>
+        <profile ns="/" node="scene_publisher_io">
+          <topics subscribe="ALLOW">
+            <topic>/rvd/relative/truth</topic>
+            <topic>/rvd/wrench_cmd</topic>
+          </topics>
         </profile>
       </profiles>
     </enclave>
@@ -151,6 +177,34 @@
           </services>
         </profile>
         <profile ns="/" node="bag_recorder_io">
+          <topics subscribe="ALLOW">
+            <topic>/clock</topic>
+            <topic>/rvd/*</topic>
+          </topics>
+        </profile>
+      </profiles>
+    </enclave>
+    <enclave path="/rvd/live_view">
+      <profiles>
+        <profile ns="/" node="live_view">
+          <topics publish="ALLOW">
+            <topic>/rosout</topic>
+            <topic>/parameter_events</topic>
+          </topics>
+          <topics subscribe="ALLOW">
+            <topic>/parameter_events</topic>
+          </topics>
+          <services reply="ALLOW">
+            <service>~/describe_parameters</service>
+            <service>~/get_parameter_types</service>
+            <service>~/get_parameters</service>
+            <service>~/list_parameters</service>
+            <service>~/set_parameters</service>
+            <service>~/set_parameters_atomically</service>
+            <service>~/get_type_description</service>
+          </services>
+        </profile>
+        <profile ns="/" node="live_view_io">
           <topics subscribe="ALLOW">
             <topic>/clock</topic>
             <topic>/rvd/*</topic>

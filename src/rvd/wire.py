@@ -30,6 +30,7 @@ STATUS_TOPIC = "/rvd/controller/status"       # diagnostic_msgs/DiagnosticArray,
 PLANT_STATUS_TOPIC = "/rvd/plant/status"      # diagnostic_msgs/DiagnosticArray, plant -> all
 ESTIMATOR_STATUS_TOPIC = "/rvd/estimator/status"  # diagnostic_msgs/DiagnosticArray, estimator -> all
 RECORDER_STATUS_TOPIC = "/rvd/recorder/status"    # diagnostic_msgs/DiagnosticArray, recorder -> all
+SCENE_TOPIC = "/rvd/scene"                    # visualization_msgs/MarkerArray, scene_publisher -> viewers, bags
 
 TOPIC_TYPES = {
     CLOCK_TOPIC: "rosgraph_msgs/msg/Clock",
@@ -41,6 +42,7 @@ TOPIC_TYPES = {
     PLANT_STATUS_TOPIC: "diagnostic_msgs/msg/DiagnosticArray",
     ESTIMATOR_STATUS_TOPIC: "diagnostic_msgs/msg/DiagnosticArray",
     RECORDER_STATUS_TOPIC: "diagnostic_msgs/msg/DiagnosticArray",
+    SCENE_TOPIC: "visualization_msgs/msg/MarkerArray",
 }
 #: The topics of the closed loop (what bag_recorder records by default, besides /^\/rvd\// matches).
 LOOP_TOPICS = (CLOCK_TOPIC, TARGET_TOPIC, TRUTH_TOPIC, ESTIMATE_TOPIC, WRENCH_TOPIC, STATUS_TOPIC)
@@ -64,6 +66,7 @@ MAX_MESSAGE_BYTES = {
     "nav_msgs/msg/Odometry": 4096,
     "geometry_msgs/msg/WrenchStamped": 1024,
     "diagnostic_msgs/msg/DiagnosticArray": 65536,
+    "visualization_msgs/msg/MarkerArray": 262144,     # the scene: a few boxes and arrows, a trail of points
 }
 
 

@@ -1,4 +1,5 @@
-"""ament_python package rvd_ros: plant_sim, state_estimator, adaptive_controller, bag_recorder, bag_player, compose."""
+"""ament_python package rvd_ros: plant_sim, state_estimator, adaptive_controller, bag_recorder, bag_player, compose,
+scene_publisher, live_view."""
 import os
 from glob import glob
 
@@ -37,6 +38,8 @@ setup(
             'bag_recorder = rvd_ros.bag_recorder:main',
             'bag_player = rvd_ros.bag_player:main',
             'compose = rvd_ros.compose:main',
+            'scene_publisher = rvd_ros.scene_publisher:main',
+            'live_view = rvd_ros.live_view:main',
         ],
     },
 )

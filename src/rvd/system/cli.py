@@ -5,6 +5,7 @@
             [--estimator NAME=VALUE ...] [--estimate-qos reliable|best_effort] [--watchdog-periods N]
             [--intrusion-policy stop|flag|off] [--controller-node NAME ...]
             [--domain-id N] [--out DIR] [--no-record] [--bag-name NAME] [--recorder composed|standalone]
+            [--view] [--view-port P] [--view-address A] [--no-scene]
 
 The run is recorded unless --no-record: the output directory (--out, default runs/<timestamp>;
 --bag-name NAME puts it at <--out or runs>/NAME) is also a rosbag2 bag for rvd-bag, rvd-report
@@ -23,7 +24,7 @@ from pathlib import Path
 
 from .. import exitcodes
 from ..config import VARIANTS, ConfigError, read_parameter_file
-from .description import CONTROLLERS, RECORDER_PLACEMENTS, RunDescription, node_sections
+from .description import CONTROLLERS, RECORDER_PLACEMENTS, VIEW_PLACEMENTS, RunDescription, node_sections
 from .domain import DomainError, validate
 from .params import GUARD_POLICIES, check_parameter_file
 
@@ -66,6 +67,19 @@ def build_parser() -> argparse.ArgumentParser:
                    help="bag_recorder in the plant's process (composed, the default: cheaper for the loop) "
                         "or in a process of its own (standalone)")
     p.add_argument("--bag-name", help="name of the run and its bag: the run goes to <--out or runs>/NAME/")
+    p.add_argument("--view", action="store_true",
+                   help="serve the run live to Foxglove (live_view, a WebSocket server in the plant's process): "
+                        "open the printed ws:// URL in the Foxglove app; no ROS needed on the viewer")
+    p.add_argument("--view-port", type=int, default=8765, help="--view: TCP port (default 8765, Foxglove's)")
+    p.add_argument("--view-address", default="127.0.0.1",
+                   help="--view: address to listen on (default 127.0.0.1: this machine only). Another address, "
+                        "e.g. 0.0.0.0, EXPOSES THE VIEW TO THE NETWORK: anyone who reaches the port sees the run "
+                        "(no authentication)")
+    p.add_argument("--view-placement", choices=VIEW_PLACEMENTS, default="composed",
+                   help="--view: live_view in the plant's process (composed, the default: cheaper for the loop) "
+                        "or in a process of its own")
+    p.add_argument("--no-scene", action="store_true",
+                   help="do not run scene_publisher (the 3D scene /rvd/scene, in the plant's process)")
     p.add_argument("--timeout", type=float, help="give up after this many wall-clock seconds")
     p.add_argument("--workspace-base", type=Path,
                    help="colcon build/install/log below this directory instead of ros2_ws/")
@@ -125,14 +139,17 @@ def description_from_args(args) -> RunDescription:
     if args.estimate_qos:
         estimator["qos_overrides./rvd/relative/estimate.publisher.reliability"] = args.estimate_qos
         ctl["qos_overrides./rvd/relative/estimate.subscription.reliability"] = args.estimate_qos
+    view = {"port": args.view_port, "address": args.view_address}
     desc = RunDescription(cfg, mode=args.mode, speed_factor=args.speed_factor, controller=controller,
-                          record=not args.no_record, recorder_placement=args.recorder,
+                          record=not args.no_record, recorder_placement=args.recorder, scene=not args.no_scene,
+                          view=args.view, view_placement=args.view_placement, view_params=view,
                           guard_policy=args.intrusion_policy,
                           controller_nodes=tuple(args.controller_node) if args.controller_node else None,
                           plant=plant, estimator=estimator, controller_params=ctl, base=base)
     # the node parameters the command line made: checked as the nodes will check them
     from .params import NODE_PARAMETERS, check_values
-    for node, values in (("plant_sim", desc.plant_values()), ("state_estimator", desc.estimator_values())):
+    for node, values in (("plant_sim", desc.plant_values()), ("state_estimator", desc.estimator_values()),
+                         ("live_view", view)):
         check_values(node, NODE_PARAMETERS[node], values)
     return desc
 

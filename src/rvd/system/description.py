@@ -22,10 +22,13 @@ PACKAGE = "rvd_ros"
 PD_PACKAGE = "rvd_example_pd"
 PD_NODE = "pd_controller"
 RECORDER = "bag_recorder"
+SCENE = "scene_publisher"
+VIEW = "live_view"
 COMPOSE = "compose"
 VARIANT_NODE = "adaptive_controller"
 CONTROLLERS = ("adaptive", "pd", "external")     # what --controller names besides the variants
 RECORDER_PLACEMENTS = ("composed", "standalone")
+VIEW_PLACEMENTS = RECORDER_PLACEMENTS
 EXTERNAL_STARTUP_TIMEOUT_S = 600.0               # controller external: how long the plant waits for one
 SIM_TIME_NODES = ("state_estimator", VARIANT_NODE, PD_NODE, RECORDER)
 
@@ -47,7 +50,7 @@ class ProcessSpec:
 
 
 ROLE_OF = {"plant_sim": "plant", "state_estimator": "estimator", VARIANT_NODE: "controller", PD_NODE: "controller",
-           RECORDER: "recorder"}
+           RECORDER: "recorder", SCENE: "scene"}
 
 
 @dataclass
@@ -59,6 +62,10 @@ class RunDescription:
     controller: str = "adaptive"                 # adaptive | pd | external
     record: bool = True
     recorder_placement: str = "composed"
+    scene: bool = True                           # scene_publisher in the plant's process (/rvd/scene)
+    view: bool = False                           # live_view: the Foxglove WebSocket server
+    view_placement: str = "composed"
+    view_params: dict = field(default_factory=dict)   # live_view's parameters (port, address, ...)
     guard_policy: str = "stop"
     controller_nodes: tuple | None = None        # who may publish /rvd/wrench_cmd (None: by the controller)
     plant: dict = field(default_factory=dict)
@@ -72,6 +79,8 @@ class RunDescription:
             raise ValueError(f"controller {self.controller!r}: one of {', '.join(CONTROLLERS)}")
         if self.recorder_placement not in RECORDER_PLACEMENTS:
             raise ValueError(f"recorder placement {self.recorder_placement!r}: composed or standalone")
+        if self.view_placement not in VIEW_PLACEMENTS:
+            raise ValueError(f"view placement {self.view_placement!r}: composed or standalone")
         self.estimator = {k if k.startswith(("estimator.", "qos_overrides.")) else f"estimator.{k}": v
                           for k, v in self.estimator.items()}
 
@@ -84,18 +93,28 @@ class RunDescription:
     def composed(self) -> bool:
         return self.record and self.recorder_placement == "composed"
 
+    def plant_process_nodes(self) -> tuple:
+        """The nodes of the plant's process: plant_sim first (it ends the process), the recorder last (it closes
+        after the nodes it records)."""
+        return (("plant_sim",) + ((SCENE,) if self.scene else ())
+                + ((VIEW,) if self.view and self.view_placement == "composed" else ())
+                + ((RECORDER,) if self.composed else ()))
+
     def processes(self) -> list[ProcessSpec]:
         """The processes in start order: a standalone recorder first, the plant last (it starts the run)."""
         out = []
         if self.record and not self.composed:
             out.append(ProcessSpec(RECORDER, PACKAGE, RECORDER, (RECORDER,), sim_time=True))
+        if self.view and self.view_placement == "standalone":
+            out.append(ProcessSpec(VIEW, PACKAGE, VIEW, (VIEW,)))
         out.append(ProcessSpec("state_estimator", PACKAGE, "state_estimator", ("state_estimator",), sim_time=True))
         if self.controller == "adaptive":
             out.append(ProcessSpec(VARIANT_NODE, PACKAGE, VARIANT_NODE, (VARIANT_NODE,), sim_time=True))
         elif self.controller == "pd":
             out.append(ProcessSpec(PD_NODE, PD_PACKAGE, PD_NODE, (PD_NODE,), own_params_file=True, sim_time=True))
-        if self.composed:
-            out.append(ProcessSpec("plant_sim", PACKAGE, COMPOSE, ("plant_sim", RECORDER), args=("plant_sim", RECORDER)))
+        nodes = self.plant_process_nodes()
+        if len(nodes) > 1:
+            out.append(ProcessSpec("plant_sim", PACKAGE, COMPOSE, nodes, args=nodes))
         else:
             out.append(ProcessSpec("plant_sim", PACKAGE, "plant_sim", ("plant_sim",)))
         return out
@@ -118,8 +137,9 @@ class RunDescription:
         """plant_sim's parameters: the run's choices, then what the caller gave."""
         p = dict(self.base.get("plant_sim", {}))
         p.update(mode=self.mode, speed_factor=float(self.speed_factor))
-        if self.record:
-            p["wait_for_subscribers"] = 1
+        extra = int(self.record) + int(self.scene)      # the recorder's and the scene publisher's readers
+        if extra:
+            p["wait_for_subscribers"] = extra
         delay = float(self.estimator_values().get("estimator.delay_s", 0.0))
         if delay > 0:
             p["command_lag_s"] = delay                    # lockstep needs the estimator's delay
@@ -151,6 +171,8 @@ class RunDescription:
                  VARIANT_NODE: self.controller_values()}
         if self.record:
             nodes[RECORDER] = self.recorder_values()
+        if self.view:
+            nodes[VIEW] = dict(self.view_params)
         return params_file_text(self.cfg, nodes, common)
 
     def label(self) -> str:

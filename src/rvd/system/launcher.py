@@ -36,7 +36,8 @@ from .description import PACKAGE, PD_PACKAGE, RECORDER, RunDescription
 REPO = Path(__file__).resolve().parents[3]          # src/rvd/system/launcher.py -> the repository
 STOP_GRACE_S = (5.0, 2.0)        # wait after SIGINT, then after SIGTERM, before SIGKILL
 PACKAGES = (PACKAGE, PD_PACKAGE)
-EXECUTABLES = {PACKAGE: ("plant_sim", "state_estimator", "adaptive_controller", RECORDER, "bag_player", "compose"),
+EXECUTABLES = {PACKAGE: ("plant_sim", "state_estimator", "adaptive_controller", RECORDER, "bag_player", "compose",
+                         "scene_publisher", "live_view"),
                PD_PACKAGE: ("pd_controller",)}
 _CONSOLE_LEVELS = re.compile(r"^\[(WARN|ERROR|FATAL)\]")
 
@@ -323,6 +324,8 @@ def run(desc: RunDescription, *, out_dir: Path | None = None, domain_id: int | d
         desc.recorder.setdefault("launch_command", launch_command)
         if desc.controller == "external":    # hold truth (and so the plant) until the controller is heard
             desc.recorder.setdefault("last_topics_timeout_s", 0.0)
+    if desc.view:
+        _check_view(desc, log)
     params = out_dir / "params.yaml"
     try:
         params.write_text(desc.params_text())
@@ -415,6 +418,22 @@ def run(desc: RunDescription, *, out_dir: Path | None = None, domain_id: int | d
                       domain_id=lease.domain_id, interrupted=interrupted, label=desc.label(), logs=logs,
                       bag=out_dir if desc.record and _bag_written(out_dir) else None, results_path=found,
                       warnings=warnings)
+
+
+def _check_view(desc: RunDescription, log) -> None:
+    """--view: its port must be free (one clear line and exit 2 otherwise); say what to open."""
+    from .view import exposed, links, port_problem
+
+    address, port = desc.view_params.get("address", "127.0.0.1"), int(desc.view_params.get("port", 8765))
+    problem = port_problem(address, port)
+    if problem:
+        raise RunError(f"--view: cannot listen on {problem} (another live view or program has the port? "
+                       "choose another with --view-port)", exitcodes.USAGE)
+    url, app = links(address, port)
+    log(f"[rvd] live view: open {url} in the Foxglove app (Open connection > Foxglove WebSocket), or {app}")
+    if exposed(address):
+        log(f"[rvd] WARNING: the live view listens on {address}: anyone who reaches this machine's port {port} "
+            "sees the run (no authentication)")
 
 
 def _remove_empty(d: Path) -> None:

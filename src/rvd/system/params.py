@@ -20,8 +20,10 @@ from ..config import ROS_PARAMETERS, ConfigError, ScenarioConfig, parameter_sect
 from ..estimation import EstimatorConfig
 from ..safety import GuardConfig
 from ..yamlio import dumps
+from ..scene import SceneConfig
 from ..wire import (CLOCK_TOPIC, ESTIMATE_TOPIC, ESTIMATOR_STATUS_TOPIC, LOOP_TOPICS, PLANT_STATUS_TOPIC,
-                    RECORDER_STATUS_TOPIC, STATUS_TOPIC, TARGET_TOPIC, TRUTH_TOPIC, WRENCH_TOPIC)
+                    RECORDER_STATUS_TOPIC, SCENE_TOPIC, STATUS_TOPIC, TARGET_TOPIC, TOPIC_TYPES, TRUTH_TOPIC,
+                    WRENCH_TOPIC)
 
 
 @dataclass(frozen=True)
@@ -94,6 +96,39 @@ def _probability(v):
     return None if _number(v) and 0.0 <= v < 1.0 else f"must be a probability in [0, 1), got {v!r}"
 
 
+def _port(v):
+    ok = isinstance(v, int) and not isinstance(v, bool) and 0 <= v <= 65535
+    return None if ok else f"must be a TCP port 0..65535 (0: any free one), got {v!r}"
+
+
+def _address(v):
+    if not isinstance(v, str) or not re.fullmatch(r"[A-Za-z0-9.:_-]+", v):
+        return f"must be an IP address or host name, got {v!r}"
+    return None
+
+
+def _known_topics(v):
+    err = _string_list(v)
+    if err:
+        return err
+    bad = [t for t in v if t not in TOPIC_TYPES]
+    return f"not topics of rvd.wire: {bad} (known: {', '.join(TOPIC_TYPES)})" if bad else None
+
+
+def _half_angle(v):
+    return None if _number(v) and 0 < v < 90 else f"must be a number in (0, 90) [deg], got {v!r}"
+
+
+def _axis(v):
+    err = _vector3(v)
+    return err or (None if any(a != 0 for a in v) else "must not be the zero vector")
+
+
+def _positive3(v):
+    err = _vector3(v)
+    return err or (None if all(a > 0 for a in v) else f"must be 3 numbers > 0, got {v!r}")
+
+
 def _vector3(v):
     if not isinstance(v, (list, tuple)) or len(v) != 3 or not all(_number(a) for a in v):
         return f"must be a list of 3 finite numbers, got {v!r}"
@@ -109,9 +144,13 @@ ROLE_TOPICS = {
     "estimator": (ESTIMATE_TOPIC, ESTIMATOR_STATUS_TOPIC),
     "controller": (WRENCH_TOPIC, STATUS_TOPIC),
     "recorder": (RECORDER_STATUS_TOPIC,),
+    "scene": (SCENE_TOPIC,),
 }
 DEFAULT_ROLE_NODES = {"plant": ["plant_sim"], "estimator": ["state_estimator"],
-                      "controller": ["adaptive_controller"], "recorder": ["bag_recorder"]}
+                      "controller": ["adaptive_controller"], "recorder": ["bag_recorder"],
+                      "scene": ["scene_publisher"]}
+#: Nodes that run on wall time (no ``use_sim_time``: a time source would add a /clock reader per process).
+WALL_TIME_NODES = ("plant_sim", "scene_publisher", "live_view")
 GUARD_POLICIES = ("stop", "flag", "off")
 
 COMMON_PARAMETERS = {
@@ -188,7 +227,7 @@ PLANT_PARAMETERS = {
                                                        "written (full disk); empty: the system's temporary "
                                                        "directory"),
     "wait_for_subscribers": NodeParameter(0, _count,
-                                          "extra subscribers (recorders) each of /clock, target and truth must be "
+                                          "extra subscribers (recorders, the scene publisher) each of /clock, target and truth must be "
                                           "matched with, beyond the loop's own, before step 0 is published"),
     "watchdog_periods": NodeParameter(5, _positive_int,
                                       "zero wrench from the N-th consecutive control step without a fresh valid "
@@ -241,11 +280,49 @@ RECORDER_PARAMETERS = {
                                      "priority): > 0 lets the loop nodes go first when CPUs are short, at the risk "
                                      "of losing messages when the recorder then falls queue_depth behind"),
 }
+_SCENE = SceneConfig()
+SCENE_PARAMETERS = {
+    "period_s": NodeParameter(0.5, _positive, "simulated time [s] between two scenes (the first at t = 0)"),
+    "take_period_s": NodeParameter(0.05, _positive, "wall time [s] between takes of the truth and wrench messages"),
+    "trail_points": NodeParameter(_SCENE.trail_points, _positive_int, "positions kept in the pursuer's trail "
+                                                                      "(one per scene)"),
+    "target_size_m": NodeParameter(list(_SCENE.target_size_m), _positive3, "the target's box [m] (target_lvlh)"),
+    "pursuer_size_m": NodeParameter(list(_SCENE.pursuer_size_m), _positive3, "the pursuer's box [m] "
+                                                                             "(pursuer_body)"),
+    "docking_axis": NodeParameter(list(_SCENE.docking_axis), _axis, "docking axis in target_lvlh (a display "
+                                                                    "convention: the goal is r = 0, sigma = 0)"),
+    "cone_half_angle_deg": NodeParameter(_SCENE.cone_half_angle_deg, _half_angle,
+                                         "half-angle of the approach cone around the docking axis [deg]"),
+    "cone_length_m": NodeParameter(_SCENE.cone_length_m, _positive, "length of the axis and the cone [m]"),
+    "force_scale_m_per_N": NodeParameter(_SCENE.force_scale_m_per_N, _positive,
+                                         "length of the force arrow per newton [m/N]"),
+}
+VIEW_PARAMETERS = {
+    "port": NodeParameter(8765, _port, "TCP port of the Foxglove WebSocket server (Foxglove's default 8765)"),
+    "address": NodeParameter("127.0.0.1", _address, "address to listen on: 127.0.0.1 keeps the view on this "
+                                                    "machine; 0.0.0.0 exposes it (unauthenticated) to the network"),
+    "topics": NodeParameter(list(TOPIC_TYPES), _known_topics, "topics offered to Foxglove (raw CDR, ros2msg "
+                                                              "schemas); each is subscribed only while a "
+                                                              "client subscribes to it"),
+    "take_period_s": NodeParameter(0.05, _positive, "wall time [s] between takes of the subscribed messages"),
+    "queue_depth": NodeParameter(1000, _positive_int, "history depth (keep_last, best effort) of each "
+                                                      "subscription"),
+}
+
+
+def scene_config(values: dict) -> SceneConfig:
+    """SceneConfig from scene_publisher's values."""
+    return SceneConfig(**{k: tuple(float(a) for a in v) if isinstance(v, list) else v
+                          for k, v in values.items() if k in SceneConfig.__dataclass_fields__})
+
+
 NODE_PARAMETERS = {
     "plant_sim": PLANT_PARAMETERS,
     "state_estimator": ESTIMATOR_PARAMETERS,
     "adaptive_controller": CONTROLLER_PARAMETERS,
     "bag_recorder": RECORDER_PARAMETERS,
+    "scene_publisher": SCENE_PARAMETERS,
+    "live_view": VIEW_PARAMETERS,
 }
 
 
@@ -337,7 +414,7 @@ def params_file_text(cfg: ScenarioConfig | None = None, node_values: dict[str, d
         vals = {name: p.default for name, p in spec.items()}
         vals.update(shared)
         vals.update(node_values.get(node, {}))
-        if node != "plant_sim":
+        if node not in WALL_TIME_NODES:
             vals = {"use_sim_time": True, **vals}
         sections[node] = {"ros__parameters": nest(vals)}
     for node, vals in node_values.items():          # nodes of other packages (e.g. a PD controller)

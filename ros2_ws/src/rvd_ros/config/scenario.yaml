@@ -132,6 +132,8 @@ plant_sim:
       - adaptive_controller
       recorder:
       - bag_recorder
+      scene:
+      - scene_publisher
 state_estimator:
   ros__parameters:
     use_sim_time: true
@@ -171,6 +173,8 @@ state_estimator:
       - adaptive_controller
       recorder:
       - bag_recorder
+      scene:
+      - scene_publisher
 adaptive_controller:
   ros__parameters:
     use_sim_time: true
@@ -195,6 +199,8 @@ adaptive_controller:
       - adaptive_controller
       recorder:
       - bag_recorder
+      scene:
+      - scene_publisher
 bag_recorder:
   ros__parameters:
     use_sim_time: true
@@ -230,3 +236,68 @@ bag_recorder:
       - adaptive_controller
       recorder:
       - bag_recorder
+      scene:
+      - scene_publisher
+scene_publisher:
+  ros__parameters:
+    period_s: 0.5
+    take_period_s: 0.05
+    trail_points: 600
+    target_size_m:
+    - 3.0
+    - 3.0
+    - 3.0
+    pursuer_size_m:
+    - 1.6
+    - 1.0
+    - 0.7
+    docking_axis:
+    - 1.0
+    - 0.0
+    - 0.0
+    cone_half_angle_deg: 15.0
+    cone_length_m: 30.0
+    force_scale_m_per_N: 0.1
+    graph_guard:
+      policy: stop
+      period_s: 0.25
+      plant:
+      - plant_sim
+      estimator:
+      - state_estimator
+      controller:
+      - adaptive_controller
+      recorder:
+      - bag_recorder
+      scene:
+      - scene_publisher
+live_view:
+  ros__parameters:
+    port: 8765
+    address: 127.0.0.1
+    topics:
+    - /clock
+    - /rvd/target/odom
+    - /rvd/relative/truth
+    - /rvd/relative/estimate
+    - /rvd/wrench_cmd
+    - /rvd/controller/status
+    - /rvd/plant/status
+    - /rvd/estimator/status
+    - /rvd/recorder/status
+    - /rvd/scene
+    take_period_s: 0.05
+    queue_depth: 1000
+    graph_guard:
+      policy: stop
+      period_s: 0.25
+      plant:
+      - plant_sim
+      estimator:
+      - state_estimator
+      controller:
+      - adaptive_controller
+      recorder:
+      - bag_recorder
+      scene:
+      - scene_publisher

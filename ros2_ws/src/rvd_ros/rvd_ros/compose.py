@@ -36,6 +36,8 @@ NODES = {                                   # executable name -> (module, class)
     'state_estimator': ('state_estimator', 'StateEstimator'),
     'adaptive_controller': ('adaptive_controller', 'AdaptiveController'),
     'bag_recorder': ('bag_recorder', 'BagRecorder'),
+    'scene_publisher': ('scene_publisher', 'ScenePublisher'),
+    'live_view': ('live_view', 'LiveView'),
 }
 LINGER_S = 0.3
 
