@@ -36,7 +36,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 from rvd.codec import WireError, decode_diagnostic_values
 from rvd.config import ConfigError
-from rvd.recording.run_info import leading_stamp_ns
+from rvd.recording.run_info import leading_stamp_ns, starts_with_stamp
 from rvd.recording.schemas import message_schema
 from rvd.refusals import Refusals
 from rvd.system.params import VIEW_PARAMETERS
@@ -49,6 +49,16 @@ from .rclpy_private import take
 from .runtime import guarded, log, run
 
 BEFORE_THE_LOOP = ('', 'discovery', 'handshake')      # plant phases in which only the plant status is subscribed
+MARKER_ARRAY = 'visualization_msgs/msg/MarkerArray'
+
+
+def stamp_reader(type_name: str, schema_text: str):
+    """bytes -> the message's stamp [ns] or None: the leading Header/Time, or a MarkerArray's first marker's."""
+    if type_name == MARKER_ARRAY:                     # uint32 count, then the first Marker's header
+        return lambda data: leading_stamp_ns(bytes(data[:4]) + bytes(data[8:16])) if len(data) >= 16 else None
+    if starts_with_stamp(schema_text, type_name):
+        return leading_stamp_ns
+    return lambda data: None
 
 
 class _Clients:
@@ -79,11 +89,11 @@ class _SdkLog(logging.Handler):
 
     def __init__(self, clients: _Clients):
         super().__init__(logging.INFO)
-        self.clients = clients
+        self.viewers = clients
 
     def emit(self, record: logging.LogRecord) -> None:
         text = record.getMessage()
-        c = self.clients
+        c = self.viewers
         with c.lock:
             if text.startswith('Registered client'):
                 c.connected += 1
@@ -105,22 +115,23 @@ class LiveView(Node):
         import foxglove
         from foxglove import Capability, Channel, Schema
 
-        self.clients = _Clients()
-        self._sdk_log = _SdkLog(self.clients)
+        self.viewers = _Clients()
+        self._sdk_log = _SdkLog(self.viewers)
         sdk = logging.getLogger('foxglove')
         sdk.setLevel(logging.INFO)
         sdk.propagate = False
         sdk.addHandler(self._sdk_log)
         logging.getLogger('tungstenite').setLevel(logging.WARNING)
         self._ctx = foxglove.Context()
-        self.channels = {}
+        self.channels, self._stamp = {}, {}
         for topic in dict.fromkeys(p['topics']):
             s = message_schema(TOPIC_TYPES[topic])
+            self._stamp[topic] = stamp_reader(s.name, s.text)
             self.channels[topic] = Channel(topic, message_encoding='cdr', context=self._ctx,
                                            schema=Schema(name=s.name, encoding=s.encoding, data=s.text.encode()))
         try:
             self.server = foxglove.start_server(name='rvd live_view', host=p['address'], port=p['port'],
-                                                server_listener=self.clients, capabilities=[Capability.Time],
+                                                server_listener=self.viewers, capabilities=[Capability.Time],
                                                 supported_encodings=['cdr'], context=self._ctx)
         except RuntimeError as exc:
             sdk.removeHandler(self._sdk_log)
@@ -152,7 +163,7 @@ class LiveView(Node):
 
     def _sync(self) -> None:
         """Subscribe what clients want (once the loop runs), drop what no client wants any more."""
-        wanted = {t for t in self.clients.wanted() if t in self.channels}
+        wanted = {t for t in self.viewers.wanted() if t in self.channels}
         if self.plant_phase in BEFORE_THE_LOOP:
             wanted &= {PLANT_STATUS_TOPIC}
         wanted.add(PLANT_STATUS_TOPIC)
@@ -170,12 +181,13 @@ class LiveView(Node):
         for topic, sub in self.subs.items():
             channel = self.channels.get(topic)
             limit = MAX_MESSAGE_BYTES[TOPIC_TYPES[topic]]
+            stamp_of = self._stamp.get(topic, leading_stamp_ns)
             while (taken := take(sub)) is not None:
                 data = taken[0]
                 if len(data) > limit:
                     self.dropped.count('oversized', f'{topic}: {len(data)} bytes')
                     continue
-                stamp = leading_stamp_ns(data)
+                stamp = stamp_of(data)
                 if stamp is not None and stamp > self._sim_ns:
                     self._sim_ns = stamp
                 if topic == PLANT_STATUS_TOPIC:
@@ -200,20 +212,20 @@ class LiveView(Node):
 
     def _report(self) -> None:
         """A line when the clients or the refusals change (the SDK's own lines are counted, not printed)."""
-        c = self.clients
+        c = self.viewers
         with c.lock:
             now = (c.connected, c.refusals.total)
         if now != self._reported:
             self._reported = now
             log(self, f'{now[0]} Foxglove client(s) connected; subscribed topics: '
-                      f'{", ".join(sorted(self.clients.wanted())) or "none"}'
+                      f'{", ".join(sorted(self.viewers.wanted())) or "none"}'
                       + (f'; refused from clients: {c.refusals.summary()}' if now[1] else ''))
 
     def close(self, interrupted: bool) -> None:
         self.server.stop()
         logging.getLogger('foxglove').removeHandler(self._sdk_log)
         log(self, f'live view closed: {self.forwarded} messages forwarded'
-                  + (f'; refused from clients: {self.clients.refusals.summary()}' if self.clients.refusals.total
+                  + (f'; refused from clients: {self.viewers.refusals.summary()}' if self.viewers.refusals.total
                      else '') + (f'; dropped: {self.dropped.summary()}' if self.dropped.total else ''))
         self._io.destroy_node()
 
