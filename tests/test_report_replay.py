@@ -12,6 +12,7 @@ import base64
 import html
 import json
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -30,7 +31,7 @@ from rvd.backstepping import DIAG_FIELDS, make_controller
 from rvd.cli.replay import main as replay_main
 from rvd.cli.report import main as report_main
 from rvd.config import load_scenario
-from rvd.metrics import compute_metrics, format_table
+from rvd.metrics import METRIC_KEYS, compute_metrics, format_table, format_value
 from rvd.orbit import KeplerOrbit, TargetState, lvlh_rates_from_eci
 from rvd.recording import BagWriter, check_bag
 from rvd.recording.runs import (
@@ -58,9 +59,7 @@ TYPES = {
     TOPIC_WRENCH: "geometry_msgs/msg/WrenchStamped",
     TOPIC_STATUS: "diagnostic_msgs/msg/DiagnosticArray",
 }
-FIGS_ONE = {"fig2_translation.png", "fig3_rotation.png", "fig4_approximation_error.png",
-            "fig7_compare_r.png", "fig8_compare_sigma.png", "fig9_compare_v.png",
-            "fig10_compare_omega.png"}
+FIGS_ONE = {"fig2_translation.png", "fig3_rotation.png", "fig4_approximation_error.png"}   # no one-line comparisons
 
 
 class NoisyEstimate:
@@ -278,7 +277,10 @@ def test_report_one_bag(bags, tmp_path, capsys):
     pngs = {p.name for p in out.glob("*.png")}
     assert pngs == FIGS_ONE
     page = (out / "report.html").read_text()
-    assert html.escape(table) in page
+    assert "<pre class=\"metrics-table\">" not in page and html.escape(table) not in page    # the metrics once
+    for k in METRIC_KEYS:
+        assert f"<td>{html.escape(format_value(metrics[k]))}</td>" in page, k
+    assert "Fig. 2 (gains_29): relative position r [m]" in page and "Fig. 4 (gains_29)" in page
     images = page.split('src="data:image/png;base64,')[1:]
     assert len(images) == len(FIGS_ONE)
     assert base64.b64decode(images[0].split('"', 1)[0])[:8] == b"\x89PNG\r\n\x1a\n"
@@ -302,8 +304,42 @@ def test_report_overlays_two_bags(bags, tmp_path, capsys):
     pngs = {p.name for p in out.glob("*.png")}
     per_run = {n.replace(".png", f"_{i}.png") for n in FIGS_ONE if n[:4] in ("fig2", "fig3", "fig4")
                for i in (0, 1)}
-    assert pngs == per_run | {n for n in FIGS_ONE if n[:4] not in ("fig2", "fig3", "fig4")}
-    assert (out / "report.html").read_text().count("data:image/png;base64,") == len(pngs)
+    compare = {"fig7_compare_r.png", "fig8_compare_sigma.png", "fig9_compare_v.png", "fig10_compare_omega.png"}
+    assert pngs == per_run | compare
+    page = (out / "report.html").read_text()
+    assert page.count("data:image/png;base64,") == len(pngs)
+    assert "Fig. 2 (gains (30))" in page and "Fig. 7: relative position r of every run overlaid" in page
+    assert "0: gains (29), 1: gains (30)" in page               # what the _0 / _1 suffixes mean
+
+
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+MEASURE = """<script>window.addEventListener('load', () => {
+  const d = document.documentElement;
+  const widest = Math.max(...[...document.querySelectorAll('body *')].map(e => e.getBoundingClientRect().right));
+  document.title = JSON.stringify({scroll: d.scrollWidth, inner: window.innerWidth, widest: Math.ceil(widest)});
+});</script>"""
+
+
+@pytest.mark.skipif(CHROMIUM is None, reason="no headless Chromium here (Debian package chromium; .ci/run installs it)")
+@pytest.mark.parametrize("width", [1280, 800])
+def test_report_page_fits_the_window_in_headless_chromium(bags, tmp_path, width):
+    """The two-bag report, long paths and command lines included, rendered by Chromium: no horizontal overflow."""
+    (p29, *_), (p30, *_) = bags["29"], bags["30"]
+    out = tmp_path / "both"
+    assert report_main([str(p29), str(p30), "--out", str(out)]) == 0
+    page = (out / "report.html").read_text()
+    long_cell = "x" * 400 + "/" + "y" * 300                   # a path no word break can split
+    page = page.replace("</body>", f"<table class='bags'><tr><td>{long_cell}</td></tr></table></body>")
+    probe = out / "probe.html"
+    probe.write_text(page.replace("</head>", MEASURE + "</head>", 1))
+    cmd = [CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
+           "--disable-component-update", "--disable-sync", "--no-first-run", f"--user-data-dir={tmp_path / 'chr'}",
+           f"--window-size={width},900", "--virtual-time-budget=5000", "--dump-dom", probe.as_uri()]
+    dom = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    m = re.search(r"<title>(\{.*?\})</title>", dom.stdout)
+    assert m, dom.stderr[-2000:]
+    size = json.loads(html.unescape(m.group(1)))
+    assert size["scroll"] <= size["inner"] and size["widest"] <= size["inner"], size
 
 
 def test_report_rejects_bad_labels_and_missing_bags(bags, tmp_path, capsys):

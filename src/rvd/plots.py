@@ -1,6 +1,13 @@
-"""The paper's figures from one or more runs (Figs. 2-4 and 7-10), as PNG files."""
+"""The paper's figures from one or more runs (Figs. 2-4 and 7-10), as PNG files.
+
+File names: ``fig2_translation``, ``fig3_rotation``, ``fig4_approximation_error`` per run, with a
+suffix ``_<i>`` (the i-th run or bag, from 0, in the order given) when there are several;
+``fig7_compare_r`` ... ``fig10_compare_omega`` overlay all runs and are drawn only for two or
+more. :func:`caption` says what a file shows.
+"""
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import matplotlib
@@ -87,8 +94,32 @@ def figure_comparison(runs: list[RunSeries], group: str, path: Path) -> Path:
     return path
 
 
+_CAPTIONS = {
+    "fig2_translation": "Fig. 2{of}: relative position r [m] and velocity v [m/s] (pursuer_body components) and the "
+                        "applied control force f [N], against time",
+    "fig3_rotation": "Fig. 3{of}: attitude sigma (MRP of pursuer_body relative to target_lvlh), angular rate omega "
+                     "[rad/s] and the applied control torque tau [N m], against time",
+    "fig4_approximation_error": "Fig. 4{of}: what remains of the lumped uncertainty d* after the network's and the "
+                                "robust term's compensation, force [N] and torque [N m] per axis",
+    "fig7_compare_r": "Fig. 7: relative position r of every run overlaid, per axis, and its norm on a log scale",
+    "fig8_compare_sigma": "Fig. 8: attitude sigma of every run overlaid, per axis, and its norm on a log scale",
+    "fig9_compare_v": "Fig. 9: relative velocity v of every run overlaid, per axis, and its norm on a log scale",
+    "fig10_compare_omega": "Fig. 10: angular rate omega of every run overlaid, per axis, and its norm on a log scale",
+}
+
+
+def caption(path: Path, labels: list[str]) -> str:
+    """What the figure file ``path`` of :func:`figure_set` shows (``labels``: the runs', in order)."""
+    m = re.fullmatch(r"(fig\d+_[a-z_]+?)(?:_(\d+))?\.png", Path(path).name)
+    if not m or m.group(1) not in _CAPTIONS:
+        return Path(path).name
+    i = int(m.group(2)) if m.group(2) is not None else (0 if len(labels) == 1 else None)
+    of = f" ({labels[i]})" if i is not None and i < len(labels) else ""
+    return _CAPTIONS[m.group(1)].format(of=of)
+
+
 def figure_set(runs: list[RunSeries], out_dir: Path, approx_errors: dict[int, np.ndarray] | None = None) -> list[Path]:
-    """Figs. 2-4 for the first run (and per run when several), Figs. 7-10 overlaying all runs."""
+    """Figs. 2-4 per run (suffix _<i> when several), Figs. 7-10 overlaying the runs when there are two or more."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     files = []
@@ -99,5 +130,7 @@ def figure_set(runs: list[RunSeries], out_dir: Path, approx_errors: dict[int, np
         if approx_errors and i in approx_errors:
             files.append(figure_approximation_error(run, approx_errors[i], out_dir / f"fig4_approximation_error{tag}.png"))
     for num, group in zip((7, 8, 9, 10), ("r", "sigma", "v", "omega")):
+        if len(runs) < 2:
+            break                                  # one run: a "comparison" of one line says nothing
         files.append(figure_comparison(runs, group, out_dir / f"fig{num}_compare_{group}.png"))
     return files

@@ -34,9 +34,10 @@ class Progress:
 
     ``fmt`` turns a count into the text shown (e.g. simulated seconds); ``info`` (a dict, kept
     by :meth:`update`/:meth:`set`) is shown beside it: counters such as refusals or failures.
+    ``total`` None: the amount is not known in advance (no percentage, no ETA).
     """
 
-    def __init__(self, total: float, desc: str, unit: str = "", *, stream: TextIO | None = None,
+    def __init__(self, total: float | None, desc: str, unit: str = "", *, stream: TextIO | None = None,
                  line_period_s: float = LINE_PERIOD_S, fmt=None, show: str | None = None):
         self.total, self.desc, self.unit = total, desc, unit
         self.stream = stream or sys.stderr
@@ -72,13 +73,17 @@ class Progress:
 
     def _line(self, final: bool = False) -> None:
         wall = time.monotonic() - self._t0
-        frac = self.n / self.total if self.total else 1.0
-        rate = self.n / wall if wall > 0 else 0.0
-        eta = (self.total - self.n) / rate if rate > 0 and not final else 0.0
+        unit = f" {self.unit}" if self.unit else ""
         extra = "".join(f", {k} {v}" for k, v in self.info.items())
-        tail = f"done in {wall:.1f} s" if final else f"{wall:.0f} s, ETA {eta:.0f} s"
-        print(f"[{self.desc}] {self._fmt(self.n)} / {self._fmt(self.total)}{(' ' + self.unit) if self.unit else ''} "
-              f"({100 * frac:.0f} %){extra}; {tail}", file=self.stream, flush=True)
+        if self.total is None:
+            amount, eta = f"{self._fmt(self.n)}{unit}", ""
+        else:
+            frac = self.n / self.total if self.total else 1.0
+            rate = self.n / wall if wall > 0 else 0.0
+            left = (self.total - self.n) / rate if rate > 0 and not final else 0.0
+            amount, eta = f"{self._fmt(self.n)} / {self._fmt(self.total)}{unit} ({100 * frac:.0f} %)", f", ETA {left:.0f} s"
+        tail = f"done in {wall:.1f} s" if final else f"{wall:.0f} s{eta}"
+        print(f"[{self.desc}] {amount}{extra}; {tail}", file=self.stream, flush=True)
 
     def close(self) -> None:
         if self._closed:

@@ -25,6 +25,7 @@ from rvd.recording.check import CheckReport
 from rvd.recording.reading import BagReader
 from rvd.recording.repair import RepairError, RepairResult, repair_bag
 from rvd.recording.scan import FileScan
+from .helptext import plain
 
 MAX_PRINTED = 40  # problems printed by ``check`` without --json (all are in the JSON)
 
@@ -178,9 +179,9 @@ def _cmd_repair(args: argparse.Namespace) -> int:
 
 
 def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="rvd-bag", description=__doc__.splitlines()[0],
+    parser = argparse.ArgumentParser(prog="rvd-bag", description=plain(__doc__.splitlines()[0]),
                                      formatter_class=argparse.RawDescriptionHelpFormatter,
-                                     epilog="\n".join(__doc__.splitlines()[2:]))
+                                     epilog=plain("\n".join(__doc__.splitlines()[2:])))
     sub = parser.add_subparsers(dest="command", required=True)
     info = sub.add_parser("info", help="topics, counts, duration, metadata record names")
     info.add_argument("bag", help="bag directory or .mcap file")

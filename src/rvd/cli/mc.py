@@ -23,6 +23,7 @@ from pathlib import Path
 from .. import budget, exitcodes
 from ..config import ConfigError
 from ..progress import Progress
+from .helptext import plain
 
 PROG = "rvd-mc"
 TABLE_PERIOD_S = 30.0        # runs.parquet is rewritten from the journal this often during a campaign
@@ -225,7 +226,7 @@ def cmd_compare(args) -> int:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog=PROG, description=plain(__doc__.splitlines()[0]))
     sub = p.add_subparsers(dest="cmd", required=True)
     r = sub.add_parser("run", help="run a campaign")
     r.add_argument("campaign", type=Path, metavar="CAMPAIGN.yaml")

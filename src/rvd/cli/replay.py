@@ -43,6 +43,7 @@ from ..recording.runs import WRENCH_AXES, bag_scenario, first_by_stamp, read_sta
 from ..safety import EstimateAdmission, GuardConfig
 from ..wire import ESTIMATE_TOPIC, TARGET_TOPIC, WRENCH_TOPIC, ns_to_seconds, target_from_fields
 from .bag import open_checked, print_skipped
+from .helptext import plain
 
 PACKAGE = "rvd_ros"
 PLAYER = "bag_player"
@@ -308,9 +309,9 @@ def _cmd_play(args, extra: list[str]) -> int:
 
 
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="rvd-replay", description=__doc__.splitlines()[0],
+    p = argparse.ArgumentParser(prog="rvd-replay", description=plain(__doc__.splitlines()[0]),
                                 formatter_class=argparse.RawDescriptionHelpFormatter,
-                                epilog="\n".join(__doc__.splitlines()[2:]))
+                                epilog=plain("\n".join(__doc__.splitlines()[2:])))
     p.add_argument("bag", type=Path, metavar="BAG", help="bag directory or .mcap file")
     off = p.add_argument_group("offline controller re-run")
     off.add_argument("--rerun-controller", action="store_true",

@@ -3,13 +3,15 @@
     rvd-report BAG [BAG ...] --out DIR [--labels L [L ...]] [--state truth|estimate]
                [--allow-damaged]
 
-Prints the same table as ``rvd-sim`` (one column per bag) and writes into DIR:
-``metrics.json`` (one bag: rvd-sim's keys; several: {label: metrics}), the rvd-sim figure
-set (Figs. 2-4 per bag, Figs. 7-10 overlaying all bags) and ``report.html`` (the table, the
-figures embedded as base64 PNG, the scenario summary and the bags).
+Prints the same table as rvd-sim (one column per bag) and writes into DIR:
+metrics.json (one bag: rvd-sim's keys; several: {label: metrics}), the rvd-sim figure set
+(Figs. 2-4 per bag, named fig2_translation_<i>.png ... for the i-th bag, from 0, when there
+are several; Figs. 7-10 overlaying the bags, only for two or more) and report.html (the bags,
+the metrics, the scenario summary and the figures embedded as PNG, each with a caption saying
+what it shows).
 
-Each bag is checked first (``rvd-bag check``): a damaged bag stops the report with one line
-and exit code 1, unless ``--allow-damaged`` is given (then a warning, and what was skipped is
+Each bag is checked first (rvd-bag check): a damaged bag stops the report with one line
+and exit code 1, unless --allow-damaged is given (then a warning, and what was skipped is
 counted). Messages that cannot be used (undecodable, no stamp, non-finite values, a status
 value that is not a number) are skipped and counted on stderr and in the report's bag table.
 """
@@ -26,9 +28,11 @@ from pathlib import Path
 from .. import __version__, exitcodes
 from ..config import ConfigError, ScenarioConfig
 from ..metrics import METRIC_KEYS, compute_metrics, format_table, format_value
+from ..progress import Progress
 from ..recording.runs import bag_name, load_run
 from ..wire import STATE_TOPICS
 from .bag import open_checked, print_skipped
+from .helptext import plain
 
 
 def default_labels(bags: list[str]) -> list[str]:
@@ -71,8 +75,12 @@ def scenario_summary(cfg: ScenarioConfig) -> list[tuple[str, str]]:
 
 
 _CSS = """
-body { font-family: system-ui, sans-serif; margin: 2em auto; max-width: 1100px; color: #222; }
+body { font-family: system-ui, sans-serif; margin: 2em auto; max-width: 1100px; padding: 0 1em; color: #222; }
 table { border-collapse: collapse; margin: 0.5em 0 1.5em; font-size: 0.9em; }
+.wide { overflow-x: auto; max-width: 100%; }
+table.bags { table-layout: fixed; width: 100%; }
+table.bags td { overflow-wrap: anywhere; text-align: left; font-size: 0.85em; }
+table.bags col.long { width: 22%; }
 th, td { border: 1px solid #ccc; padding: 0.25em 0.6em; text-align: right; vertical-align: top; }
 th:first-child, td:first-child { text-align: left; }
 thead th { background: #f0f0f0; }
@@ -82,16 +90,25 @@ figcaption { font-size: 0.85em; color: #555; }
 """
 
 
-def _table(header: list[str], rows: list[list[str]]) -> str:
+def _table(header: list[str], rows: list[list[str]], cls: str = "", cols: str = "") -> str:
+    """A table; ``cls`` its class; ``cols`` a <colgroup> body. Tables other than ``bags`` scroll in their box."""
     head = "".join(f"<th>{html.escape(h)}</th>" for h in header)
     body = "".join("<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in row) + "</tr>"
                    for row in rows)
-    return f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>"
+    table = (f'<table{f" class={cls!r}" if cls else ""}>{f"<colgroup>{cols}</colgroup>" if cols else ""}'
+             f"<thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>")
+    return table if cls == "bags" else f'<div class="wide">{table}</div>'
+
+
+_BAG_COLUMNS = ["label", "bag", "path", "state from", "t [s]", "steps", "wrench", "skipped messages",
+                "bag problems", "software", "command line"]
+_LONG = {"path", "software", "command line"}
 
 
 def render_html(labels: list[str], metrics: dict[str, dict], infos: list[dict],
-                cfgs: list[ScenarioConfig], figures: list[Path], table_text: str) -> str:
-    """The self-contained report page."""
+                cfgs: list[ScenarioConfig], figures: list[Path]) -> str:
+    """The self-contained report page (long cells wrap: the page is never wider than the window)."""
+    from ..plots import caption
     esc = html.escape
     parts = [
         "<!DOCTYPE html>", '<html lang="en"><head><meta charset="utf-8">',
@@ -114,15 +131,14 @@ def render_html(labels: list[str], metrics: dict[str, dict], infos: list[dict],
             ", ".join(f"{k}={v}" for k, v in sw.items()) or "-",
             " ".join(str(v) for v in cmd.values()) or "-",
         ])
-    parts.append(_table(["label", "bag", "path", "state from", "t [s]", "steps", "wrench",
-                         "skipped messages", "bag problems", "software", "command line"], bag_rows))
+    cols = "".join('<col class="long">' if c in _LONG else "<col>" for c in _BAG_COLUMNS)
+    parts.append(_table(_BAG_COLUMNS, bag_rows, cls="bags", cols=cols))
     parts.append("<h2>Metrics</h2>")
     rows = []
     for k in METRIC_KEYS:
         name = k + (" (nn/blend/robust)" if k == "h_fraction" else "")
         rows.append([name] + [format_value(metrics[lb][k]) for lb in labels])
     parts.append(_table(["metric"] + labels, rows))
-    parts.append(f'<pre class="metrics-table">{esc(table_text)}</pre>')
     parts.append("<h2>Scenario</h2>")
     summaries = [scenario_summary(c) for c in cfgs]
     rows = [[name] + [s[j][1] for s in summaries] for j, (name, _) in enumerate(summaries[0])]
@@ -131,16 +147,20 @@ def render_html(labels: list[str], metrics: dict[str, dict], infos: list[dict],
         parts.append(f"<details><summary>full scenario of {esc(label)} (YAML)</summary>"
                      f"<pre>{esc(info['scenario_yaml'])}</pre></details>")
     parts.append("<h2>Figures</h2>")
+    if len(labels) > 1:
+        parts.append("<p>Files named <code>_0</code>, <code>_1</code>, ... belong to the bags in the order given "
+                     f"({esc(', '.join(f'{i}: {lb}' for i, lb in enumerate(labels)))}); Figs. 7-10 overlay them.</p>")
     for path in figures:
         data = base64.b64encode(Path(path).read_bytes()).decode("ascii")
-        parts.append(f'<figure><img alt="{esc(path.name)}" src="data:image/png;base64,{data}">'
-                     f"<figcaption>{esc(path.name)}</figcaption></figure>")
+        text = caption(path, labels)
+        parts.append(f'<figure><img alt="{esc(text)}" src="data:image/png;base64,{data}">'
+                     f"<figcaption>{esc(text)} <code>{esc(path.name)}</code></figcaption></figure>")
     parts.append("</body></html>")
     return "\n".join(parts) + "\n"
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="rvd-report", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog="rvd-report", description=plain(__doc__.splitlines()[0]))
     p.add_argument("bags", nargs="+", metavar="BAG", help="bag directory or .mcap file")
     p.add_argument("--out", type=Path, required=True, help="output directory")
     p.add_argument("--labels", nargs="+", help="one label per bag (default: the bag names)")
@@ -155,6 +175,7 @@ def main(argv=None) -> int:
     if len(set(labels)) != len(labels):
         p.error("--labels: labels must be unique")
     runs, cfgs, infos = [], [], []
+    shown = Progress(len(args.bags) + 1, "rvd-report", "steps", fmt=lambda v: f"{v:.0f}")
     for bag, label in zip(args.bags, labels):
         try:
             reader = open_checked(bag, args.allow_damaged, "rvd-report")
@@ -168,6 +189,7 @@ def main(argv=None) -> int:
             print(f"rvd-report: {exc}", file=sys.stderr)
             return exitcodes.FAILURE
         print_skipped("rvd-report", bag, info["skipped_lines"])
+        shown.update(1, read=label)
         runs.append(run)
         cfgs.append(cfg)
         infos.append(info)
@@ -186,8 +208,9 @@ def main(argv=None) -> int:
         if run.diag is not None and info["variant"] != "nominal" and args.state == "truth":
             errs[i] = approximation_error(run, cfg)
     figures = figure_set(runs, out, errs)
-    (out / "report.html").write_text(render_html(labels, metrics, infos, cfgs, figures, table),
-                                     encoding="utf-8")
+    shown.update(1, figures=len(figures))
+    shown.close()
+    (out / "report.html").write_text(render_html(labels, metrics, infos, cfgs, figures), encoding="utf-8")
     print(f"wrote metrics.json, {len(figures)} figures and report.html to {out}", file=sys.stderr)
     return exitcodes.OK
 

@@ -17,6 +17,7 @@ from ..loop import run_compiled
 from ..metrics import format_table
 from ..nodeparams import load_loop
 from ..simulation import approximation_error, progress_printer, run_closed_loop
+from .helptext import plain
 
 
 def scenario_from_args(args, variants=VARIANTS):
@@ -60,7 +61,7 @@ def write_json(path: Path, data, what: str = "metrics") -> bool:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="rvd-sim", description=__doc__)
+    p = argparse.ArgumentParser(prog="rvd-sim", description=plain(__doc__))
     add_scenario_args(p)
     p.add_argument("--plots", type=Path, help="write the paper's figures (PNG) into this directory; "
                    "Figs. 7-10 compare with a second run using the other gain preset")

@@ -32,6 +32,7 @@ import numpy as np
 from .. import exitcodes
 from . import domain as domains
 from .description import PACKAGE, PD_PACKAGE, RECORDER, RunDescription
+from .run_progress import RunProgress
 
 REPO = Path(__file__).resolve().parents[3]          # src/rvd/system/launcher.py -> the repository
 STOP_GRACE_S = (5.0, 2.0)        # wait after SIGINT, then after SIGTERM, before SIGKILL
@@ -202,10 +203,15 @@ def stop_processes(procs: dict[str, subprocess.Popen], grace=STOP_GRACE_S) -> di
 
 
 class LogEcho:
-    """Echo the WARN/ERROR/FATAL lines of the nodes' log files on the console while they run."""
+    """Echo the WARN/ERROR/FATAL lines of the nodes' log files on the console while they run.
 
-    def __init__(self, logs: dict[str, Path], out=None, period_s: float = 0.2):
+    ``progress`` (optional) is given every other line of the plant's log (its progress lines:
+    :class:`rvd.system.run_progress.RunProgress`).
+    """
+
+    def __init__(self, logs: dict[str, Path], out=None, period_s: float = 0.2, progress=None):
         self.logs, self.out, self.period_s = logs, out or (lambda s: print(s, file=sys.stderr, flush=True)), period_s
+        self.progress = progress
         self._pos = dict.fromkeys(logs, 0)
         self._stop = threading.Event()
         self.lines: list[str] = []
@@ -231,6 +237,8 @@ class LogEcho:
                 if _CONSOLE_LEVELS.match(line):
                     self.lines.append(line)
                     self.out(f"[{name}] {line}")
+                elif self.progress is not None and name == "plant_sim":
+                    self.progress(line)
 
     def close(self) -> None:
         self._stop.set()
@@ -292,13 +300,16 @@ def _bag_written(out_dir: Path) -> bool:
 
 def run(desc: RunDescription, *, out_dir: Path | None = None, domain_id: int | domains.Lease | None = None,
         ws: Workspace | None = None, timeout_s: float | None = None, log=print, on_started=None,
-        launch_command: str = "", pd_params_file: Path | None = None, echo: bool = True) -> RunOutcome:
+        launch_command: str = "", pd_params_file: Path | None = None, echo: bool = True,
+        progress: bool | None = None) -> RunOutcome:
     """Run ``desc`` over DDS to its end; returns the outcome.
 
     ``domain_id``: the DDS domain: None for a free one (leased for the run), an id (it must be
     free: DomainError otherwise), or a :class:`rvd.system.domain.Lease` the caller holds (a test
     that brings its own participants onto the domain first).
-    ``on_started(procs)`` is called once all processes are started. KeyboardInterrupt (Ctrl-C, or
+    ``on_started(procs)`` is called once all processes are started. ``progress`` (default: as
+    ``echo``) shows the run's progress from the plant's log (:mod:`rvd.system.run_progress`).
+    KeyboardInterrupt (Ctrl-C, or
     SIGTERM mapped to it by the command line) stops the nodes cleanly and returns with
     ``interrupted=True``. RunError when a node fails (its ``code``: 2 for invalid parameters).
     """
@@ -342,7 +353,7 @@ def run(desc: RunDescription, *, out_dir: Path | None = None, domain_id: int | d
     interrupted = False
     failure = None
     recorder_died = False
-    echoer = None
+    echoer = shown = None
     t0 = time.monotonic()
     try:
         for spec in desc.processes():
@@ -351,7 +362,8 @@ def run(desc: RunDescription, *, out_dir: Path | None = None, domain_id: int | d
             logs[spec.name] = out_dir / "logs" / f"{spec.name}.log"
             procs[spec.name] = start_process(cmd, env, logs[spec.name])
         if echo:
-            echoer = LogEcho(logs, log)
+            shown = RunProgress(desc.cfg.timing.duration_s, "run") if (echo if progress is None else progress) else None
+            echoer = LogEcho(logs, log, progress=shown.line if shown else None)
         if desc.controller == "external":
             log(f"[rvd] no controller started: the plant waits up to {desc.plant_values()['startup_timeout_s']:g} s "
                 f"for one node publishing /rvd/wrench_cmd on ROS_DOMAIN_ID={lease.domain_id}, e.g.:\n"
@@ -394,6 +406,8 @@ def run(desc: RunDescription, *, out_dir: Path | None = None, domain_id: int | d
                 codes.update(stop_processes({RECORDER: procs[RECORDER]}))
             if echoer is not None:
                 echoer.close()
+                if shown is not None:
+                    shown.close()
         finally:
             for s, h in previous.items():
                 signal.signal(s, h)

@@ -32,6 +32,7 @@ import importlib
 import sys
 import time
 from pathlib import Path
+from rvd.cli.helptext import plain
 
 NS = 1_000_000_000
 DEFAULT_DEPTH = 10
@@ -43,6 +44,25 @@ def bag_topics(bag):
     """Topics of a bag (rvd.recording: finished or not, damaged or not). ROS-free."""
     from rvd.recording import bag_topics as read_topics
     return read_topics(bag)
+
+
+def bag_span_s(bag) -> float | None:
+    """Log-time span of a bag [s] from its MCAP summary (None: an unfinished bag, no summary)."""
+    from mcap.reader import make_reader
+
+    from rvd.recording.bag_files import mcap_files
+    stats = []
+    try:
+        for f in mcap_files(bag):
+            with open(f, 'rb') as fh:
+                summary = make_reader(fh).get_summary()
+            if summary is not None and summary.statistics is not None:
+                stats.append(summary.statistics)
+    except Exception:  # noqa: BLE001 - an unfinished or damaged file: the span is not known
+        return None
+    if not stats or not any(s.message_count for s in stats):
+        return None
+    return (max(s.message_end_time for s in stats) - min(s.message_start_time for s in stats)) / NS
 
 
 def publisher_qos(offered: list):
@@ -59,9 +79,9 @@ def publisher_qos(offered: list):
 
 
 def parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog='bag_player', description=__doc__.splitlines()[0],
+    p = argparse.ArgumentParser(prog='bag_player', description=plain(__doc__.splitlines()[0]),
                                 formatter_class=argparse.RawDescriptionHelpFormatter,
-                                epilog='\n'.join(__doc__.splitlines()[2:]))
+                                epilog=plain('\n'.join(__doc__.splitlines()[2:])))
     p.add_argument('bag', type=Path, metavar='BAG', help='bag directory or .mcap file')
     p.add_argument('--rate', type=float, default=1.0, help='playback rate factor (default 1)')
     p.add_argument('--start-offset', type=float, default=0.0, help='start this many seconds into the bag')
@@ -114,13 +134,20 @@ class Player:
                 return missing
 
     def play_once(self) -> bool:
-        """One pass over the bag; False when stopped by a shutdown."""
+        """One pass over the bag; False when stopped by a shutdown. Its progress: rvd.progress (stderr)."""
+        from rvd.progress import Progress
         from rvd.recording import read_bag_messages
 
         rate, offset_ns = self.args.rate, int(round(self.args.start_offset * NS))
+        span = bag_span_s(self.args.bag)
+        with Progress(None if span is None else max(0.0, span - self.args.start_offset), 'replay', 's of the bag',
+                      fmt=lambda v: f'{v:.1f}') as shown:
+            return self._play(read_bag_messages(self.args.bag), rate, offset_ns, shown)
+
+    def _play(self, messages, rate: float, offset_ns: int, shown) -> bool:
         base = t0 = None
         pubs, played = self.pubs, self.played
-        for m in read_bag_messages(self.args.bag):
+        for m in messages:
             if base is None:
                 base = m.log_time_ns + offset_ns          # the bag starts at its first message, any topic
             if m.log_time_ns < base or m.topic not in pubs:
@@ -131,6 +158,7 @@ class Player:
                 return False
             pubs[m.topic].publish(m.data)
             played[m.topic] += 1
+            shown.set((m.log_time_ns - base) / NS, messages=sum(played.values()))
         return True
 
     def wait_acked(self, timeout_s: float = 5.0) -> None:

@@ -59,6 +59,7 @@ from .runtime import callback_errors, guarded, log, run
 from .status import ERROR, OK, WARN, status_message
 
 HANDSHAKE_PERIOD_S = 0.5
+PROGRESS_PERIOD_S = 2.0       # wall time between the log's progress lines (what the launcher's display shows)
 STATUS_IN_QOS = qos_profile({**wire.LOOP_QOS, "depth": 100})
 STATUS_WAIT_S = 1.0
 
@@ -115,6 +116,7 @@ class PlantSim(Node):
         self._t_handshake = 0.0
         self._t_status = 0.0
         self._watchdog_reported = False
+        self._next_progress = self._t_start + PROGRESS_PERIOD_S
 
         self._truth = RelativeStateEncoder()
         self._target = TargetEncoder()
@@ -188,6 +190,7 @@ class PlantSim(Node):
             self._publish_step()
         if self._phase in ('discovery', 'handshake'):
             self._publish_status()
+            self._progress(now)
             if now - self._t_start > self.p['startup_timeout_s']:
                 waiting = '; '.join(self._waiting_for()) or 'the wrench stamped 0'
                 self.get_logger().error(f'startup_timeout_s = {self.p["startup_timeout_s"]} s passed in phase '
@@ -216,6 +219,7 @@ class PlantSim(Node):
         self.get_logger().info(f'loop closed after {self._t_run - self._t_start:.2f} s '
                                f'({self.counters["handshake_publishes"]} publishes of step 0)')
         self._startup_timer.cancel()
+        self._publish_status(force=True)           # the loop's phase, at once (live_view waits for it)
         if self.mode == 'lockstep':
             period = min(self.timeout_ns, self.retransmit_ns or self.timeout_ns) / 4e9
             self._run_timer = self.create_timer(max(period, 1e-3), self._on_lockstep_timer, clock=self._steady)
@@ -355,6 +359,7 @@ class PlantSim(Node):
             return
         self._publish_step()
         self._publish_status(force=self.k >= self.K)
+        self._progress(time.monotonic())
         if self.k >= self.K:
             self._end('completed', exitcodes.OK)
 
@@ -376,6 +381,19 @@ class PlantSim(Node):
         self._t_status = now
         self._watchdog_reported = wd.active
         self._pub_status.publish(self.status())
+
+    def _progress(self, now: float) -> None:
+        """A compact progress line every PROGRESS_PERIOD_S of wall time (parsed by the launcher: key=value)."""
+        if now < self._next_progress:
+            return
+        self._next_progress = now + PROGRESS_PERIOD_S
+        a = self.arbiter
+        self.get_logger().info(
+            f'progress: phase={self._phase} t_s={self.k * self.T_ns / 1e9:.3f} duration_s={self.K * self.T_ns / 1e9:g} '
+            f'wall_s={now - (self._t_run or now):.3f} timeouts={a.counters["timeouts"]} '
+            f'watchdog_trips={a.watchdog.trips} watchdog_active={str(a.watchdog.active).lower()} '
+            f'refused={a.refusals.total - a.refusals.counts["duplicate"] + self.status_refusals.total} '
+            f'intrusions={len(self.guard.intrusions)}')
 
     def status(self):
         """The DiagnosticArray of /rvd/plant/status (stamp t_k, keys in docs/interfaces.md)."""
@@ -411,6 +429,8 @@ class PlantSim(Node):
         self._code = code
         self._t_end = time.monotonic()
         self._phase = 'draining'
+        self._next_progress = 0.0
+        self._progress(self._t_end)                          # the last line: where the run ended
         if self._run_timer is not None:
             self._run_timer.cancel()
         self._startup_timer.cancel()
