@@ -1,11 +1,11 @@
 #!/usr/bin/env bash
 # Benchmarks, run on purpose (not part of the test suite). Prints one JSON object merging
 # the core, DDS, recorder and campaign benchmarks that exist.
-# Usage: ./scripts/bench.sh [core|dds|recorder|recorder_dds|mc ...]
+# Usage: ./scripts/bench.sh [core|dds|recorder|recorder_dds|mc|view ...]
 set -euo pipefail
 source "$(dirname "$0")/_env.sh"
 cd "$ROOT"
-parts=("$@"); [ ${#parts[@]} -gt 0 ] || parts=(core dds recorder recorder_dds mc)
+parts=("$@"); [ ${#parts[@]} -gt 0 ] || parts=(core dds recorder recorder_dds mc view)
 tmp=$(mktemp -d); trap 'rm -rf "$tmp"' EXIT
 for p in "${parts[@]}"; do
     script="scripts/bench_${p}.py"

@@ -1,4 +1,4 @@
-"""A Foxglove WebSocket protocol client for the tests and the benchmark (``websockets``; subprotocol foxglove.sdk.v1).
+"""A Foxglove WebSocket protocol client for tests and benchmark (``websockets``, foxglove.sdk.v1).
 
 It speaks what the Foxglove app speaks: reads ``serverInfo`` and ``advertise``, sends
 ``subscribe`` for the channels of chosen topics, and collects the binary ``message data``
@@ -6,6 +6,7 @@ frames (opcode 1: subscription id u32, log time u64, payload) and ``time`` frame
 :func:`decoders` builds a CDR decoder per channel from the *advertised* ros2msg schema with
 mcap_ros2's reader (independent of rvd's codec).
 """
+
 from __future__ import annotations
 
 import asyncio
@@ -18,7 +19,7 @@ SUBPROTOCOL = "foxglove.sdk.v1"
 
 
 def wait_for_port(port: int, timeout_s: float, host: str = "127.0.0.1", alive=lambda: True) -> None:
-    """Until something accepts TCP connections on host:port (AssertionError after timeout_s or if not alive())."""
+    """Until host:port accepts TCP connections (AssertionError after timeout_s, or once not alive())."""
     deadline = time.monotonic() + timeout_s
     while True:
         try:
@@ -33,6 +34,7 @@ def wait_for_port(port: int, timeout_s: float, host: str = "127.0.0.1", alive=la
 def decoders(channels: dict) -> dict:
     """{channel id: decode(bytes) -> message} from the advertised schemas (mcap_ros2, ros2msg)."""
     from mcap_ros2._dynamic import generate_dynamic
+
     out = {}
     for ch in channels.values():
         assert ch["encoding"] == "cdr" and ch["schemaEncoding"] == "ros2msg", ch
@@ -74,8 +76,11 @@ async def session(port: int, topics, duration_s: float, *, until=None, host: str
             elif isinstance(frame, bytes) and frame[:1] == b"\x02":
                 out["times"].append(struct.unpack_from("<Q", frame, 1)[0])
             if not subscribed and out["channels"]:
-                subs = [{"id": i, "channelId": ch["id"]} for i, ch in enumerate(out["channels"].values())
-                        if topics is None or ch["topic"] in topics]
+                subs = [
+                    {"id": i, "channelId": ch["id"]}
+                    for i, ch in enumerate(out["channels"].values())
+                    if topics is None or ch["topic"] in topics
+                ]
                 by_sub = {s["id"]: out["channels"][s["channelId"]]["topic"] for s in subs}
                 await ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
                 subscribed = True
@@ -93,11 +98,16 @@ async def hostile(port: int, host: str = "127.0.0.1") -> list[str]:
     done = []
     async with websockets.connect(f"ws://{host}:{port}", subprotocols=[SUBPROTOCOL]) as ws:
         await ws.recv()
-        for frame in ("not json {{", json.dumps({"op": "subscribe", "subscriptions": [{"id": "x"}]}),
-                      b"\x99garbage", b"", json.dumps({"op": "unsubscribe", "subscriptionIds": [12345]})):
+        for frame in (
+            "not json {{",
+            json.dumps({"op": "subscribe", "subscriptions": [{"id": "x"}]}),
+            b"\x99garbage",
+            b"",
+            json.dumps({"op": "unsubscribe", "subscriptionIds": [12345]}),
+        ):
             await ws.send(frame)
         done.append("garbage")
-    r, w = await asyncio.open_connection(host, port)      # not even HTTP
+    r, w = await asyncio.open_connection(host, port)  # not even HTTP
     w.write(b"\x16\x03\x01\x00\xff" + bytes(range(256)) + b"\r\n\r\n")
     await w.drain()
     w.close()
@@ -105,6 +115,6 @@ async def hostile(port: int, host: str = "127.0.0.1") -> list[str]:
     ws = await websockets.connect(f"ws://{host}:{port}", subprotocols=[SUBPROTOCOL])
     await ws.recv()
     await ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": 1, "channelId": 1}]}))
-    ws.transport.abort()                                  # vanishes: no close frame
+    ws.transport.abort()  # vanishes: no close frame
     done.append("vanished")
     return done

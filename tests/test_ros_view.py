@@ -19,6 +19,7 @@ What is validated and why:
 * A port already in use: ``demo.sh --view`` stops before starting anything, with one line and
   exit 2; ``live_view`` started alone on that port exits 2 naming the parameter ``port``.
 """
+
 import os
 import socket
 import subprocess
@@ -46,8 +47,20 @@ def free_port() -> int:
 
 
 def demo(workspace, out: Path, *extra) -> list[str]:
-    return [PY, "-m", "rvd.system.cli", "--duration", str(DURATION_S), "--out", str(out),
-            "--workspace-base", str(workspace.install.parent), "--timeout", "120", *extra]
+    return [
+        PY,
+        "-m",
+        "rvd.system.cli",
+        "--duration",
+        str(DURATION_S),
+        "--out",
+        str(out),
+        "--workspace-base",
+        str(workspace.install.parent),
+        "--timeout",
+        "120",
+        *extra,
+    ]
 
 
 def read_bag(path: Path) -> dict:
@@ -67,11 +80,16 @@ def ns(stamp) -> int:
 def viewed(workspace, tmp_path_factory):
     """A realtime run with --view, a hostile client and then a subscribing one; the bag it left."""
     import asyncio
+
     port = free_port()
     out = tmp_path_factory.mktemp("view") / "run"
-    proc = subprocess.Popen(demo(workspace, out, "--mode", "realtime", "--speed-factor", "5", "--view",
-                                 "--view-port", str(port)), env=cli_env(), text=True,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    proc = subprocess.Popen(
+        demo(workspace, out, "--mode", "realtime", "--speed-factor", "5", "--view", "--view-port", str(port)),
+        env=cli_env(),
+        text=True,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
     try:
         wait_for_port(port, 90, alive=lambda: proc.poll() is None)
         bad = asyncio.run(hostile(port))
@@ -79,8 +97,16 @@ def viewed(workspace, tmp_path_factory):
         stdout, stderr = proc.communicate(timeout=60)
     finally:
         stop_processes({"demo": proc})
-    return {"code": proc.returncode, "stderr": stderr, "ws": got, "bad": bad, "out": out, "port": port,
-            "bag": read_bag(out), "log": (out / "logs" / "plant_sim.log").read_text()}
+    return {
+        "code": proc.returncode,
+        "stderr": stderr,
+        "ws": got,
+        "bad": bad,
+        "out": out,
+        "port": port,
+        "bag": read_bag(out),
+        "log": (out / "logs" / "plant_sim.log").read_text(),
+    }
 
 
 def test_foxglove_client_gets_the_loop_and_the_scene_as_on_the_wire(viewed):
@@ -92,8 +118,12 @@ def test_foxglove_client_gets_the_loop_and_the_scene_as_on_the_wire(viewed):
     assert set(advertised) == set(TOPIC_TYPES)
     for topic, ch in advertised.items():
         schema = message_schema(TOPIC_TYPES[topic])
-        assert (ch["encoding"], ch["schemaName"], ch["schemaEncoding"], ch["schema"]) == \
-            ("cdr", TOPIC_TYPES[topic], "ros2msg", schema.text), topic
+        assert (ch["encoding"], ch["schemaName"], ch["schemaEncoding"], ch["schema"]) == (
+            "cdr",
+            TOPIC_TYPES[topic],
+            "ros2msg",
+            schema.text,
+        ), topic
     dec = decoders(ws["channels"])
     ids = {t: ch["id"] for t, ch in advertised.items()}
     by_topic = {}
@@ -111,8 +141,9 @@ def test_foxglove_client_gets_the_loop_and_the_scene_as_on_the_wire(viewed):
     for topic, got in ((TRUTH_TOPIC, truth), (SCENE_TOPIC, scenes)):
         recorded = {}
         for _, raw, m in viewed["bag"][topic]:
-            recorded.setdefault(ns(m.header.stamp) if topic == TRUTH_TOPIC else ns(m.markers[0].header.stamp),
-                                set()).add(raw)
+            recorded.setdefault(
+                ns(m.header.stamp) if topic == TRUTH_TOPIC else ns(m.markers[0].header.stamp), set()
+            ).add(raw)
         for log_time, payload, m in got:
             stamp = ns(m.header.stamp) if topic == TRUTH_TOPIC else ns(m.markers[0].header.stamp)
             assert log_time == stamp and payload in recorded[stamp], (topic, stamp)
@@ -139,10 +170,19 @@ def test_default_bag_holds_the_scene_for_an_independent_reader(viewed):
         t = truth[stamp]
         p, q = t.pose.pose.position, t.pose.pose.orientation
         body = mk[("bodies", 1)]
-        assert body.type == 1 and np.allclose([body.pose.position.x, body.pose.position.y, body.pose.position.z],
-                                              [p.x, p.y, p.z], atol=1e-9)
-        assert np.allclose([body.pose.orientation.x, body.pose.orientation.y, body.pose.orientation.z,
-                            body.pose.orientation.w], [q.x, q.y, q.z, q.w], atol=1e-9)
+        assert body.type == 1 and np.allclose(
+            [body.pose.position.x, body.pose.position.y, body.pose.position.z], [p.x, p.y, p.z], atol=1e-9
+        )
+        assert np.allclose(
+            [
+                body.pose.orientation.x,
+                body.pose.orientation.y,
+                body.pose.orientation.z,
+                body.pose.orientation.w,
+            ],
+            [q.x, q.y, q.z, q.w],
+            atol=1e-9,
+        )
         assert len(mk[("trail", 0)].points) == i + 1
         arrow = mk[("force", 0)]
         a, b = (np.array([pt.x, pt.y, pt.z]) for pt in arrow.points)
@@ -158,11 +198,16 @@ def test_a_view_port_in_use_is_one_line_and_exit_2(workspace, tmp_path):
         busy.bind(("127.0.0.1", 0))
         busy.listen()
         port = busy.getsockname()[1]
-        proc = subprocess.run(demo(workspace, tmp_path / "run", "--view", "--view-port", str(port)), env=cli_env(),
-                              capture_output=True, text=True, timeout=120)
+        proc = subprocess.run(
+            demo(workspace, tmp_path / "run", "--view", "--view-port", str(port)),
+            env=cli_env(),
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
         assert proc.returncode == 2, proc.stderr
         assert f"--view: cannot listen on 127.0.0.1:{port}" in proc.stderr and "Traceback" not in proc.stderr
-        assert not (tmp_path / "run" / "logs").exists()                 # nothing was started
+        assert not (tmp_path / "run" / "logs").exists()  # nothing was started
         params = write_params(tmp_path / "p.yaml", nodes={"live_view": {"port": port}})
         env = workspace.environment(fresh_domain())
         node = start_node(workspace, "live_view", params, env, tmp_path / "logs")

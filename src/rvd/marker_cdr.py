@@ -1,4 +1,4 @@
-"""visualization_msgs/msg/MarkerArray as plain CDR (XCDR1, little endian) from :class:`rvd.scene.Marker` (ROS-free).
+"""visualization_msgs/msg/MarkerArray as plain CDR (XCDR1, little endian) from rvd.scene.Marker (ROS-free).
 
 The bytes are what rclpy's ``serialize_message`` gives for the same message (Jazzy's Marker:
 header, ns, id, type, action, pose, scale, color, lifetime, frame_locked, points, colors,
@@ -7,6 +7,7 @@ mesh_use_embedded_materials); tests decode them with mcap_ros2's and rclpy's rea
 marker carries the same header (stamp, frame), action ADD, lifetime 0 (forever) and no
 texture, mesh or per-point colours.
 """
+
 from __future__ import annotations
 
 import struct
@@ -40,7 +41,7 @@ class _Writer:
 
 
 def encode_marker_array(stamp_ns: int, frame_id: str, markers) -> bytes:
-    """CDR bytes of a MarkerArray of ``markers`` (rvd.scene.Marker), all stamped ``stamp_ns`` in ``frame_id``."""
+    """CDR bytes of a MarkerArray of ``markers`` (rvd.scene.Marker), stamped ``stamp_ns`` in ``frame_id``."""
     sec, nsec = divmod(int(stamp_ns), NS_PER_S)
     w = _Writer()
     w.pack(4, "I", len(markers))
@@ -51,24 +52,24 @@ def encode_marker_array(stamp_ns: int, frame_id: str, markers) -> bytes:
         w.pack(4, "iii", m.id, m.type, 0)
         w.pack(8, "10d", *m.position, *m.orientation, *m.scale)
         w.pack(4, "4f", *m.color)
-        w.pack(4, "iI?", 0, 0, False)                      # lifetime 0: forever; frame_locked
+        w.pack(4, "iI?", 0, 0, False)  # lifetime 0: forever; frame_locked
         pts = np.ascontiguousarray(m.points, dtype="<f8").reshape(-1, 3)
         w.pack(4, "I", len(pts))
         if len(pts):
             w.align(8)
             w.b += pts.tobytes()
-        w.pack(4, "I", 0)                                  # colors
-        w.string("")                                       # texture_resource
-        w.pack(4, "iI", 0, 0)                              # texture: header stamp, frame_id, format, data
+        w.pack(4, "I", 0)  # colors
+        w.string("")  # texture_resource
+        w.pack(4, "iI", 0, 0)  # texture: header stamp, frame_id, format, data
         w.string("")
         w.string("")
         w.pack(4, "I", 0)
-        w.pack(4, "I", 0)                                  # uv_coordinates
+        w.pack(4, "I", 0)  # uv_coordinates
         w.string(m.text)
-        w.string("")                                       # mesh_resource
-        w.string("")                                       # mesh_file: filename, data
+        w.string("")  # mesh_resource
+        w.string("")  # mesh_file: filename, data
         w.pack(4, "I", 0)
-        w.pack(1, "?", False)                              # mesh_use_embedded_materials
+        w.pack(1, "?", False)  # mesh_use_embedded_materials
     if len(w.b) > MAX_MESSAGE_BYTES[TYPE]:
         raise ValueError(f"{TYPE}: {len(w.b)} bytes, more than the {MAX_MESSAGE_BYTES[TYPE]} of rvd.wire")
     return bytes(w.b)

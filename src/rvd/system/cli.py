@@ -68,16 +68,17 @@ def build_parser() -> argparse.ArgumentParser:
                         "or in a process of its own (standalone)")
     p.add_argument("--bag-name", help="name of the run and its bag: the run goes to <--out or runs>/NAME/")
     p.add_argument("--view", action="store_true",
-                   help="serve the run live to Foxglove (live_view, a WebSocket server in the plant's process): "
-                        "open the printed ws:// URL in the Foxglove app; no ROS needed on the viewer")
+                   help="serve the run live to Foxglove (live_view, a WebSocket server): open the printed ws:// "
+                        "URL in the Foxglove app; no ROS needed on the viewer")
     p.add_argument("--view-port", type=int, default=8765, help="--view: TCP port (default 8765, Foxglove's)")
     p.add_argument("--view-address", default="127.0.0.1",
                    help="--view: address to listen on (default 127.0.0.1: this machine only). Another address, "
                         "e.g. 0.0.0.0, EXPOSES THE VIEW TO THE NETWORK: anyone who reaches the port sees the run "
                         "(no authentication)")
-    p.add_argument("--view-placement", choices=VIEW_PLACEMENTS, default="composed",
-                   help="--view: live_view in the plant's process (composed, the default: cheaper for the loop) "
-                        "or in a process of its own")
+    p.add_argument("--view-placement", choices=VIEW_PLACEMENTS, default="standalone",
+                   help="--view: live_view in a process of its own (standalone, the default: no measurable cost "
+                        "to the loop while no client watches; a view that fails cannot take the plant down) or in "
+                        "the plant's process (composed)")
     p.add_argument("--no-scene", action="store_true",
                    help="do not run scene_publisher (the 3D scene /rvd/scene, in the plant's process)")
     p.add_argument("--timeout", type=float, help="give up after this many wall-clock seconds")

@@ -64,7 +64,7 @@ class RunDescription:
     recorder_placement: str = "composed"
     scene: bool = True                           # scene_publisher in the plant's process (/rvd/scene)
     view: bool = False                           # live_view: the Foxglove WebSocket server
-    view_placement: str = "composed"
+    view_placement: str = "standalone"           # its own process (measured: no cost without a client)
     view_params: dict = field(default_factory=dict)   # live_view's parameters (port, address, ...)
     guard_policy: str = "stop"
     controller_nodes: tuple | None = None        # who may publish /rvd/wrench_cmd (None: by the controller)
@@ -198,8 +198,9 @@ def from_arguments(values: dict) -> RunDescription:
 
     ``params_file`` gives the scenario and the node sections; ``gains``, ``controller``, ``mode``,
     ``command_lag_s``, ``startup_timeout_s``, ``auto_activate``, ``record``, ``recorder``,
-    ``output_dir``, ``bag_name``, ``intrusion_policy`` win over what it says. ConfigError naming
-    the argument for a bad value.
+    ``output_dir``, ``bag_name``, ``intrusion_policy``, ``scene``, ``view``, ``view_port``,
+    ``view_address``, ``view_placement`` win over what it says. ConfigError naming the argument
+    for a bad value.
     """
     from ..config import read_parameter_file
     from .params import check_parameter_file
@@ -228,8 +229,19 @@ def from_arguments(values: dict) -> RunDescription:
     for name in ("output_dir", "bag_name"):
         if values.get(name, "") != "":
             rec[name] = values[name]
+    view = dict(base.get(VIEW, {}))
+    if values.get("view_port", "") != "":
+        try:
+            view["port"] = int(values["view_port"])
+        except ValueError:
+            raise ConfigError(f"view_port: an integer, got {values['view_port']!r}") from None
+    if values.get("view_address", "") != "":
+        view["address"] = values["view_address"]
     return RunDescription(cfg, mode=values.get("mode", "lockstep"), controller=controller,
                           record=_truthy(values.get("record", "true"), "record"),
+                          scene=_truthy(values.get("scene", "true"), "scene"),
+                          view=_truthy(values.get("view", "false"), "view"),
+                          view_placement=values.get("view_placement", "standalone"), view_params=view,
                           recorder_placement=values.get("recorder", "composed"),
                           guard_policy=values.get("intrusion_policy", "stop"), plant=plant, controller_params=ctl,
                           recorder=rec, base=base)

@@ -1,4 +1,5 @@
-"""The live view's address: the URLs to open in Foxglove, and a look at whether its port is free (ROS-free)."""
+"""The live view's address: the URLs to open in Foxglove, whether its port is free (ROS-free)."""
+
 from __future__ import annotations
 
 import socket
@@ -8,7 +9,7 @@ LOCAL_ADDRESSES = ("127.0.0.1", "localhost", "::1")
 
 
 def links(address: str, port: int) -> tuple[str, str]:
-    """(the WebSocket URL, the Foxglove app's link that opens it) of a view listening on ``address``:``port``."""
+    """(WebSocket URL, the Foxglove app's link opening it) of a view on ``address``:``port``."""
     host = "127.0.0.1" if address in ("0.0.0.0", "::", "") else address
     url = f"ws://{host}:{port}"
     return url, f"https://app.foxglove.dev/?ds=foxglove-websocket&ds.url={quote(url, safe='')}"

@@ -4,6 +4,7 @@
     ros2 launch rvd_ros rendezvous.launch.py params_file:=/path/to/scenario.yaml
     ros2 launch rvd_ros rendezvous.launch.py controller:=pd          # the example PD (rvd_example_pd)
     ros2 launch rvd_ros rendezvous.launch.py controller:=external    # no controller: bring your own
+    ros2 launch rvd_ros rendezvous.launch.py view:=true              # + live view: ws://127.0.0.1:8765
 
 The run is the one :func:`rvd.system.description.from_arguments` describes — the same
 description the repository's launcher (``scripts/demo.sh``) runs: ``params_file`` (default the
@@ -11,7 +12,8 @@ installed config/scenario.yaml, the paper's scenario) gives the scenario and the
 the launch arguments win over it. One parameter file is generated for the run (every node's
 section, the graph guard's roles) and every process gets it; the processes are exactly
 ``RunDescription.processes()``: the estimator, the controller (a variant of adaptive_controller,
-``pd``, or none for ``external``) and the plant, with bag_recorder composed into the plant's
+``pd``, or none for ``external``) and the plant (with scene_publisher composed into it unless
+``scene:=false``; ``view:=true`` adds live_view), with bag_recorder composed into the plant's
 process (``recorder:=composed``, the default) or as a process of its own
 (``recorder:=standalone``), unless ``record:=false``. The plant ends the run, which ends the
 launch. With an estimator delay (``estimator.delay_s`` in the params file) pass the same value
@@ -43,6 +45,12 @@ ARGUMENTS = (   # name, default, description (choices are checked by rvd.system.
     ('output_dir', 'runs', 'bag_recorder: directory of the bags'),
     ('bag_name', '', 'bag_recorder: bag name (empty: rvd_<time>)'),
     ('intrusion_policy', 'stop', 'a publisher outside the run on a loop topic: stop, flag or off'),
+    ('scene', 'true', "scene_publisher (the 3D scene /rvd/scene) in the plant's process"),
+    ('view', 'false', 'live_view: serve the run to Foxglove over its WebSocket protocol'),
+    ('view_port', '8765', 'live_view: TCP port'),
+    ('view_address', '127.0.0.1', 'live_view: address to listen on; another one EXPOSES the view '
+                                  '(unauthenticated) to the network'),
+    ('view_placement', 'standalone', "live_view in its own process (standalone) or the plant's"),
 )
 
 

@@ -1,10 +1,10 @@
-"""Node ``live_view``: the run's topics served to Foxglove over its WebSocket protocol (``foxglove-sdk``).
+"""Node ``live_view``: the run's topics served to Foxglove over its WebSocket protocol.
 
 The viewer needs no ROS: open ``ws://127.0.0.1:8765`` in the Foxglove app (or its web link,
 printed at start-up). As ``foxglove_bridge`` does, every topic of ``topics`` (default: all of
 ``rvd.wire.TOPIC_TYPES``: the loop topics, the statuses and ``/rvd/scene``) is one channel with
-encoding ``cdr`` and the ``ros2msg`` schema of its type (:func:`rvd.recording.schemas.message_schema`,
-the text rosbag2 writes), and the messages go out as the bytes they are on the wire, log time =
+encoding ``cdr`` and the ``ros2msg`` schema of its type
+(:func:`rvd.recording.schemas.message_schema`, the text rosbag2 writes; served with ``foxglove-sdk``), and the messages go out as the bytes they are on the wire, log time =
 their header stamp (simulated time). The server advertises the ``time`` capability and sends
 the newest stamp as the server time, so Foxglove's clock follows the simulation.
 
@@ -22,6 +22,7 @@ answered by the SDK and counted here (``refused``, logged at a limited rate); a 
 vanishes is an unsubscription; a DDS message larger than ``rvd.wire.MAX_MESSAGE_BYTES`` of its
 type is dropped and counted.
 """
+
 from __future__ import annotations
 
 import logging
@@ -48,21 +49,27 @@ from .params import read_parameters
 from .rclpy_private import take
 from .runtime import guarded, log, run
 
-BEFORE_THE_LOOP = ('', 'discovery', 'handshake')      # plant phases in which only the plant status is subscribed
+BEFORE_THE_LOOP = (
+    '',
+    'discovery',
+    'handshake',
+)  # plant phases in which only the plant status is subscribed
 MARKER_ARRAY = 'visualization_msgs/msg/MarkerArray'
 
 
 def stamp_reader(type_name: str, schema_text: str):
-    """bytes -> the message's stamp [ns] or None: the leading Header/Time, or a MarkerArray's first marker's."""
-    if type_name == MARKER_ARRAY:                     # uint32 count, then the first Marker's header
-        return lambda data: leading_stamp_ns(bytes(data[:4]) + bytes(data[8:16])) if len(data) >= 16 else None
+    """bytes -> stamp [ns] or None: the leading Header/Time, or a MarkerArray's first marker's."""
+    if type_name == MARKER_ARRAY:  # uint32 count, then the first Marker's header
+        return lambda data: (
+            leading_stamp_ns(bytes(data[:4]) + bytes(data[8:16])) if len(data) >= 16 else None
+        )
     if starts_with_stamp(schema_text, type_name):
         return leading_stamp_ns
     return lambda data: None
 
 
 class _Clients:
-    """What the server's threads report: subscriptions per channel topic, clients, refused input (locked)."""
+    """What the server's threads report: subscriptions per topic, clients, refused input."""
 
     def __init__(self):
         self.lock = threading.Lock()
@@ -100,8 +107,11 @@ class _SdkLog(logging.Handler):
             elif text.startswith('Unregistered client'):
                 c.connected = max(0, c.connected - 1)
             elif record.levelno >= logging.ERROR:
-                reason = ('invalid_message' if 'Invalid message' in text else
-                          'handshake_failed' if 'handshake' in text else 'client_error')
+                reason = (
+                    'invalid_message'
+                    if 'Invalid message' in text
+                    else 'handshake_failed' if 'handshake' in text else 'client_error'
+                )
                 c.refusals.count(reason, text)
 
 
@@ -127,24 +137,51 @@ class LiveView(Node):
         for topic in dict.fromkeys(p['topics']):
             s = message_schema(TOPIC_TYPES[topic])
             self._stamp[topic] = stamp_reader(s.name, s.text)
-            self.channels[topic] = Channel(topic, message_encoding='cdr', context=self._ctx,
-                                           schema=Schema(name=s.name, encoding=s.encoding, data=s.text.encode()))
+            self.channels[topic] = Channel(
+                topic,
+                message_encoding='cdr',
+                context=self._ctx,
+                schema=Schema(name=s.name, encoding=s.encoding, data=s.text.encode()),
+            )
         try:
-            self.server = foxglove.start_server(name='rvd live_view', host=p['address'], port=p['port'],
-                                                server_listener=self.viewers, capabilities=[Capability.Time],
-                                                supported_encodings=['cdr'], context=self._ctx)
+            self.server = foxglove.start_server(
+                name='rvd live_view',
+                host=p['address'],
+                port=p['port'],
+                server_listener=self.viewers,
+                capabilities=[Capability.Time],
+                supported_encodings=['cdr'],
+                context=self._ctx,
+            )
         except RuntimeError as exc:
             sdk.removeHandler(self._sdk_log)
-            raise ConfigError(f'port: cannot listen on {p["address"]}:{p["port"]}: {exc} (another live view? '
-                              'choose another port: demo.sh --view-port N)') from None
+            raise ConfigError(
+                f'port: cannot listen on {p["address"]}:{p["port"]}: {exc} (another live view? '
+                'choose another port: demo.sh --view-port N)'
+            ) from None
         self.url, self.app_url = links(p['address'], self.server.port)
-        log(self, f'Foxglove live view on {self.url} (open it in the Foxglove app: {self.app_url})'
-                  + (f'; listening on {p["address"]}: reachable from the network, unauthenticated'
-                     if exposed(p['address']) else ''))
-        self._qos = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT, history=HistoryPolicy.KEEP_LAST,
-                               depth=p['queue_depth'], durability=DurabilityPolicy.VOLATILE)
-        self._io = rclpy.create_node(f'{self.get_name()}_io', namespace=self.get_namespace(), context=self.context,
-                                     start_parameter_services=False, enable_rosout=False)
+        log(
+            self,
+            f'Foxglove live view on {self.url} (open it in the Foxglove app: {self.app_url})'
+            + (
+                f'; listening on {p["address"]}: reachable from the network, unauthenticated'
+                if exposed(p['address'])
+                else ''
+            ),
+        )
+        self._qos = QoSProfile(
+            reliability=ReliabilityPolicy.BEST_EFFORT,
+            history=HistoryPolicy.KEEP_LAST,
+            depth=p['queue_depth'],
+            durability=DurabilityPolicy.VOLATILE,
+        )
+        self._io = rclpy.create_node(
+            f'{self.get_name()}_io',
+            namespace=self.get_namespace(),
+            context=self.context,
+            start_parameter_services=False,
+            enable_rosout=False,
+        )
         self.subs: dict[str, object] = {}
         self.forwarded = 0
         self.dropped = Refusals()
@@ -152,14 +189,18 @@ class LiveView(Node):
         self._sim_ns = 0
         self._time_sent = -1
         self._reported = (0, 0)
-        self._subscribe(PLANT_STATUS_TOPIC)             # the loop's phase, always (one status per 0.5 s)
-        self.create_timer(p['take_period_s'], guarded(self, self.step, 'live view'),
-                          clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self._subscribe(PLANT_STATUS_TOPIC)  # the loop's phase, always (one status per 0.5 s)
+        self.create_timer(
+            p['take_period_s'],
+            guarded(self, self.step, 'live view'),
+            clock=Clock(clock_type=ClockType.STEADY_TIME),
+        )
 
     # --- subscriptions ----------------------------------------------------------------------
     def _subscribe(self, topic: str) -> None:
-        self.subs[topic] = self._io.create_subscription(import_message_type(TOPIC_TYPES[topic]), topic, _never,
-                                                        self._qos, raw=True)
+        self.subs[topic] = self._io.create_subscription(
+            import_message_type(TOPIC_TYPES[topic]), topic, _never, self._qos, raw=True
+        )
 
     def _sync(self) -> None:
         """Subscribe what clients want (once the loop runs), drop what no client wants any more."""
@@ -175,7 +216,7 @@ class LiveView(Node):
 
     # --- forwarding -------------------------------------------------------------------------
     def step(self) -> int:
-        """Take every subscribed message, forward it to the clients; returns how many were forwarded."""
+        """Take every subscribed message, forward it to the clients; how many were forwarded."""
         self._sync()
         n = 0
         for topic, sub in self.subs.items():
@@ -211,22 +252,32 @@ class LiveView(Node):
         self.plant_phase = values.get('phase', 'running')
 
     def _report(self) -> None:
-        """A line when the clients or the refusals change (the SDK's own lines are counted, not printed)."""
+        """A line when the clients or the refusals change (the SDK's own lines are only counted)."""
         c = self.viewers
         with c.lock:
             now = (c.connected, c.refusals.total)
         if now != self._reported:
             self._reported = now
-            log(self, f'{now[0]} Foxglove client(s) connected; subscribed topics: '
-                      f'{", ".join(sorted(self.viewers.wanted())) or "none"}'
-                      + (f'; refused from clients: {c.refusals.summary()}' if now[1] else ''))
+            log(
+                self,
+                f'{now[0]} Foxglove client(s) connected; subscribed topics: '
+                f'{", ".join(sorted(self.viewers.wanted())) or "none"}'
+                + (f'; refused from clients: {c.refusals.summary()}' if now[1] else ''),
+            )
 
     def close(self, interrupted: bool) -> None:
         self.server.stop()
         logging.getLogger('foxglove').removeHandler(self._sdk_log)
-        log(self, f'live view closed: {self.forwarded} messages forwarded'
-                  + (f'; refused from clients: {self.viewers.refusals.summary()}' if self.viewers.refusals.total
-                     else '') + (f'; dropped: {self.dropped.summary()}' if self.dropped.total else ''))
+        log(
+            self,
+            f'live view closed: {self.forwarded} messages forwarded'
+            + (
+                f'; refused from clients: {self.viewers.refusals.summary()}'
+                if self.viewers.refusals.total
+                else ''
+            )
+            + (f'; dropped: {self.dropped.summary()}' if self.dropped.total else ''),
+        )
         self._io.destroy_node()
 
 

@@ -1,4 +1,4 @@
-"""Node ``scene_publisher``: the 3D scene of the approach on ``/rvd/scene`` (visualization_msgs/MarkerArray).
+"""Node ``scene_publisher``: the 3D scene of the approach on ``/rvd/scene`` (MarkerArray).
 
 Every ``period_s`` of simulated time (the stamps of ``/rvd/relative/truth``: a scene at each
 truth stamp that crosses a multiple of the period) it publishes the markers of
@@ -15,6 +15,7 @@ no executor spins, and a timer takes what they hold every ``take_period_s`` of w
 truth stamp older than the last one (a new run of the plant) restarts the trail. Undecodable
 messages are counted (``refused``) and skipped.
 """
+
 from __future__ import annotations
 
 import sys
@@ -42,9 +43,13 @@ from .params import read_parameters
 from .rclpy_private import take
 from .runtime import guarded, log, run
 
-#: Reliable like the loop (the plant then counts this reader as matched), deep enough for a take period.
-INPUT_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=1000,
-                       durability=DurabilityPolicy.VOLATILE)
+#: Reliable like the loop (the plant counts this reader as matched), deep enough for a take period.
+INPUT_QOS = QoSProfile(
+    reliability=ReliabilityPolicy.RELIABLE,
+    history=HistoryPolicy.KEEP_LAST,
+    depth=1000,
+    durability=DurabilityPolicy.VOLATILE,
+)
 WRENCHES_KEPT = 256
 
 
@@ -59,7 +64,7 @@ def take_all(sub) -> list[bytes]:
 
 
 class ScenePublisher(Node):
-    """Takes truth and wrench in batches; publishes a MarkerArray per ``period_s`` of simulated time."""
+    """Takes truth and wrench in batches; a MarkerArray per ``period_s`` of simulated time."""
 
     def __init__(self):
         super().__init__('scene_publisher')
@@ -74,16 +79,28 @@ class ScenePublisher(Node):
         self.published = 0
         self._next_ns = 0
         self._last_ns = -1
-        self._pending = None                      # (stamp, x) of the next scene, waiting for its wrench
+        self._pending = None  # (stamp, x) of the next scene, waiting for its wrench
         self._wrenches: dict[int, np.ndarray] = {}
-        self._io = rclpy.create_node(f'{self.get_name()}_io', namespace=self.get_namespace(), context=self.context,
-                                     start_parameter_services=False, enable_rosout=False)
-        self._truth = self._io.create_subscription(Odometry, TRUTH_TOPIC, _never, INPUT_QOS, raw=True)
-        self._wrench = self._io.create_subscription(WrenchStamped, WRENCH_TOPIC, _never, INPUT_QOS, raw=True)
+        self._io = rclpy.create_node(
+            f'{self.get_name()}_io',
+            namespace=self.get_namespace(),
+            context=self.context,
+            start_parameter_services=False,
+            enable_rosout=False,
+        )
+        self._truth = self._io.create_subscription(
+            Odometry, TRUTH_TOPIC, _never, INPUT_QOS, raw=True
+        )
+        self._wrench = self._io.create_subscription(
+            WrenchStamped, WRENCH_TOPIC, _never, INPUT_QOS, raw=True
+        )
         self._pub = self.create_publisher(MarkerArray, SCENE_TOPIC, LOOP_QOS)
         self.guard = GraphGuard(self, p)
-        self.create_timer(p['take_period_s'], guarded(self, self.step, 'scene'),
-                          clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.create_timer(
+            p['take_period_s'],
+            guarded(self, self.step, 'scene'),
+            clock=Clock(clock_type=ClockType.STEADY_TIME),
+        )
 
     def step(self) -> int:
         """Take what arrived; publish the scenes it completes. Returns how many were published."""
@@ -105,12 +122,14 @@ class ScenePublisher(Node):
             except WireError as exc:
                 self.refusals.count(exc.reason)
         for stamp, x in truths:
-            if stamp < self._last_ns:                 # a new run of the plant: a new trail
+            if stamp < self._last_ns:  # a new run of the plant: a new trail
                 self.builder.reset()
                 self._pending, self._next_ns, self._wrenches = None, 0, {}
             self._last_ns = stamp
             if self._pending is not None and stamp > self._pending[0]:
-                n += self._publish(*self._pending)    # a later truth: its wrench is not coming any more
+                n += self._publish(
+                    *self._pending
+                )  # a later truth: its wrench is not coming any more
             if stamp >= self._next_ns:
                 self._pending = (stamp, x)
                 self._next_ns = (stamp // self.period_ns + 1) * self.period_ns
@@ -126,7 +145,11 @@ class ScenePublisher(Node):
 
     def _publish(self, stamp: int, x) -> int:
         self._pending = None
-        self._pub.publish(encode_marker_array(stamp, LVLH_FRAME, self.builder.markers(x, self._wrench_for(stamp))))
+        self._pub.publish(
+            encode_marker_array(
+                stamp, LVLH_FRAME, self.builder.markers(x, self._wrench_for(stamp))
+            )
+        )
         self.published += 1
         return 1
 
@@ -135,8 +158,11 @@ class ScenePublisher(Node):
             self.step()
             if self._pending is not None:
                 self._publish(*self._pending)
-        log(self, f'{self.published} scenes published on {SCENE_TOPIC}'
-                  + (f'; refused {self.refusals.summary()}' if self.refusals.total else ''))
+        log(
+            self,
+            f'{self.published} scenes published on {SCENE_TOPIC}'
+            + (f'; refused {self.refusals.summary()}' if self.refusals.total else ''),
+        )
         self._io.destroy_node()
 
 

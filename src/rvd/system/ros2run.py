@@ -1,0 +1,89 @@
+"""``scripts/ros2run PKG EXECUTABLE [ARGS...]`` without ``ros2``: ``ros2 run`` on this workspace (ROS-free).
+
+Runs ``<install>/<PKG>/lib/<PKG>/<EXECUTABLE>`` of the repository's colcon workspace (built first
+if needed, as the launcher does: :class:`rvd.system.launcher.Workspace`; ``RVD_WORKSPACE_BASE``
+names another build/install base) with the environment the launcher gives its nodes: the venv,
+the install's PYTHONPATH and AMENT_PREFIX_PATH, ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` unless
+set, the Fast DDS discovery profile. ROS_DOMAIN_ID: the exported one (a run's, e.g. the one
+``demo.sh --controller external`` prints), else a free one of this machine, leased while the
+node runs; either way it is printed. Ctrl-C and SIGTERM go to the node; its exit code is
+returned. Unknown package or executable, or an invalid ROS_DOMAIN_ID: one line and exit 2.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+from .. import exitcodes
+from . import domain as domains
+from .launcher import RunError, Workspace
+
+USAGE = "usage: ros2run PKG EXECUTABLE [ARGS...]   (as `ros2 run`; e.g. ros2run rvd_example_pd pd_controller)"
+
+
+def _say(text: str) -> None:
+    print(f"[ros2run] {text}", file=sys.stderr, flush=True)
+
+
+def executables(ws: Workspace, package: str) -> list[str]:
+    d = ws.install / package / "lib" / package
+    return sorted(p.name for p in d.iterdir() if p.is_file() and os.access(p, os.X_OK)) if d.is_dir() else []
+
+
+def main(argv=None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if len(argv) < 2 or argv[0] in ("-h", "--help"):
+        print(USAGE, file=sys.stderr)
+        return exitcodes.OK if argv[:1] in (["-h"], ["--help"]) else exitcodes.USAGE
+    package, exe, args = argv[0], argv[1], argv[2:]
+    base = os.environ.get("RVD_WORKSPACE_BASE")
+    ws = Workspace.under(Path(base)) if base else Workspace()
+    try:
+        ws.ensure_built(_say)
+    except RunError as exc:
+        _say(str(exc))
+        return exc.code
+    path = ws.executable(package, exe)
+    if not path.exists():
+        have = executables(ws, package)
+        _say(
+            f"no executable {exe!r} in package {package!r}"
+            + (f" (it has: {', '.join(have)})" if have else f" (no such package in {ws.install})")
+        )
+        return exitcodes.USAGE
+    lease = None
+    try:
+        explicit = os.environ.get("ROS_DOMAIN_ID") or None
+        if explicit is not None:
+            domain_id = domains.validate(explicit)
+            _say(f"ROS_DOMAIN_ID={domain_id} (exported)")
+        else:
+            lease = domains.lease()
+            domain_id = lease.domain_id
+            _say(f"ROS_DOMAIN_ID={domain_id} (a free one, leased; export ROS_DOMAIN_ID to join a run's)")
+    except domains.DomainError as exc:
+        _say(str(exc))
+        return exitcodes.USAGE
+    env = ws.environment(domain_id)
+    if "RVD_PROGRESS" not in os.environ:
+        env.pop("RVD_PROGRESS", None)  # the node writes to this terminal, not to a log file
+    try:
+        proc = subprocess.Popen([str(path), *args], env=env)
+        forward = lambda signum, _frame: proc.send_signal(signum)  # noqa: E731
+        previous = {s: signal.signal(s, forward) for s in (signal.SIGINT, signal.SIGTERM)}
+        try:
+            return proc.wait()
+        finally:
+            for s, h in previous.items():
+                signal.signal(s, h)
+    finally:
+        if lease is not None:
+            lease.release()
+
+
+if __name__ == "__main__":
+    sys.exit(main())
