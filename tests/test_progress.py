@@ -11,13 +11,16 @@
 * A total that is not known (an unfinished bag's replay) shows the amount without a percentage.
 """
 
+import fcntl
 import io
 import os
 import pty
 import re
 import select
+import struct
 import subprocess
 import sys
+import termios
 import time
 from pathlib import Path
 
@@ -56,6 +59,7 @@ def run_child(on_pty: bool, env_extra=None) -> str:
     if not on_pty:
         return subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=60).stderr
     master, slave = pty.openpty()
+    fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 24, 120, 0, 0))    # a terminal 120 columns wide
     proc = subprocess.Popen(cmd, env=env, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=slave)
     os.close(slave)
     out = b""

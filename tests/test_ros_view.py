@@ -8,8 +8,8 @@ What is validated and why:
   handshake, a client that vanishes mid-subscription), then subscribes to every channel. Every
   topic of rvd.wire is advertised with encoding cdr and the ros2msg schema rosbag2 writes; the
   messages decode with mcap_ros2's reader built from the *advertised* schema (truth, wrench and
-  scene with their frames); each forwarded truth and scene is byte for byte the message of the
-  same stamp in the run's bag (the view forwards the wire bytes); the server time follows the
+  scene with their frames); each forwarded truth and scene is byte for byte (up to the transport's
+  trailing padding) the message of the same stamp in the run's bag (the view forwards the wire bytes); the server time follows the
   stamps; the run still ends with exit 0 and the node counted what it refused.
 * The bag of that default run holds ``/rvd/scene``, read with ``rosbags`` (independent of the
   codec that wrote it): one MarkerArray per 0.5 s of simulated time, frame target_lvlh, both
@@ -21,6 +21,7 @@ What is validated and why:
 """
 
 import os
+import re
 import socket
 import subprocess
 from pathlib import Path
@@ -72,6 +73,12 @@ def read_bag(path: Path) -> dict:
     return out
 
 
+def same_cdr(a: bytes, b: bytes) -> bool:
+    """The same serialized message: equal bytes up to the trailing alignment padding a transport may add."""
+    n = min(len(a), len(b))
+    return a[:n] == b[:n] and abs(len(a) - len(b)) < 4 and not any(a[n:] + b[n:])
+
+
 def ns(stamp) -> int:
     return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
 
@@ -85,7 +92,7 @@ def viewed(workspace, tmp_path_factory):
     out = tmp_path_factory.mktemp("view") / "run"
     proc = subprocess.Popen(
         demo(workspace, out, "--mode", "realtime", "--speed-factor", "5", "--view", "--view-port", str(port)),
-        env=cli_env(),
+        env=cli_env(RVD_PROGRESS="lines"),
         text=True,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
@@ -105,7 +112,7 @@ def viewed(workspace, tmp_path_factory):
         "out": out,
         "port": port,
         "bag": read_bag(out),
-        "log": (out / "logs" / "plant_sim.log").read_text(),
+        "log": (out / "logs" / "live_view.log").read_text(),
     }
 
 
@@ -113,6 +120,7 @@ def test_foxglove_client_gets_the_loop_and_the_scene_as_on_the_wire(viewed):
     assert viewed["code"] == 0, viewed["stderr"]
     assert f"ws://127.0.0.1:{viewed['port']}" in viewed["stderr"] and "app.foxglove.dev" in viewed["stderr"]
     ws = viewed["ws"]
+    assert re.search(r"\[run\] [\d.]+ / 30\.0 s simulated \(\d+ %\), phase \w+", viewed["stderr"])  # progress
     assert "time" in ws["server_info"]["capabilities"]
     advertised = {ch["topic"]: ch for ch in ws["channels"].values()}
     assert set(advertised) == set(TOPIC_TYPES)
@@ -146,12 +154,15 @@ def test_foxglove_client_gets_the_loop_and_the_scene_as_on_the_wire(viewed):
             ).add(raw)
         for log_time, payload, m in got:
             stamp = ns(m.header.stamp) if topic == TRUTH_TOPIC else ns(m.markers[0].header.stamp)
-            assert log_time == stamp and payload in recorded[stamp], (topic, stamp)
+            assert log_time == stamp and any(same_cdr(payload, raw) for raw in recorded[stamp]), (
+                topic,
+                stamp,
+            )
     assert ws["times"] == sorted(ws["times"]) and ws["times"][-1] >= truth[-1][0]
     # the bad clients were refused and counted; the run went on to its end
     assert viewed["bad"] == ["garbage", "bad handshake", "vanished"]
     assert "invalid_message" in viewed["log"] and "handshake_failed" in viewed["log"]
-    assert "Traceback" not in viewed["log"]
+    assert "Traceback" not in viewed["log"] and "live view closed: " in viewed["log"]
 
 
 def test_default_bag_holds_the_scene_for_an_independent_reader(viewed):

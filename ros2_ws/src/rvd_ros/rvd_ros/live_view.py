@@ -4,8 +4,9 @@ The viewer needs no ROS: open ``ws://127.0.0.1:8765`` in the Foxglove app (or it
 printed at start-up). As ``foxglove_bridge`` does, every topic of ``topics`` (default: all of
 ``rvd.wire.TOPIC_TYPES``: the loop topics, the statuses and ``/rvd/scene``) is one channel with
 encoding ``cdr`` and the ``ros2msg`` schema of its type
-(:func:`rvd.recording.schemas.message_schema`, the text rosbag2 writes; served with ``foxglove-sdk``), and the messages go out as the bytes they are on the wire, log time =
-their header stamp (simulated time). The server advertises the ``time`` capability and sends
+(:func:`rvd.recording.schemas.message_schema`, the text rosbag2 writes; served with
+``foxglove-sdk``), and the messages go out as the bytes they are on the wire, log time = their
+header stamp (simulated time). The server advertises the ``time`` capability and sends
 the newest stamp as the server time, so Foxglove's clock follows the simulation.
 
 It must not slow the loop: a DDS reader costs the lockstep plant a delivery and a wake-up per
@@ -252,7 +253,7 @@ class LiveView(Node):
         self.plant_phase = values.get('phase', 'running')
 
     def _report(self) -> None:
-        """A line when the clients or the refusals change (the SDK's own lines are only counted)."""
+        """A line when the clients or the refusals change (the SDK's lines are only counted)."""
         c = self.viewers
         with c.lock:
             now = (c.connected, c.refusals.total)
