@@ -31,7 +31,6 @@ import sys
 import threading
 import time
 
-import rclpy
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -46,8 +45,8 @@ from rvd.system.view import exposed, links
 from rvd.wire import MAX_MESSAGE_BYTES, PLANT_STATUS_TOPIC, TOPIC_TYPES
 
 from .bag_recorder import import_message_type
+from .io_node import io_node, never, take_all
 from .params import read_parameters
-from .rclpy_private import take
 from .runtime import guarded, log, run
 
 BEFORE_THE_LOOP = (
@@ -176,13 +175,7 @@ class LiveView(Node):
             depth=p['queue_depth'],
             durability=DurabilityPolicy.VOLATILE,
         )
-        self._io = rclpy.create_node(
-            f'{self.get_name()}_io',
-            namespace=self.get_namespace(),
-            context=self.context,
-            start_parameter_services=False,
-            enable_rosout=False,
-        )
+        self._io = io_node(self)
         self.subs: dict[str, object] = {}
         self.forwarded = 0
         self.dropped = Refusals()
@@ -200,7 +193,7 @@ class LiveView(Node):
     # --- subscriptions ----------------------------------------------------------------------
     def _subscribe(self, topic: str) -> None:
         self.subs[topic] = self._io.create_subscription(
-            import_message_type(TOPIC_TYPES[topic]), topic, _never, self._qos, raw=True
+            import_message_type(TOPIC_TYPES[topic]), topic, never, self._qos, raw=True
         )
 
     def _sync(self) -> None:
@@ -224,8 +217,7 @@ class LiveView(Node):
             channel = self.channels.get(topic)
             limit = MAX_MESSAGE_BYTES[TOPIC_TYPES[topic]]
             stamp_of = self._stamp.get(topic, leading_stamp_ns)
-            while (taken := take(sub)) is not None:
-                data = taken[0]
+            for data in take_all(sub):
                 if len(data) > limit:
                     self.dropped.count('oversized', f'{topic}: {len(data)} bytes')
                     continue
@@ -280,10 +272,6 @@ class LiveView(Node):
             + (f'; dropped: {self.dropped.summary()}' if self.dropped.total else ''),
         )
         self._io.destroy_node()
-
-
-def _never(_data) -> None:
-    """The io node is never spun: its messages are taken by LiveView.step."""
 
 
 def main(args=None) -> int:

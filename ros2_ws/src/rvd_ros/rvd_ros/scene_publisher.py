@@ -39,8 +39,8 @@ from rvd.wire import LVLH_FRAME, SCENE_TOPIC, TRUTH_TOPIC, WRENCH_TOPIC, seconds
 
 from .graph_guard import GraphGuard
 from .interfaces import LOOP_QOS
+from .io_node import io_node, never, take_all
 from .params import read_parameters
-from .rclpy_private import take
 from .runtime import guarded, log, run
 
 #: Reliable like the loop (the plant counts this reader as matched), deep enough for a take period.
@@ -51,16 +51,6 @@ INPUT_QOS = QoSProfile(
     durability=DurabilityPolicy.VOLATILE,
 )
 WRENCHES_KEPT = 256
-
-
-def take_all(sub) -> list[bytes]:
-    """Every message a never-spun subscription holds, as bytes."""
-    out = []
-    while True:
-        taken = take(sub)
-        if taken is None:
-            return out
-        out.append(taken[0])
 
 
 class ScenePublisher(Node):
@@ -81,18 +71,12 @@ class ScenePublisher(Node):
         self._last_ns = -1
         self._pending = None  # (stamp, x) of the next scene, waiting for its wrench
         self._wrenches: dict[int, np.ndarray] = {}
-        self._io = rclpy.create_node(
-            f'{self.get_name()}_io',
-            namespace=self.get_namespace(),
-            context=self.context,
-            start_parameter_services=False,
-            enable_rosout=False,
-        )
+        self._io = io_node(self)
         self._truth = self._io.create_subscription(
-            Odometry, TRUTH_TOPIC, _never, INPUT_QOS, raw=True
+            Odometry, TRUTH_TOPIC, never, INPUT_QOS, raw=True
         )
         self._wrench = self._io.create_subscription(
-            WrenchStamped, WRENCH_TOPIC, _never, INPUT_QOS, raw=True
+            WrenchStamped, WRENCH_TOPIC, never, INPUT_QOS, raw=True
         )
         self._pub = self.create_publisher(MarkerArray, SCENE_TOPIC, LOOP_QOS)
         self.guard = GraphGuard(self, p)
@@ -164,10 +148,6 @@ class ScenePublisher(Node):
             + (f'; refused {self.refusals.summary()}' if self.refusals.total else ''),
         )
         self._io.destroy_node()
-
-
-def _never(_data) -> None:
-    """The io node is never spun: its messages are taken by ScenePublisher.step."""
 
 
 def main(args=None) -> int:
