@@ -292,7 +292,6 @@ def test_compose_runs_the_processes_of_the_run_description(profile, controller):
 
 POLICY = DOCKER / "security" / "policy.xml"
 INTERFACES = ROOT / "docs" / "interfaces.md"
-OPERATOR = ROOT / "docs" / "operator.md"        # the scene topic's row, until interfaces.md has it
 NODE_ENCLAVE = {"plant_sim": "/rvd/plant_sim", "state_estimator": "/rvd/state_estimator",
                 "adaptive_controller": "/rvd/adaptive_controller", "pd_controller": "/rvd/pd_controller",
                 "bag_recorder": "/rvd/bag_recorder", "live_view": "/rvd/live_view",
@@ -323,11 +322,10 @@ def policy_permissions():
 
 
 def documented_topics():
-    """{topic: publisher node} from the QoS tables of docs/interfaces.md (and docs/operator.md)."""
+    """{topic: publisher node} from the QoS table of docs/interfaces.md (the one list of the topics)."""
     rows = re.findall(r"^\| `(/[^`]+)` \| [^|]+ \| ([a-z_]+) \|", INTERFACES.read_text(), re.M)
     assert rows, "no topic table in docs/interfaces.md"
-    extra = re.findall(r"^\| `(/[^`]+)` \| [^|]+ \| ([a-z_]+) \|", OPERATOR.read_text(), re.M)
-    return {**dict(extra), **dict(rows)}
+    return dict(rows)
 
 
 def _allowed(patterns, topic):

@@ -195,7 +195,8 @@ def test_bag_carries_rosbag2_metadata_schemas_and_the_run(recorded):
     assert records["command_line"]["launch_command"].startswith("demo.sh")
     assert "--duration" in records["command_line"]["launch_command"]
     argv = json.loads(records["command_line"]["argv"])      # recorded from inside the plant's process
-    assert Path(argv[0]).name == "compose" and argv[1:3] == ["plant_sim", "bag_recorder"], argv
+    nodes = argv[1:argv.index("--ros-args")]
+    assert Path(argv[0]).name == "compose" and nodes[0] == "plant_sim" and "bag_recorder" in nodes, argv
     sw = records["software"]
     head = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "HEAD"], capture_output=True, text=True)
     assert sw["version"] and sw["git_commit"] in (head.stdout.strip(), "unknown")
@@ -393,7 +394,8 @@ def test_launch_file_runs_the_run_description_with_its_arguments(workspace, tmp_
     """The launch file's processes are rvd.system.description's; its arguments win over the shipped file.
 
     launch_ros is not installable here: the launch file is evaluated against stubs of launch's
-    API, then the plant's command it describes runs for real (compose plant_sim bag_recorder), so
+    API, then the plant's command it describes runs for real (compose plant_sim scene_publisher
+    bag_recorder), so
     that what rcl reads from the generated parameter file is what is tested."""
     stubs = tmp_path / "stubs"
     for rel, text in LAUNCH_STUBS.items():
@@ -403,7 +405,8 @@ def test_launch_file_runs_the_run_description_with_its_arguments(workspace, tmp_
     values = {"params_file": str(shipped), "gains": "30", "controller": "robust", "mode": "realtime",
               "command_lag_s": "0.0", "startup_timeout_s": "4.0", "output_dir": str(tmp_path / "bags"),
               "bag_name": "launched", "record": "true", "recorder": "composed", "auto_activate": "true",
-              "pd_params_file": "", "intrusion_policy": "stop"}
+              "pd_params_file": "", "intrusion_policy": "stop", "scene": "true", "view": "false",
+              "view_port": "8765", "view_address": "127.0.0.1", "view_placement": "standalone"}
     launch_file = ROOT / "ros2_ws" / "src" / "rvd_ros" / "launch" / "rendezvous.launch.py"
     ev = subprocess.run([PY, "-c", EVALUATE_LAUNCH, str(launch_file)], capture_output=True, text=True, timeout=60,
                         env={**os.environ, "PYTHONPATH": str(stubs), "LAUNCH_VALUES": json.dumps(values)})
@@ -411,7 +414,7 @@ def test_launch_file_runs_the_run_description_with_its_arguments(workspace, tmp_
     nodes = json.loads(ev.stdout)
     assert [(n["package"], n["executable"], n["arguments"]) for n in nodes] == [
         ("rvd_ros", "state_estimator", []), ("rvd_ros", "adaptive_controller", []),
-        ("rvd_ros", "compose", ["plant_sim", "bag_recorder"])]
+        ("rvd_ros", "compose", ["plant_sim", "scene_publisher", "bag_recorder"])]
     plant = nodes[-1]
     generated = plant["parameters"][0]
     assert all(n["parameters"][0] == generated for n in nodes)          # one parameter file for the run

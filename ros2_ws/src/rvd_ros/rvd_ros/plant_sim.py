@@ -25,9 +25,7 @@ that disk refuses, ``results_fallback_dir``) and exits.
 from __future__ import annotations
 
 import json
-import os
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -40,13 +38,11 @@ from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 
 from rvd import exitcodes, wire
-from rvd.arbiter import CommandArbiter, Verdict
+from rvd.arbiter import Verdict
 from rvd.codec import (RelativeStateEncoder, TargetEncoder, WireError, decode_diagnostic_values,
                        decode_wrench_command, encode_clock)
-from rvd.config import ConfigError
-from rvd.plant import Plant
+from rvd.plant_run import PlantRun, write_results
 from rvd.refusals import Refusals
-from rvd.safety import divergence_reason, lag_steps
 from rvd.system.params import PLANT_PARAMETERS
 from rvd.wire import (CLOCK_TOPIC, ESTIMATOR_STATUS_TOPIC, PLANT_STATUS_TOPIC, STATUS_TOPIC, TARGET_TOPIC,
                       TRUTH_TOPIC, WRENCH_TOPIC, ns_to_seconds, seconds_to_ns)
@@ -77,34 +73,17 @@ class PlantSim(Node):
         self.retransmit_ns = seconds_to_ns(p['retransmit_period_s'])
         self.speed_factor = p['speed_factor']
         self.extra_subscribers = p['wait_for_subscribers']     # recorders: see _waiting_for
-        cfg = self.cfg
-        self.plant = Plant(cfg)
-        self.T = cfg.timing.control_period_s
-        self.plant.substeps(self.T)
-        self.T_ns = seconds_to_ns(self.T)
-        self.K = K = cfg.timing.steps
-        lag = lag_steps(p['command_lag_s'], self.T)           # D: wrenches stamped t_k - D T .. t_k serve step k
-        if lag >= K:
-            raise ConfigError(f'command_lag_s: {p["command_lag_s"]} s is {lag} control periods, '
-                              f'not fewer than the {K} steps of the run')
-        self.arbiter = CommandArbiter(K, self.T_ns, mode=self.mode, lag_steps=lag, timeout_policy=p['timeout_policy'],
-                                      watchdog_periods=p['watchdog_periods'], limits=cfg.actuator.limits())
-        self.plant.step(np.zeros(6), self.T)      # compile / load the numba kernels now
-        self.plant.reset()
-
-        self.k = 0
-        self.x_log = np.full((K + 1, 12), np.nan)
-        self.x_log[0] = self.plant.x
-        self.cycle_ns = np.full(K, -1, dtype=np.int64)
-        self.period_s = np.full(K, np.nan)                    # realtime: wall interval of the tick ending the step
-        self.h = np.full(K + 1, np.nan)                       # from the controller statuses, by stamp
-        self.compute_s = np.full(K + 1, np.nan)
-        self._status_seen = np.zeros(K + 1, dtype=bool)
+        # the run without ROS: plant, command rules, state log, step records, the controller's step statuses
+        self.plant_run = PlantRun(self.cfg, mode=self.mode, command_lag_s=p['command_lag_s'],
+                            timeout_policy=p['timeout_policy'], watchdog_periods=p['watchdog_periods'])
+        self.plant, self.arbiter = self.plant_run.plant, self.plant_run.arbiter
+        self.T, self.T_ns, self.K = self.plant_run.T, self.plant_run.T_ns, self.plant_run.K
+        K = self.K
+        self.cycle_ns, self.period_s = self.plant_run.cycle_ns, self.plant_run.period_s
         self._code = exitcodes.OK
-        self.status_refusals = Refusals()
-        self.counters = dict(handshake_publishes=0, retransmissions=0, statuses_received=0)
+        self._status_log = Refusals()                         # rate limit of the status-refusal warnings
+        self.counters = dict(handshake_publishes=0, retransmissions=0)
         self.peers: dict[str, dict] = {}                      # the latest counters of the estimator and controller
-        self.diverged = ''
         self.end_reason = ''
         self._sent_ns = 0                         # first publish of the current step (wall, perf counter)
         self._step_bytes = ()                     # what was published for the current step (to retransmit)
@@ -137,6 +116,15 @@ class PlantSim(Node):
         self._startup_timer = self.create_timer(0.05, self._on_startup_tick, clock=self._steady)
         self._run_timer = None
         self.get_logger().info(f'{self.mode}: {K} steps of {self.T} s; waiting for the controller')
+
+    @property
+    def k(self) -> int:
+        """The current step (its stamp t_k = k T)."""
+        return self.plant_run.k
+
+    @property
+    def diverged(self) -> str:
+        return self.plant_run.diverged
 
     # --- publishing -----------------------------------------------------------
     def _publish_step(self) -> None:
@@ -198,8 +186,7 @@ class PlantSim(Node):
                                         'ROS_DOMAIN_ID?')
                 self._end('no controller', exitcodes.NO_CONTROLLER)
         if self._phase == 'draining':
-            answered = self.counters['statuses_received'] == 0 or self._status_seen[:self.k].all()
-            if now - self._t_end > STATUS_WAIT_S or answered:
+            if now - self._t_end > STATUS_WAIT_S or self.plant_run.statuses_complete():
                 self._stop()
 
     def _fast_forward(self) -> None:
@@ -270,44 +257,28 @@ class PlantSim(Node):
         try:
             stamp, values = decode_diagnostic_values(data)
         except WireError as exc:
-            if self.status_refusals.count(exc.reason):
-                self.get_logger().warning(f'controller status refused: {exc}')
+            self._status_refused(exc.reason, f'controller status refused: {exc}')
             return
         if 'h' not in values:                                 # the controller's counters status
             self._keep_peer('controller', values)
             return
-        i, rem = divmod(stamp, self.T_ns)
-        if rem or not 0 <= i <= self.K:
-            self.status_refusals.count('off_grid')
-            return
-        if i > self.k:                                        # a step not reached yet: not the controller's
-            self.status_refusals.count('future')
-            return
-        try:
-            h = float(values['h'])
-            c = float(values.get('compute_time_s', 'nan'))
-        except ValueError:
-            if self.status_refusals.count('bad_value'):
-                self.get_logger().warning(f'controller status of t = {ns_to_seconds(stamp)} s: h = {values["h"]!r} '
-                                          'is not a number (refused)')
-            return
-        if not (np.isnan(h) or 0.0 <= h <= 1.0):
-            self.status_refusals.count('out_of_range')
-            return
-        if self._status_seen[i]:                              # one status per stamp: the first one counts
-            same = h == self.h[i] or (np.isnan(h) and np.isnan(self.h[i]))
-            if not same:
-                self.status_refusals.count('conflict')
-            return
-        self.h[i], self.compute_s[i] = h, c
-        self._status_seen[i] = True
-        self.counters['statuses_received'] += 1
+        reason = self.plant_run.take_status(stamp, values)
+        if reason in ('bad_value', 'conflict'):
+            self._status_refused(None, f'controller status of t = {ns_to_seconds(stamp)} s refused ({reason}): '
+                                       f'h = {values["h"]!r}', reason)
+
+    def _status_refused(self, reason: str | None, text: str, logged_as: str = '') -> None:
+        """A refused controller status: counted (unless the run counted it already), warned at a limited rate."""
+        if reason is not None:
+            self.plant_run.status_refusals.count(reason)
+        if self._status_log.count(reason or logged_as):
+            self.get_logger().warning(text)
 
     def _on_estimator_status(self, data) -> None:
         try:
             _, values = decode_diagnostic_values(data)
         except WireError as exc:
-            self.status_refusals.count(exc.reason)
+            self.plant_run.status_refusals.count(exc.reason)
             return
         self._keep_peer('estimator', values)
 
@@ -344,13 +315,8 @@ class PlantSim(Node):
 
     def _advance(self, u: np.ndarray) -> None:
         """Integrate [t_k, t_k+1) holding u (already clipped by the arbiter), then publish step k+1."""
-        k = self.k
-        self.plant.step(u, self.T)
-        self.k = k + 1
-        self.x_log[k + 1] = self.plant.x
-        why = divergence_reason(self.plant.x, self.cfg.divergence)
+        why = self.plant_run.advance(u)
         if why:
-            self.diverged = why
             if np.isfinite(self.plant.x).all():
                 self._publish_step()                          # an exploding state is shown; a NaN never
             self.get_logger().error(f'DIVERGED at t = {self.k * self.T:g} s: {why}; the run ends here')
@@ -391,7 +357,7 @@ class PlantSim(Node):
             f'progress: phase={self._phase} t_s={self.k * self.T_ns / 1e9:.3f} duration_s={self.K * self.T_ns / 1e9:g} '
             f'wall_s={now - (self._t_run or now):.3f} timeouts={a.counters["timeouts"]} '
             f'watchdog_trips={a.watchdog.trips} watchdog_active={str(a.watchdog.active).lower()} '
-            f'refused={a.refusals.total - a.refusals.counts["duplicate"] + self.status_refusals.total} '
+            f'refused={a.refusals.total - a.refusals.counts["duplicate"] + self.plant_run.status_refusals.total} '
             f'intrusions={len(self.guard.intrusions)}')
 
     def status(self):
@@ -402,7 +368,7 @@ class PlantSim(Node):
             values['waiting_for'] = '; '.join(self._waiting_for())
         values.update(self.arbiter.values())
         values.update(self.counters)
-        values.update(self.status_refusals.values('refused_status_'))
+        values.update(self.plant_run.status_refusals.values('refused_status_'))
         values.update(self.guard.status_values())
         values['callback_errors'] = callback_errors(self)
         if self.mode == 'realtime':
@@ -461,67 +427,36 @@ class PlantSim(Node):
             f'watchdog {a.watchdog.trips} trips, {a.watchdog.zero_steps} zero steps; overruns {self.stats.overruns}')
 
     def results(self) -> dict:
-        """The run so far: t (n+1,), x (n+1, 12), u (n, 6), h (n,) for n completed steps, and counters."""
-        n = self.k
-        a = self.arbiter
+        """The run so far (:meth:`rvd.plant_run.PlantRun.results`) and what the node adds: time discipline,
+        realtime statistics, the end, intrusions, the peers' counters."""
         wall = (self._t_end or time.monotonic()) - self._t_run if self._t_run else float('nan')
-        out = dict(t=np.arange(n + 1) * self.T_ns / 1e9, x=self.x_log[:n + 1], u=a.applied[:n], h=self.h[:n],
-                   compute_time_s=self.compute_s[:n], cycle_s=self.cycle_ns[:n] / 1e9,
-                   command_state=a.state[:n], steps=n, steps_planned=self.K, complete=n == self.K,
-                   command_received=a.received[:n], period_s=self.period_s[:n],
-                   overruns=self.stats.overruns, jitter_rms_s=self.stats.jitter_rms_s,
+        out = self.plant_run.results()
+        out.update(overruns=self.stats.overruns, jitter_rms_s=self.stats.jitter_rms_s,
                    jitter_max_s=self.stats.jitter_max_s, tick_compute_max_s=self.stats.compute_max_s,
-                   mode=self.mode, timeout_policy=a.policy, speed_factor=self.speed_factor,
-                   lockstep_timeout_s=self.timeout_ns / 1e9, control_period_s=self.T, loop_wall_s=wall,
-                   end_reason=self.end_reason or 'interrupted', diverged=self.diverged,
-                   diverged_at_s=n * self.T_ns / 1e9 if self.diverged else float('nan'),
+                   mode=self.mode, speed_factor=self.speed_factor, lockstep_timeout_s=self.timeout_ns / 1e9,
+                   loop_wall_s=wall, end_reason=self.end_reason or 'interrupted',
                    intrusions_json=json.dumps([i.as_dict() for i in self.guard.intrusions]),
-                   peers_json=json.dumps(self.peers),
-                   scenario_yaml=self.cfg.to_yaml())
-        out.update(a.values())
-        out.update(self.counters)
-        out.update(self.status_refusals.values('refused_status_'))
-        out['callback_errors'] = callback_errors(self)
+                   peers_json=json.dumps(self.peers), callback_errors=callback_errors(self), **self.counters)
         return out
 
     def _write_results(self) -> None:
         """results_path, or (that disk refuses) the fallback directory; the console says where."""
-        data = self.results()
-        target = Path(os.path.abspath(self.p['results_path']))
-        fallback = Path(self.p['results_fallback_dir'] or tempfile.gettempdir()) / f'plant_results_{os.getpid()}.npz'
-        for path in (target, fallback):
-            try:
-                _save_npz(path, data)
-            except OSError as exc:
-                self.get_logger().error(f'cannot write the results to {path}: {exc.strerror or exc}')
-                continue
-            log(self, f'results written to {path}')
-            if path != target:
-                self.get_logger().warning(f'the results are in {path}, not in {target}')
+        target = Path(self.p['results_path'])
+        path, errors = write_results(self.results(), target, self.p['results_fallback_dir'] or None)
+        for e in errors:
+            self.get_logger().error(e)
+        if path is None:
+            self.get_logger().error('the results could not be written anywhere')
             return
-        self.get_logger().error('the results could not be written anywhere')
+        log(self, f'results written to {path}')
+        if errors:
+            self.get_logger().warning(f'the results are in {path}, not in {target}')
 
     def close(self, interrupted: bool) -> None:
         if interrupted and self._phase != 'done':
             self._phase = 'done'
             if self.p['results_path'] and self._t_run is not None:
                 self._write_results()
-
-
-def _save_npz(path: Path, data: dict) -> None:
-    """Write an .npz atomically (a temporary file in the same directory, then a rename; removed on failure)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix='.npz.part')
-    try:
-        with os.fdopen(fd, 'wb') as f:
-            np.savez(f, **data)
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
 
 
 def main(args=None) -> int:
