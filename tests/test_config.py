@@ -9,7 +9,8 @@ def test_defaults_are_the_paper_scenario():
     c = ScenarioConfig()
     assert c.spacecraft.mass_kg == 60.0 and c.estimate.mass_kg == 52.0
     assert c.controller.gain_diagonals()[1].tolist() == [1.25] * 3 + [5.0] * 3
-    assert c.network.nodes == 200 and c.network.gamma1_per_node()[99] == 0.01 and c.network.gamma1_per_node()[100] == 0.1
+    assert (c.network.nodes == 200 and c.network.gamma1_per_node()[99] == 0.01
+            and c.network.gamma1_per_node()[100] == 0.1)
     assert c.timing.control_period_s == 0.1 and c.timing.plant_step_s == 0.01 and c.timing.duration_s == 200.0
 
 

@@ -262,7 +262,8 @@ def test_bag_player_drives_a_fresh_controller(recorded, workspace, tmp_path):
         _wait_for_line(logs / "bag_recorder.log", "topics of `topics` subscribed and matched", procs["bag_recorder"])
         time.sleep(0.5)          # let the controller's writer see the recorder's reader as well
         player = subprocess.run(
-            [str(workspace.executable("rvd_ros", "bag_player")), str(recorded["dir"]), "--topics", CLOCK, TARGET, ESTIMATE,
+            [str(workspace.executable("rvd_ros", "bag_player")), str(recorded["dir"]),
+             "--topics", CLOCK, TARGET, ESTIMATE,
              "--rate", "10", "--wait-for-subscribers"], env=env, capture_output=True, text=True, timeout=120)
         assert player.returncode == 0, player.stdout + player.stderr
         rr = recorded["results"]
@@ -457,7 +458,8 @@ def test_invalid_recorder_parameters_stop_it_naming_the_field(workspace, tmp_pat
                                                              args=("plant_sim", "bag_recorder")))):
                 procs[i, placement] = subprocess.Popen(cmd, env=env, text=True, stdout=subprocess.PIPE,
                                                        stderr=subprocess.PIPE)
-        procs["unknown"] = subprocess.Popen([str(workspace.executable("rvd_ros", "compose")), "plant_sim", "bag_rekorder",
+        procs["unknown"] = subprocess.Popen([str(workspace.executable("rvd_ros", "compose")),
+                                             "plant_sim", "bag_rekorder",
                                              "--ros-args"], env=env, text=True, stdout=subprocess.PIPE,
                                             stderr=subprocess.PIPE)
         outputs = {key: p.communicate(timeout=60) for key, p in procs.items()}

@@ -9,8 +9,9 @@ What is validated and why:
   topic of rvd.wire is advertised with encoding cdr and the ros2msg schema rosbag2 writes; the
   messages decode with mcap_ros2's reader built from the *advertised* schema (truth, wrench and
   scene with their frames); each forwarded truth and scene is byte for byte (up to the transport's
-  trailing padding) the message of the same stamp in the run's bag (the view forwards the wire bytes); the server time follows the
-  stamps; the run still ends with exit 0 and the node counted what it refused.
+  trailing padding) the message of the same stamp in the run's bag (the view forwards the wire
+  bytes); the server time follows the stamps; the run still ends with exit 0 and the node
+  counted what it refused.
 * The bag of that default run holds ``/rvd/scene``, read with ``rosbags`` (independent of the
   codec that wrote it): one MarkerArray per 0.5 s of simulated time, frame target_lvlh, both
   bodies, docking axis and cone, trail and force; the pursuer's box is at R^T r with the

@@ -57,7 +57,8 @@ class CommandArbiter:
             raise ValueError(f"timeout_policy must be hold_last or zero, not {timeout_policy!r}")
         if not 0 <= lag_steps < steps:
             raise ValueError(f"a command lag of {lag_steps} steps needs more than {lag_steps} steps")
-        self.K, self.T_ns, self.mode, self.lag, self.policy = steps, int(period_ns), mode, int(lag_steps), timeout_policy
+        self.K, self.T_ns, self.mode, self.lag, self.policy = (
+            steps, int(period_ns), mode, int(lag_steps), timeout_policy)
         self.watchdog = CommandWatchdog(watchdog_periods)
         self.limits = np.full(6, np.inf) if limits is None else np.asarray(limits, float)
         self.state = np.zeros(steps, dtype=np.int8)

@@ -48,7 +48,9 @@ def figure_states(run: RunSeries, which: str, path: Path) -> Path:
     axs[2].grid(True, alpha=0.3)
     axs[2].legend([f"{ulab}$_{c}$" for c in AXES], fontsize=7, ncol=3, loc="upper right")
     axs[2].set_xlabel("t [s]")
-    fig.suptitle(f"{run.label}: {'relative position, velocity, force' if which == 'translation' else 'relative attitude, rate, torque'}")
+    fig.suptitle(
+        f"{run.label}: "
+        f"{'relative position, velocity, force' if which == 'translation' else 'relative attitude, rate, torque'}")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -128,7 +130,8 @@ def figure_set(runs: list[RunSeries], out_dir: Path, approx_errors: dict[int, np
         files.append(figure_states(run, "translation", out_dir / f"fig2_translation{tag}.png"))
         files.append(figure_states(run, "rotation", out_dir / f"fig3_rotation{tag}.png"))
         if approx_errors and i in approx_errors:
-            files.append(figure_approximation_error(run, approx_errors[i], out_dir / f"fig4_approximation_error{tag}.png"))
+            files.append(figure_approximation_error(run, approx_errors[i],
+                                                    out_dir / f"fig4_approximation_error{tag}.png"))
     for num, group in zip((7, 8, 9, 10), ("r", "sigma", "v", "omega")):
         if len(runs) < 2:
             break                                  # one run: a "comparison" of one line says nothing

@@ -81,7 +81,8 @@ class Progress:
             frac = self.n / self.total if self.total else 1.0
             rate = self.n / wall if wall > 0 else 0.0
             left = (self.total - self.n) / rate if rate > 0 and not final else 0.0
-            amount, eta = f"{self._fmt(self.n)} / {self._fmt(self.total)}{unit} ({100 * frac:.0f} %)", f", ETA {left:.0f} s"
+            amount, eta = (f"{self._fmt(self.n)} / {self._fmt(self.total)}{unit} ({100 * frac:.0f} %)",
+                           f", ETA {left:.0f} s")
         tail = f"done in {wall:.1f} s" if final else f"{wall:.0f} s{eta}"
         print(f"[{self.desc}] {amount}{extra}; {tail}", file=self.stream, flush=True)
 

@@ -1,4 +1,5 @@
 """ament_python package rvd_example_pd: the executable ``pd_controller``."""
+
 import os
 from glob import glob
 
@@ -14,8 +15,10 @@ setup(
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
-        (os.path.join('share', package_name, 'config'),
-         sorted(os.path.relpath(p, here) for p in glob(os.path.join(here, 'config', '*.yaml')))),
+        (
+            os.path.join('share', package_name, 'config'),
+            sorted(os.path.relpath(p, here) for p in glob(os.path.join(here, 'config', '*.yaml'))),
+        ),
     ],
     install_requires=['setuptools'],
     zip_safe=True,

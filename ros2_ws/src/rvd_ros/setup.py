@@ -1,5 +1,6 @@
-"""ament_python package rvd_ros: plant_sim, state_estimator, adaptive_controller, bag_recorder, bag_player, compose,
-scene_publisher, live_view."""
+"""ament_python package rvd_ros: plant_sim, state_estimator, adaptive_controller, bag_recorder,
+bag_player, compose, scene_publisher, live_view."""
+
 import os
 from glob import glob
 
@@ -20,7 +21,10 @@ setup(
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
-        (os.path.join('share', package_name, 'config'), _files('config/*.yaml') + _files('config/*.xml')),
+        (
+            os.path.join('share', package_name, 'config'),
+            _files('config/*.yaml') + _files('config/*.xml'),
+        ),
         (os.path.join('share', package_name, 'launch'), _files('launch/*.py')),
     ],
     install_requires=['setuptools'],

@@ -69,10 +69,11 @@ def sensitivity(table: dict, params: list[str]) -> list[dict]:
         rho_e = _spearman(x[fin], err[fin])
         out.append({"parameter": p, "rho_success": rho_s[0], "p_success": rho_s[1],
                     "rho_final_position_error": rho_e[0], "p_final_position_error": rho_e[1]})
-    key = lambda d: (
-        -(abs(d["rho_success"]) if d["rho_success"] is not None else -1.0),
-        -(abs(d["rho_final_position_error"]) if d["rho_final_position_error"] is not None else -1.0),
-    )
+    def key(d):
+        return (
+            -(abs(d["rho_success"]) if d["rho_success"] is not None else -1.0),
+            -(abs(d["rho_final_position_error"]) if d["rho_final_position_error"] is not None else -1.0),
+        )
     return sorted(out, key=key)
 
 

@@ -228,7 +228,8 @@ PLANT_PARAMETERS = {
                                                        "written (full disk); empty: the system's temporary "
                                                        "directory"),
     "wait_for_subscribers": NodeParameter(0, _count,
-                                          "extra subscribers (recorders, the scene publisher) each of /clock, target and truth must be "
+                                          "extra subscribers (recorders, the scene publisher) each of /clock, "
+                                          "target and truth must be "
                                           "matched with, beyond the loop's own, before step 0 is published"),
     "watchdog_periods": NodeParameter(5, _positive_int,
                                       "zero wrench from the N-th consecutive control step without a fresh valid "

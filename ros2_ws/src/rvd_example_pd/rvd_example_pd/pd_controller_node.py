@@ -15,6 +15,7 @@ good wrench is held (zero before the first), so the lockstep plant is never left
 Messages are taken as bytes and deserialized here: bytes that are no message of the type
 (truncated, random, oversized) are refused and counted, never allowed to stop the node.
 """
+
 from __future__ import annotations
 
 import sys
@@ -33,16 +34,21 @@ from rclpy.serialization import deserialize_message
 
 from .pd_law import PDParams, TargetRates, pd_wrench
 
-# The wire interface as docs/interfaces.md states it: this package depends on no rvd code on purpose
-# (a third-party controller), so it keeps its own copy of the names (tests/test_example_pd.py checks them).
+# The wire interface as docs/interfaces.md states it: this package depends on no rvd code on
+# purpose (a third-party controller), so it keeps its own copy of the names
+# (tests/test_example_pd.py checks them).
 ESTIMATE_TOPIC = '/rvd/relative/estimate'
 TARGET_TOPIC = '/rvd/target/odom'
 WRENCH_TOPIC = '/rvd/wrench_cmd'
 BODY_FRAME = 'pursuer_body'
-QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=10,
-                 durability=DurabilityPolicy.VOLATILE)
+QOS = QoSProfile(
+    reliability=ReliabilityPolicy.RELIABLE,
+    history=HistoryPolicy.KEEP_LAST,
+    depth=10,
+    durability=DurabilityPolicy.VOLATILE,
+)
 _TARGET_BUFFER = 32  # target odometries kept for matching stamps
-_MAX_BYTES = 4096    # an Odometry is about 0.7 kB
+_MAX_BYTES = 4096  # an Odometry is about 0.7 kB
 
 
 def _stamp_key(stamp) -> tuple:
@@ -50,16 +56,21 @@ def _stamp_key(stamp) -> tuple:
 
 
 def target_from_msg(msg: Odometry) -> TargetRates:
-    """r_t = |pose.position|, r_dot = twist.linear.x, nu_dot = twist.angular.z of ``/rvd/target/odom``."""
+    """r_t = |pose.position|, r_dot = twist.linear.x, nu_dot = twist.angular.z of
+    ``/rvd/target/odom``."""
     p, lin, ang = msg.pose.pose.position, msg.twist.twist.linear, msg.twist.twist.angular
     return TargetRates.from_odometry((p.x, p.y, p.z), (lin.x, lin.y, lin.z), (ang.x, ang.y, ang.z))
 
 
-def wrench_from_estimate(msg: Odometry, target: TargetRates | None, params: PDParams) -> np.ndarray:
+def wrench_from_estimate(
+    msg: Odometry, target: TargetRates | None, params: PDParams
+) -> np.ndarray:
     """The wrench (6,) answering one ``/rvd/relative/estimate``; ValueError if not finite."""
     p, q = msg.pose.pose.position, msg.pose.pose.orientation
     v, w = msg.twist.twist.linear, msg.twist.twist.angular
-    return pd_wrench((p.x, p.y, p.z), (q.x, q.y, q.z, q.w), (v.x, v.y, v.z), (w.x, w.y, w.z), target, params)
+    return pd_wrench(
+        (p.x, p.y, p.z), (q.x, q.y, q.z, q.w), (v.x, v.y, v.z), (w.x, w.y, w.z), target, params
+    )
 
 
 def wrench_msg(stamp, u) -> WrenchStamped:
@@ -80,11 +91,13 @@ class PDControllerNode(Node):
         defaults = PDParams()
         for name in PDParams.names():
             value = getattr(defaults, name)
-            self.declare_parameter(name, [float(x) for x in value] if isinstance(value, list) else value)
+            self.declare_parameter(
+                name, [float(x) for x in value] if isinstance(value, list) else value
+            )
         self.params = self._params_from(self._current())  # raises on bad start-up values
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
-        self._targets: OrderedDict = OrderedDict()   # stamp -> TargetRates
+        self._targets: OrderedDict = OrderedDict()  # stamp -> TargetRates
         self._latest_target: TargetRates | None = None
         self._last_good = np.zeros(6)
         self._warned_no_target = False
@@ -93,11 +106,15 @@ class PDControllerNode(Node):
         self.refused = 0
         self._pub = self.create_publisher(WrenchStamped, WRENCH_TOPIC, QOS)
         self.create_subscription(Odometry, TARGET_TOPIC, self._raw(self._on_target), QOS, raw=True)
-        self.create_subscription(Odometry, ESTIMATE_TOPIC, self._raw(self._on_estimate), QOS, raw=True)
+        self.create_subscription(
+            Odometry, ESTIMATE_TOPIC, self._raw(self._on_estimate), QOS, raw=True
+        )
         self.get_logger().info(
-            f'pd_controller: kp_r={self.params.kp_r} kd_r={self.params.kd_r} kp_sigma={self.params.kp_sigma} '
+            f'pd_controller: kp_r={self.params.kp_r} kd_r={self.params.kd_r} '
+            f'kp_sigma={self.params.kp_sigma} '
             f'kd_omega={self.params.kd_omega} m_hat={self.params.mass_hat_kg} '
-            f'use_sim_time={self.get_parameter("use_sim_time").value}')
+            f'use_sim_time={self.get_parameter("use_sim_time").value}'
+        )
 
     # --- parameters
     def _current(self) -> dict:
@@ -107,8 +124,16 @@ class PDControllerNode(Node):
     def _params_from(values: dict) -> PDParams:
         vals = dict(values)
         vals['inertia_hat_kgm2'] = [float(x) for x in vals['inertia_hat_kgm2']]
-        for name in ('kp_r', 'kd_r', 'kp_sigma', 'kd_omega', 'mass_hat_kg', 'mu_m3ps2', 'max_force_N',
-                     'max_torque_Nm'):
+        for name in (
+            'kp_r',
+            'kd_r',
+            'kp_sigma',
+            'kd_omega',
+            'mass_hat_kg',
+            'mu_m3ps2',
+            'max_force_N',
+            'max_torque_Nm',
+        ):
             if isinstance(vals[name], int) and not isinstance(vals[name], bool):
                 vals[name] = float(vals[name])
         return PDParams(**vals)
@@ -127,7 +152,9 @@ class PDControllerNode(Node):
 
     # --- callbacks
     def _raw(self, callback):
-        """A callback on raw bytes: deserialized here, refused (counted) when they are not an Odometry."""
+        """A callback on raw bytes: deserialized here, refused (counted) when they are not an
+        Odometry."""
+
         def on_bytes(data):
             try:
                 if len(data) > _MAX_BYTES:
@@ -135,16 +162,21 @@ class PDControllerNode(Node):
                 msg = deserialize_message(bytes(data), Odometry)
             except Exception as exc:  # noqa: BLE001 - hostile bytes: refuse, never die
                 self.refused += 1
-                self.get_logger().warning(f'undecodable message refused ({self.refused} so far): {exc}',
-                                          throttle_duration_sec=5.0)
+                self.get_logger().warning(
+                    f'undecodable message refused ({self.refused} so far): {exc}',
+                    throttle_duration_sec=5.0,
+                )
                 return
             callback(msg)
+
         return on_bytes
 
     def _on_target(self, msg: Odometry) -> None:
         tgt = target_from_msg(msg)
         if not (np.isfinite([tgt.r_t, tgt.r_dot, tgt.nu_dot]).all() and tgt.r_t > 0.0):
-            self.get_logger().warning('ignoring non-finite target odometry', throttle_duration_sec=5.0)
+            self.get_logger().warning(
+                'ignoring non-finite target odometry', throttle_duration_sec=5.0
+            )
             return
         self._latest_target = tgt
         self._targets[_stamp_key(msg.header.stamp)] = tgt
@@ -155,7 +187,9 @@ class PDControllerNode(Node):
         target = self._targets.get(_stamp_key(msg.header.stamp), self._latest_target)
         if target is None and not self._warned_no_target:
             self._warned_no_target = True
-            self.get_logger().warning(f'no {TARGET_TOPIC} yet: answering without the orbital terms')
+            self.get_logger().warning(
+                f'no {TARGET_TOPIC} yet: answering without the orbital terms'
+            )
         try:
             u = wrench_from_estimate(msg, target, self.params)
             self._last_good = u
@@ -178,7 +212,9 @@ def main(args=None) -> int:
     try:
         # use_sim_time defaults to true (the plant publishes /clock); an explicit
         # ``-p use_sim_time:=false`` on the command line wins.
-        overrides = [] if _sim_time_given(argv) else [Parameter('use_sim_time', Parameter.Type.BOOL, True)]
+        overrides = (
+            [] if _sim_time_given(argv) else [Parameter('use_sim_time', Parameter.Type.BOOL, True)]
+        )
         node = PDControllerNode(parameter_overrides=overrides)
         # SingleThreadedExecutor: rclpy 7.1.6's experimental EventsExecutor (faster per round trip)
         # was measured here to ignore SIGINT/SIGTERM and spin a core at 100 %.
@@ -190,8 +226,10 @@ def main(args=None) -> int:
             except (KeyboardInterrupt, ExternalShutdownException):
                 raise
             except Exception as exc:  # noqa: BLE001 - one bad message or callback must not stop the controller
-                node.get_logger().error(f'callback failed, going on: {type(exc).__name__}: {exc}',
-                                        throttle_duration_sec=5.0)
+                node.get_logger().error(
+                    f'callback failed, going on: {type(exc).__name__}: {exc}',
+                    throttle_duration_sec=5.0,
+                )
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

@@ -43,6 +43,7 @@ Attitude (Schaub & Junkins' MRP feedback with the target frame as reference):
 which, with J_hat = J, leaves J omega' = -kp_sigma sigma - kd_omega omega + disturbance.
 Both outputs are limited in norm (direction kept) to ``max_force_N`` / ``max_torque_Nm``.
 """
+
 from __future__ import annotations
 
 import math
@@ -58,16 +59,18 @@ MU_EARTH = 3.986e14
 class PDParams:
     """Gains and model estimates of the PD law (names as the ROS parameters)."""
 
-    kp_r: float = 10.0              # [N/m]     position stiffness
-    kd_r: float = 45.0              # [N s/m]   translational damping
-    kp_sigma: float = 40.0          # [N m]     attitude stiffness on the MRP
-    kd_omega: float = 12.0          # [N m s]   attitude damping
-    mass_hat_kg: float = 60.0       # [kg]      mass used by the feedforward
-    inertia_hat_kgm2: list = field(default_factory=lambda: [4.35, 4.337, 3.664])  # [kg m^2] diag (3) or row-major (9)
-    mu_m3ps2: float = MU_EARTH      # [m^3/s^2]
-    max_force_N: float = 40.0       # [N]       norm limit of the force (<= 0: none)
-    max_torque_Nm: float = 10.0     # [N m]     norm limit of the torque (<= 0: none)
-    orbital_feedforward: bool = True    # differential gravity, Coriolis, centrifugal, Euler terms
+    kp_r: float = 10.0  # [N/m]     position stiffness
+    kd_r: float = 45.0  # [N s/m]   translational damping
+    kp_sigma: float = 40.0  # [N m]     attitude stiffness on the MRP
+    kd_omega: float = 12.0  # [N m s]   attitude damping
+    mass_hat_kg: float = 60.0  # [kg]      mass used by the feedforward
+    inertia_hat_kgm2: list = field(
+        default_factory=lambda: [4.35, 4.337, 3.664]
+    )  # [kg m^2] diag (3) or row-major (9)
+    mu_m3ps2: float = MU_EARTH  # [m^3/s^2]
+    max_force_N: float = 40.0  # [N]       norm limit of the force (<= 0: none)
+    max_torque_Nm: float = 10.0  # [N m]     norm limit of the torque (<= 0: none)
+    orbital_feedforward: bool = True  # differential gravity, Coriolis, centrifugal, Euler terms
     gyroscopic_feedforward: bool = True  # w_p x J w_p and the reference-frame terms
 
     def __post_init__(self):
@@ -77,15 +80,29 @@ class PDParams:
         """Raise ValueError naming the field if a value is unusable."""
         for name in ("kp_r", "kd_r", "kp_sigma", "kd_omega", "mass_hat_kg", "mu_m3ps2"):
             val = getattr(self, name)
-            if isinstance(val, bool) or not isinstance(val, (int, float)) or not math.isfinite(val) or val <= 0.0:
+            if (
+                isinstance(val, bool)
+                or not isinstance(val, (int, float))
+                or not math.isfinite(val)
+                or val <= 0.0
+            ):
                 raise ValueError(f"{name}: must be a finite number > 0, got {val!r}")
         for name in ("max_force_N", "max_torque_Nm"):
             val = getattr(self, name)
             if isinstance(val, bool) or not isinstance(val, (int, float)) or math.isnan(val):
-                raise ValueError(f"{name}: must be a number (<= 0 disables the limit), got {val!r}")
+                raise ValueError(
+                    f"{name}: must be a number (<= 0 disables the limit), got {val!r}"
+                )
         J = self.inertia_matrix()
-        if not np.all(np.isfinite(J)) or not np.allclose(J, J.T) or np.linalg.eigvalsh(J).min() <= 0.0:
-            raise ValueError(f"inertia_hat_kgm2: must be symmetric positive definite, got {self.inertia_hat_kgm2!r}")
+        if (
+            not np.all(np.isfinite(J))
+            or not np.allclose(J, J.T)
+            or np.linalg.eigvalsh(J).min() <= 0.0
+        ):
+            raise ValueError(
+                "inertia_hat_kgm2: must be symmetric positive definite, "
+                f"got {self.inertia_hat_kgm2!r}"
+            )
 
     def inertia_matrix(self) -> np.ndarray:
         J = np.asarray(self.inertia_hat_kgm2, dtype=float).ravel()
@@ -93,7 +110,9 @@ class PDParams:
             return np.diag(J)
         if J.size == 9:
             return J.reshape(3, 3)
-        raise ValueError(f"inertia_hat_kgm2: needs 3 (diagonal) or 9 (row-major) values, got {J.size}")
+        raise ValueError(
+            f"inertia_hat_kgm2: needs 3 (diagonal) or 9 (row-major) values, got {J.size}"
+        )
 
     @classmethod
     def names(cls):
@@ -126,7 +145,8 @@ def skew(x) -> np.ndarray:
 
 
 def quat_to_mrp(q_xyzw) -> np.ndarray:
-    """Quaternion [x, y, z, w] (any norm > 0, either sign) -> MRP, |sigma| <= 1 (short rotation)."""
+    """Quaternion [x, y, z, w] (any norm > 0, either sign) -> MRP, |sigma| <= 1 (short
+    rotation)."""
     q = np.asarray(q_xyzw, dtype=float)
     n = float(np.sqrt(q @ q))
     if not math.isfinite(n) or n < 1e-9:
@@ -155,7 +175,9 @@ def saturate(u: np.ndarray, limit: float) -> np.ndarray:
     return u
 
 
-def pd_wrench(position_tb, quat_xyzw, v_pb, omega_pb, target: TargetRates | None, p: PDParams) -> np.ndarray:
+def pd_wrench(
+    position_tb, quat_xyzw, v_pb, omega_pb, target: TargetRates | None, p: PDParams
+) -> np.ndarray:
     """The wrench [f (N), tau (N m)] (6,) in pursuer_body components for one estimate.
 
     ``target`` None (no target odometry yet) drops the terms that need it (orbital rate and
@@ -177,7 +199,7 @@ def pd_wrench(position_tb, quat_xyzw, v_pb, omega_pb, target: TargetRates | None
         vals = (target.r_t, target.r_dot, target.nu_dot)
         if not all(math.isfinite(x) for x in vals) or target.r_t <= 0.0:
             raise ValueError(f"target odometry unusable: {target!r}")
-        w = R[:, 2] * target.nu_dot          # target_lvlh rate, pb components
+        w = R[:, 2] * target.nu_dot  # target_lvlh rate, pb components
         w_dot = R[:, 2] * target.nu_ddot
     else:
         w = np.zeros(3)
@@ -188,11 +210,13 @@ def pd_wrench(position_tb, quat_xyzw, v_pb, omega_pb, target: TargetRates | None
     f = -p.kp_r * r - p.kd_r * r_dot
     if p.orbital_feedforward and target is not None:
         mu = float(p.mu_m3ps2)
-        x_t = R[:, 0]                         # radial unit vector of the target, pb components
+        x_t = R[:, 0]  # radial unit vector of the target, pb components
         r_p = r + x_t * target.r_t
         rp = float(np.sqrt(r_p @ r_p))
-        g = -mu * r_p / rp ** 3 + x_t * (mu / target.r_t ** 2)
-        f = f + m * (-g + 2.0 * np.cross(w, r_dot) + np.cross(w_dot, r) + np.cross(w, np.cross(w, r)))
+        g = -mu * r_p / rp**3 + x_t * (mu / target.r_t**2)
+        f = f + m * (
+            -g + 2.0 * np.cross(w, r_dot) + np.cross(w_dot, r) + np.cross(w, np.cross(w, r))
+        )
 
     # --- attitude
     tau = -p.kp_sigma * sigma - p.kd_omega * omega

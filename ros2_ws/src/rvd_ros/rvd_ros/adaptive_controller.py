@@ -24,6 +24,7 @@ stamp with other numbers (``conflict``) or an older stamp (``backwards``) is evi
 second source: refused and counted. A refused estimate is reported by a status without the
 per-step keys (at most every 0.1 s).
 """
+
 from __future__ import annotations
 
 import copy
@@ -46,8 +47,15 @@ from rvd.orbit import KeplerOrbit, TargetState
 from rvd.refusals import Refusals
 from rvd.safety import EstimateAdmission, StateGuard, saturate, stamp_age_reason
 from rvd.system.params import CONTROLLER_PARAMETERS, guard_config
-from rvd.wire import (ESTIMATE_TOPIC, STATUS_TOPIC, TARGET_TOPIC, WRENCH_TOPIC, ns_to_seconds,
-                      relative_state_fields, relative_state_from_fields)
+from rvd.wire import (
+    ESTIMATE_TOPIC,
+    STATUS_TOPIC,
+    TARGET_TOPIC,
+    WRENCH_TOPIC,
+    ns_to_seconds,
+    relative_state_fields,
+    relative_state_from_fields,
+)
 
 from .graph_guard import GraphGuard
 from .interfaces import LOOP_QOS
@@ -55,19 +63,48 @@ from .params import read_parameters
 from .runtime import callback_errors, guarded, log, run
 from .status import set_stamp
 
-TARGET_BUFFER = 256          # target odometries kept for matching stamps (delayed estimates too)
-PENDING_ESTIMATES = 16       # accepted estimates waiting for the target of their stamp
+TARGET_BUFFER = 256  # target odometries kept for matching stamps (delayed estimates too)
+PENDING_ESTIMATES = 16  # accepted estimates waiting for the target of their stamp
 STEP_KEYS = tuple(DIAG_FIELDS) + ('compute_time_s',)
-ESTIMATE_REASONS = StateGuard.REASONS + ('malformed', 'oversized', 'unsupported_encoding', 'conflict', 'backwards')
-TARGET_REASONS = ('malformed', 'oversized', 'unsupported_encoding', 'wrong_frame', 'non_finite', 'not_an_orbit',
-                  'conflict', 'backwards', 'future')
-TARGET_MAX_FUTURE_S = 1.0    # a target further ahead of the node's clock is another source's (it would block the real ones)
-COUNTER_KEYS = (('answered', 'repeated', 'accepted') + tuple(f'refused_{r}' for r in ESTIMATE_REASONS)
-                + ('refused_total', 'missed_estimates', 'unanswered_no_target')
-                + tuple(f'refused_target_{r}' for r in TARGET_REASONS)
-                + ('rejected_targets', 'saturated_steps', 'saturated_fraction', 'non_finite_outputs', 'callback_errors',
-                   'intrusions', 'lifecycle_state'))
-COUNTER_STATUS_PERIOD_S = (0.1, 1.0)   # the counters status: at most every 0.1 s when they changed, at least every 1 s
+ESTIMATE_REASONS = StateGuard.REASONS + (
+    'malformed',
+    'oversized',
+    'unsupported_encoding',
+    'conflict',
+    'backwards',
+)
+TARGET_REASONS = (
+    'malformed',
+    'oversized',
+    'unsupported_encoding',
+    'wrong_frame',
+    'non_finite',
+    'not_an_orbit',
+    'conflict',
+    'backwards',
+    'future',
+)
+# a target further ahead of the node's clock is another source's (it would block the real ones)
+TARGET_MAX_FUTURE_S = 1.0
+COUNTER_KEYS = (
+    ('answered', 'repeated', 'accepted')
+    + tuple(f'refused_{r}' for r in ESTIMATE_REASONS)
+    + ('refused_total', 'missed_estimates', 'unanswered_no_target')
+    + tuple(f'refused_target_{r}' for r in TARGET_REASONS)
+    + (
+        'rejected_targets',
+        'saturated_steps',
+        'saturated_fraction',
+        'non_finite_outputs',
+        'callback_errors',
+        'intrusions',
+        'lifecycle_state',
+    )
+)
+COUNTER_STATUS_PERIOD_S = (
+    0.1,
+    1.0,
+)  # the counters status: at most every 0.1 s when they changed, at least every 1 s
 
 
 class AdaptiveController(LifecycleNode):
@@ -85,9 +122,11 @@ class AdaptiveController(LifecycleNode):
         self._warm_up()
         self._publish_status = p['publish_status']
         self._state = 'unconfigured'
-        self._targets: OrderedDict[int, tuple] = OrderedDict()      # stamp -> (fields, TargetState)
-        self._pending: OrderedDict[int, tuple] = OrderedDict()      # stamp -> (fields, x) waiting for its target
-        self._inactive_latest = None              # raw estimate received while inactive
+        self._targets: OrderedDict[int, tuple] = OrderedDict()  # stamp -> (fields, TargetState)
+        self._pending: OrderedDict[int, tuple] = (
+            OrderedDict()
+        )  # stamp -> (fields, x) waiting for its target
+        self._inactive_latest = None  # raw estimate received while inactive
         self._active = False
         self._subs = []
         self._pub_wrench = self._pub_status = None
@@ -112,8 +151,10 @@ class AdaptiveController(LifecycleNode):
                 raise ConfigError(f'configure failed: {self._configure_error}')
             self.trigger_activate()
         else:
-            self.get_logger().info('unconfigured (auto_activate false): waiting for configure/activate '
-                                   f'(~/change_state) or {self.get_fully_qualified_name()}/enable')
+            self.get_logger().info(
+                'unconfigured (auto_activate false): waiting for configure/activate '
+                f'(~/change_state) or {self.get_fully_qualified_name()}/enable'
+            )
 
     def _warm_up(self) -> None:
         """Compile the numba kernels before subscribing (the first answer must not be late)."""
@@ -129,11 +170,16 @@ class AdaptiveController(LifecycleNode):
         self.ctrl.reset()
 
     def _status_message(self, keys, level):
-        """A pre-built DiagnosticArray and its KeyValues by key; the strings are rewritten for every status."""
+        """A pre-built DiagnosticArray and its KeyValues by key; the strings are rewritten for
+        every status."""
         kv = {k: KeyValue(key=k, value='') for k in keys}
-        st = DiagnosticStatus(level=level, name=self.get_name(),
-                              message=f'{self.ctrl.variant}, gains ({self.cfg.controller.gains})',
-                              hardware_id='pursuer', values=list(kv.values()))
+        st = DiagnosticStatus(
+            level=level,
+            name=self.get_name(),
+            message=f'{self.ctrl.variant}, gains ({self.cfg.controller.gains})',
+            hardware_id='pursuer',
+            values=list(kv.values()),
+        )
         return DiagnosticArray(status=[st]), kv
 
     def _forget_run(self) -> None:
@@ -152,22 +198,38 @@ class AdaptiveController(LifecycleNode):
         try:
             # subscriptions first: the plant starts once it sees the wrench publisher
             self._subs = [
-                self.create_subscription(Odometry, TARGET_TOPIC, guarded(self, self._on_target, 'target'), LOOP_QOS,
-                                         raw=True),
+                self.create_subscription(
+                    Odometry,
+                    TARGET_TOPIC,
+                    guarded(self, self._on_target, 'target'),
+                    LOOP_QOS,
+                    raw=True,
+                ),
                 # a copy: qos_overrides rewrite the profile they are given
-                self.create_subscription(Odometry, ESTIMATE_TOPIC, guarded(self, self._on_estimate, 'estimate'),
-                                         copy.copy(LOOP_QOS), raw=True,
-                                         qos_overriding_options=QoSOverridingOptions.with_default_policies()),
+                self.create_subscription(
+                    Odometry,
+                    ESTIMATE_TOPIC,
+                    guarded(self, self._on_estimate, 'estimate'),
+                    copy.copy(LOOP_QOS),
+                    raw=True,
+                    qos_overriding_options=QoSOverridingOptions.with_default_policies(),
+                ),
             ]
-            self._pub_status = self.create_lifecycle_publisher(DiagnosticArray, STATUS_TOPIC, LOOP_QOS)
-            self._pub_wrench = self.create_lifecycle_publisher(WrenchStamped, WRENCH_TOPIC, LOOP_QOS)
+            self._pub_status = self.create_lifecycle_publisher(
+                DiagnosticArray, STATUS_TOPIC, LOOP_QOS
+            )
+            self._pub_wrench = self.create_lifecycle_publisher(
+                WrenchStamped, WRENCH_TOPIC, LOOP_QOS
+            )
         except Exception as exc:  # noqa: BLE001 - e.g. an invalid qos_overrides value
             self._configure_error = f'{type(exc).__name__}: {exc}'
             self.get_logger().error(f'configure failed: {self._configure_error}')
             self._destroy_entities()
             return TransitionCallbackReturn.FAILURE
-        self.get_logger().info(f'configured: controller {self.ctrl.variant}, gains ({self.cfg.controller.gains}), '
-                               f'{self.cfg.network.nodes} RBF nodes')
+        self.get_logger().info(
+            f'configured: controller {self.ctrl.variant}, gains ({self.cfg.controller.gains}), '
+            f'{self.cfg.network.nodes} RBF nodes'
+        )
         ret = super().on_configure(state)
         if ret == TransitionCallbackReturn.SUCCESS:
             self._state = 'inactive'
@@ -175,13 +237,13 @@ class AdaptiveController(LifecycleNode):
 
     def on_activate(self, state) -> TransitionCallbackReturn:
         self._forget_run()
-        ret = super().on_activate(state)          # enables the lifecycle publishers
+        ret = super().on_activate(state)  # enables the lifecycle publishers
         self._active = True
         self._state = 'active'
         self.get_logger().info('active: answering estimates')
         latest, self._inactive_latest = self._inactive_latest, None
         if latest is not None:
-            self._on_estimate(latest)             # the estimate the plant may be waiting for now
+            self._on_estimate(latest)  # the estimate the plant may be waiting for now
         return ret
 
     def on_deactivate(self, state) -> TransitionCallbackReturn:
@@ -245,15 +307,21 @@ class AdaptiveController(LifecycleNode):
             return
         now = self.get_clock().now().nanoseconds
         if stamp_age_reason(stamp, now, float('inf'), TARGET_MAX_FUTURE_S):
-            self._refuse_target('future', f'target stamped {ns_to_seconds(stamp)} s, ahead of the clock')
+            self._refuse_target(
+                'future', f'target stamped {ns_to_seconds(stamp)} s, ahead of the clock'
+            )
             return
         known = self._targets.get(stamp)
         if known is not None:
             if known.as_array().tolist() != tgt.as_array().tolist():
-                self._refuse_target('conflict', f'a second, different target for t = {ns_to_seconds(stamp)} s')
-            return                                    # the same again (a repeated step)
+                self._refuse_target(
+                    'conflict', f'a second, different target for t = {ns_to_seconds(stamp)} s'
+                )
+            return  # the same again (a repeated step)
         if self._targets and stamp < next(reversed(self._targets)):
-            self._refuse_target('backwards', f'target stamp {ns_to_seconds(stamp)} s is before the newest one')
+            self._refuse_target(
+                'backwards', f'target stamp {ns_to_seconds(stamp)} s is before the newest one'
+            )
             return
         self._targets[stamp] = tgt
         while len(self._targets) > TARGET_BUFFER:
@@ -282,16 +350,25 @@ class AdaptiveController(LifecycleNode):
             self._pub_wrench.publish(self._last_wrench)
             return
         if verdict != 'new':
-            self._refused(verdict, f'estimate t = {ns_to_seconds(stamp)} s refused: {verdict}'
-                          + {'conflict': ' (a second, different estimate of the stamp answered last: a second source?)',
-                             'backwards': ' (older than the last one answered; a new run is announced by ~/reset '
-                                          'or a lifecycle activation)'}.get(verdict, ''))
+            self._refused(
+                verdict,
+                f'estimate t = {ns_to_seconds(stamp)} s refused: {verdict}'
+                + {
+                    'conflict': ' (a second, different estimate of the stamp answered last: '
+                    'a second source?)',
+                    'backwards': ' (older than the last one answered; a new run is announced '
+                    'by ~/reset or a lifecycle activation)',
+                }.get(verdict, ''),
+            )
             return
         known = self._pending.get(stamp)
         if known is not None:
             if tuple(v) != known[0]:
                 self.admission.refusals.count('conflict')
-                self._refused('conflict', f'a second, different estimate for t = {ns_to_seconds(stamp)} s: refused')
+                self._refused(
+                    'conflict',
+                    f'a second, different estimate for t = {ns_to_seconds(stamp)} s: refused',
+                )
             return
         x = relative_state_from_fields(v[0:3], v[3:7], v[7:10], v[10:13])
         tgt = self._targets.get(stamp)
@@ -310,20 +387,25 @@ class AdaptiveController(LifecycleNode):
         self._publish_counters()
 
     def _answer(self, stamp: int, fields, x: np.ndarray, tgt: TargetState) -> None:
-        for old in [s for s in self._pending if s < stamp]:       # older ones can no longer be answered in order
+        for old in [
+            s for s in self._pending if s < stamp
+        ]:  # older ones can no longer be answered in order
             del self._pending[old]
             self.unanswered_no_target += 1
         t0 = time.perf_counter()
         u_raw = self.ctrl.compute(ns_to_seconds(stamp), x, tgt)
         dt = time.perf_counter() - t0
-        u, saturated = saturate(u_raw, self.limits)   # exactly as rvd.simulation.run_closed_loop
+        u, saturated = saturate(u_raw, self.limits)  # exactly as rvd.simulation.run_closed_loop
         if saturated.any():
             self.saturated_steps += 1
         diag = self.ctrl.diag.tolist()
         if not np.isfinite(u_raw).all():
             self.non_finite_outputs += 1
-            self.get_logger().error(f'non-finite controller output at t = {ns_to_seconds(stamp)} s: '
-                                    'those axes set to 0, controller reset', throttle_duration_sec=5.0)
+            self.get_logger().error(
+                f'non-finite controller output at t = {ns_to_seconds(stamp)} s: '
+                'those axes set to 0, controller reset',
+                throttle_duration_sec=5.0,
+            )
             self.ctrl.reset()
         data = self._wrench.encode(stamp, u)
         self._pub_wrench.publish(data)
@@ -342,35 +424,56 @@ class AdaptiveController(LifecycleNode):
             for key, v in zip(DIAG_FIELDS, diag):
                 kv[key].value = repr(v)
             if self.ctrl.variant == 'nominal':
-                kv['h'].value = 'nan'                # no switching function: h undefined
+                kv['h'].value = 'nan'  # no switching function: h undefined
             kv['compute_time_s'].value = repr(dt)
             self._pub_status.publish(st)
-            self._publish_counters(force=stamp >= self.K_ns)     # the final state's answer: the final counters
+            self._publish_counters(
+                force=stamp >= self.K_ns
+            )  # the final state's answer: the final counters
 
     # --- status -----------------------------------------------------------------
     def counters(self) -> dict:
         g = self.admission.guard
         counts = self.admission.refusals.counts + self.decode_refusals.counts
         refused = {f'refused_{r}': counts.get(r, 0) for r in ESTIMATE_REASONS}
-        target = {f'refused_target_{r}': self.target_refusals.counts.get(r, 0) for r in TARGET_REASONS}
-        return {'answered': self.answered, 'repeated': self.repeated, 'accepted': g.accepted, **refused,
-                'refused_total': sum(refused.values()), 'missed_estimates': self.missed,
-                'unanswered_no_target': self.unanswered_no_target, **target,
-                'rejected_targets': sum(target.values()), 'saturated_steps': self.saturated_steps,
-                'saturated_fraction': self.saturated_steps / self.answered if self.answered else 0.0,
-                'non_finite_outputs': self.non_finite_outputs,
-                'callback_errors': callback_errors(self),
-                'intrusions': len(self.graph.intrusions), 'lifecycle_state': self._state}
+        target = {
+            f'refused_target_{r}': self.target_refusals.counts.get(r, 0) for r in TARGET_REASONS
+        }
+        return {
+            'answered': self.answered,
+            'repeated': self.repeated,
+            'accepted': g.accepted,
+            **refused,
+            'refused_total': sum(refused.values()),
+            'missed_estimates': self.missed,
+            'unanswered_no_target': self.unanswered_no_target,
+            **target,
+            'rejected_targets': sum(target.values()),
+            'saturated_steps': self.saturated_steps,
+            'saturated_fraction': self.saturated_steps / self.answered if self.answered else 0.0,
+            'non_finite_outputs': self.non_finite_outputs,
+            'callback_errors': callback_errors(self),
+            'intrusions': len(self.graph.intrusions),
+            'lifecycle_state': self._state,
+        }
 
     def _mark(self) -> tuple:
         """What changes when something goes wrong (not the answers themselves)."""
-        return (self.admission.refusals.total + self.decode_refusals.total, self.target_refusals.total,
-                self.unanswered_no_target, self.missed, self.non_finite_outputs, self.saturated_steps,
-                callback_errors(self), len(self.graph.intrusions))
+        return (
+            self.admission.refusals.total + self.decode_refusals.total,
+            self.target_refusals.total,
+            self.unanswered_no_target,
+            self.missed,
+            self.non_finite_outputs,
+            self.saturated_steps,
+            callback_errors(self),
+            len(self.graph.intrusions),
+        )
 
     def _publish_counters(self, force: bool = False) -> None:
-        """The counters status (no h: the plant keeps it as this node's counters): when they changed, at
-        most every 0.1 s; at least every 1 s; at once when ``force`` (an intrusion, the final state)."""
+        """The counters status (no h: the plant keeps it as this node's counters): when they
+        changed, at most every 0.1 s; at least every 1 s; at once when ``force`` (an intrusion,
+        the final state)."""
         if self._pub_status is None or not self._publish_status:
             return
         now = time.monotonic()
@@ -388,16 +491,30 @@ class AdaptiveController(LifecycleNode):
         refused = mark[0] + mark[1]
         status = st.status[0]
         status.level = DiagnosticStatus.WARN if (refused or mark[7]) else DiagnosticStatus.OK
-        status.message = (f'intruded: {self.graph.intrusions[-1].text()}' if self.graph.intrusions
-                          else f'{refused} inputs refused' if refused else 'counters')
+        status.message = (
+            f'intruded: {self.graph.intrusions[-1].text()}'
+            if self.graph.intrusions
+            else f'{refused} inputs refused'
+            if refused
+            else 'counters'
+        )
         self._pub_status.publish(st)
 
     def close(self, interrupted: bool) -> None:
         c = self.counters()
-        refused = {k[8:]: v for k, v in c.items() if k.startswith('refused_') and v and k != 'refused_total'}
-        log(self, f'answered {self.answered} estimates ({self.repeated} repeated, refused {c["refused_total"]}'
-                  f'{" " + str(refused) if refused else ""}, missed {self.missed}, saturated {self.saturated_steps}, '
-                  f'non-finite outputs {self.non_finite_outputs})')
+        refused = {
+            k[8:]: v
+            for k, v in c.items()
+            if k.startswith('refused_') and v and k != 'refused_total'
+        }
+        log(
+            self,
+            f'answered {self.answered} estimates ({self.repeated} repeated, '
+            f'refused {c["refused_total"]}'
+            f'{" " + str(refused) if refused else ""}, missed {self.missed}, '
+            f'saturated {self.saturated_steps}, '
+            f'non-finite outputs {self.non_finite_outputs})',
+        )
 
 
 def main(args=None) -> int:

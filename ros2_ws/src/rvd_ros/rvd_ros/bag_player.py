@@ -19,12 +19,14 @@ only if all were, keep_last with the recorded depth (10 where DDS reported none)
 (at most ``--wait-timeout`` s), then 0.5 s more (the subscribers' side of discovery), so a node
 started just before sees the first message: e.g.
 
-    bag_player runs/X --topics /clock /rvd/target/odom /rvd/relative/estimate --wait-for-subscribers
+    bag_player runs/X --topics /clock /rvd/target/odom /rvd/relative/estimate \
+--wait-for-subscribers
 
 drives a fresh adaptive_controller from a logged estimate stream. At the end the player waits
 until reliable subscribers have acknowledged everything (at most 5 s) and exits with code 0;
 SIGINT/SIGTERM stop it (code 0). Bad arguments: code 2; an unreadable bag: code 1.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -36,13 +38,14 @@ from rvd.cli.helptext import plain
 
 NS = 1_000_000_000
 DEFAULT_DEPTH = 10
-SLEEP_SLICE_S = 0.1            # longest sleep between checks for a shutdown
-SETTLE_S = 0.5                 # after every writer sees its reader: time for the readers to see the writers
+SLEEP_SLICE_S = 0.1  # longest sleep between checks for a shutdown
+SETTLE_S = 0.5  # after every writer sees its reader: time for the readers to see the writers
 
 
 def bag_topics(bag):
     """Topics of a bag (rvd.recording: finished or not, damaged or not). ROS-free."""
     from rvd.recording import bag_topics as read_topics
+
     return read_topics(bag)
 
 
@@ -51,6 +54,7 @@ def bag_span_s(bag) -> float | None:
     from mcap.reader import make_reader
 
     from rvd.recording.bag_files import mcap_files
+
     stats = []
     try:
         for f in mcap_files(bag):
@@ -66,30 +70,48 @@ def bag_span_s(bag) -> float | None:
 
 
 def publisher_qos(offered: list):
-    """The QoS to replay a topic with, adapted from the recorded offers (as rosbag2's player does)."""
+    """The QoS to replay a topic with, adapted from the recorded offers (as rosbag2's player
+    does)."""
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
     offers = [o for o in offered if isinstance(o, dict)]
     best_effort = any(str(o.get('reliability', '')).lower() == 'best_effort' for o in offers)
-    latched = bool(offers) and all(str(o.get('durability', '')).lower() == 'transient_local' for o in offers)
+    latched = bool(offers) and all(
+        str(o.get('durability', '')).lower() == 'transient_local' for o in offers
+    )
     depth = max((int(o.get('depth') or 0) for o in offers), default=0) or DEFAULT_DEPTH
-    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
-                      reliability=ReliabilityPolicy.BEST_EFFORT if best_effort else ReliabilityPolicy.RELIABLE,
-                      durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=depth,
+        reliability=ReliabilityPolicy.BEST_EFFORT if best_effort else ReliabilityPolicy.RELIABLE,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE,
+    )
 
 
 def parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog='bag_player', description=plain(__doc__.splitlines()[0]),
-                                formatter_class=argparse.RawDescriptionHelpFormatter,
-                                epilog=plain('\n'.join(__doc__.splitlines()[2:])))
+    p = argparse.ArgumentParser(
+        prog='bag_player',
+        description=plain(__doc__.splitlines()[0]),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog=plain('\n'.join(__doc__.splitlines()[2:])),
+    )
     p.add_argument('bag', type=Path, metavar='BAG', help='bag directory or .mcap file')
     p.add_argument('--rate', type=float, default=1.0, help='playback rate factor (default 1)')
-    p.add_argument('--start-offset', type=float, default=0.0, help='start this many seconds into the bag')
+    p.add_argument(
+        '--start-offset', type=float, default=0.0, help='start this many seconds into the bag'
+    )
     p.add_argument('--topics', nargs='+', help='republish only these topics (default: all)')
-    p.add_argument('--loop', action='store_true', help='play again from the start offset until stopped')
-    p.add_argument('--wait-for-subscribers', action='store_true',
-                   help='start once every played topic has a matched subscriber')
-    p.add_argument('--wait-timeout', type=float, default=30.0, help='longest wait for subscribers [s]')
+    p.add_argument(
+        '--loop', action='store_true', help='play again from the start offset until stopped'
+    )
+    p.add_argument(
+        '--wait-for-subscribers',
+        action='store_true',
+        help='start once every played topic has a matched subscriber',
+    )
+    p.add_argument(
+        '--wait-timeout', type=float, default=30.0, help='longest wait for subscribers [s]'
+    )
     p.add_argument('--delay', type=float, default=0.0, help='wall time to wait before playing [s]')
     return p
 
@@ -108,6 +130,7 @@ class Player:
 
     def _sleep_until(self, deadline: float) -> bool:
         import rclpy
+
         while True:
             if not rclpy.ok():
                 return False
@@ -130,18 +153,26 @@ class Player:
             if not missing:
                 self._sleep_until(time.monotonic() + SETTLE_S)
                 return missing
-            if not self._sleep_until(min(deadline, time.monotonic() + 0.05)) or time.monotonic() >= deadline:
+            if (
+                not self._sleep_until(min(deadline, time.monotonic() + 0.05))
+                or time.monotonic() >= deadline
+            ):
                 return missing
 
     def play_once(self) -> bool:
-        """One pass over the bag; False when stopped by a shutdown. Its progress: rvd.progress (stderr)."""
+        """One pass over the bag; False when stopped by a shutdown. Its progress: rvd.progress
+        (stderr)."""
         from rvd.progress import Progress
         from rvd.recording import read_bag_messages
 
         rate, offset_ns = self.args.rate, int(round(self.args.start_offset * NS))
         span = bag_span_s(self.args.bag)
-        with Progress(None if span is None else max(0.0, span - self.args.start_offset), 'replay', 's of the bag',
-                      fmt=lambda v: f'{v:.1f}') as shown:
+        with Progress(
+            None if span is None else max(0.0, span - self.args.start_offset),
+            'replay',
+            's of the bag',
+            fmt=lambda v: f'{v:.1f}',
+        ) as shown:
             return self._play(read_bag_messages(self.args.bag), rate, offset_ns, shown)
 
     def _play(self, messages, rate: float, offset_ns: int, shown) -> bool:
@@ -149,7 +180,7 @@ class Player:
         pubs, played = self.pubs, self.played
         for m in messages:
             if base is None:
-                base = m.log_time_ns + offset_ns          # the bag starts at its first message, any topic
+                base = m.log_time_ns + offset_ns  # the bag starts at its first message, any topic
             if m.log_time_ns < base or m.topic not in pubs:
                 continue
             if t0 is None:
@@ -172,7 +203,10 @@ class Player:
 
 def _summary(player: Player, wall: float, passes: int) -> str:
     counts = ', '.join(f'{t} {n}' for t, n in player.played.items())
-    return f'played {sum(player.played.values())} messages in {wall:.2f} s ({passes} full pass(es)): {counts}'
+    return (
+        f'played {sum(player.played.values())} messages in {wall:.2f} s '
+        f'({passes} full pass(es)): {counts}'
+    )
 
 
 def main(argv=None) -> int:
@@ -183,7 +217,10 @@ def main(argv=None) -> int:
     argv = list(sys.argv if argv is None else argv)
     args = parser().parse_args(remove_ros_args(argv)[1:])
     if not args.rate > 0 or args.start_offset < 0 or args.wait_timeout < 0 or args.delay < 0:
-        print('bag_player: --rate must be > 0; --start-offset, --wait-timeout, --delay >= 0', file=sys.stderr)
+        print(
+            'bag_player: --rate must be > 0; --start-offset, --wait-timeout, --delay >= 0',
+            file=sys.stderr,
+        )
         return 2
     try:
         topics = bag_topics(args.bag)
@@ -193,8 +230,11 @@ def main(argv=None) -> int:
     if args.topics:
         unknown = [t for t in args.topics if t not in topics]
         if unknown:
-            print(f'bag_player: not in {args.bag}: {", ".join(unknown)} (it has {", ".join(sorted(topics))})',
-                  file=sys.stderr)
+            print(
+                f'bag_player: not in {args.bag}: {", ".join(unknown)} '
+                f'(it has {", ".join(sorted(topics))})',
+                file=sys.stderr,
+            )
             return 2
         topics = {t: topics[t] for t in dict.fromkeys(args.topics)}
     try:
@@ -213,20 +253,29 @@ def main(argv=None) -> int:
         if args.wait_for_subscribers:
             missing = player.wait_for_subscribers()
             if missing:
-                log.warning(f'no subscriber within {args.wait_timeout} s on {", ".join(missing)}; playing anyway')
+                log.warning(
+                    f'no subscriber within {args.wait_timeout} s on {", ".join(missing)}; '
+                    'playing anyway'
+                )
         if args.delay:
             player._sleep_until(time.monotonic() + args.delay)
-        log.info(f'playing {len(topics)} topics of {args.bag} at rate {args.rate:g}'
-                 f'{f" from {args.start_offset:g} s" if args.start_offset else ""}{" in a loop" if args.loop else ""}')
+        log.info(
+            f'playing {len(topics)} topics of {args.bag} at rate {args.rate:g}'
+            f'{f" from {args.start_offset:g} s" if args.start_offset else ""}'
+            f'{" in a loop" if args.loop else ""}'
+        )
         t_start = time.monotonic()
         try:
             while rclpy.ok() and player.play_once():
                 passes += 1
                 if not args.loop:
                     break
-        except (OSError, ValueError) as exc:          # a bag damaged past what the reader skips
-            print(f'bag_player: {args.bag} could not be read to its end: {exc} (check it: rvd-bag check)',
-                  file=sys.stderr)
+        except (OSError, ValueError) as exc:  # a bag damaged past what the reader skips
+            print(
+                f'bag_player: {args.bag} could not be read to its end: {exc} '
+                '(check it: rvd-bag check)',
+                file=sys.stderr,
+            )
             code = 1
         wall = time.monotonic() - t_start
         if rclpy.ok():
@@ -239,7 +288,10 @@ def main(argv=None) -> int:
         code = 1
     finally:
         if player is not None and not rclpy.ok():
-            print(f'[bag_player] stopped; {_summary(player, time.monotonic() - t_start, passes)}', file=sys.stderr)
+            print(
+                f'[bag_player] stopped; {_summary(player, time.monotonic() - t_start, passes)}',
+                file=sys.stderr,
+            )
         node.destroy_node()
         rclpy.try_shutdown()
     return code

@@ -42,6 +42,7 @@ after how many messages; the bag is left as it is for ``rvd-bag repair``. A publ
 topic outside the run's description (``rvd_ros.graph_guard``) is written into the bag as an MCAP
 metadata record ``intrusion_<n>``.
 """
+
 from __future__ import annotations
 
 import importlib
@@ -64,7 +65,13 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 from rvd.config import ConfigError
 from rvd.recording import BagWriter
-from rvd.recording.run_info import leading_stamp_ns, params_files, qos_from_names, software_info, starts_with_stamp
+from rvd.recording.run_info import (
+    leading_stamp_ns,
+    params_files,
+    qos_from_names,
+    software_info,
+    starts_with_stamp,
+)
 from rvd.recording.schemas import message_schema
 from rvd.system.params import RECORDER_PARAMETERS
 from rvd.wire import CLOCK_TOPIC, RECORDER_STATUS_TOPIC
@@ -76,10 +83,11 @@ from .rclpy_private import parameter_overrides, take
 from .runtime import callback_errors, guarded, log, run
 from .status import ERROR, OK, WARN, status_message
 
-READY_LOOKS = 2                       # consecutive graph looks with everything matched before last_topics
+READY_LOOKS = 2  # consecutive graph looks with everything matched before last_topics
 
 
 # --- helpers ------------------------------------------------------------------------------------
+
 
 def import_message_type(type_name: str):
     """The rclpy message class of ``pkg/msg/Type``."""
@@ -91,39 +99,53 @@ def import_message_type(type_name: str):
 
 def offered_qos(profile) -> dict:
     """An rclpy QoSProfile (from get_publishers_info_by_topic) in rosbag2 metadata-9 form."""
-    return qos_from_names(history=profile.history.name, depth=profile.depth, reliability=profile.reliability.name,
-                          durability=profile.durability.name, deadline_ns=profile.deadline.nanoseconds,
-                          lifespan_ns=profile.lifespan.nanoseconds, liveliness=profile.liveliness.name,
-                          liveliness_lease_duration_ns=profile.liveliness_lease_duration.nanoseconds,
-                          avoid_ros_namespace_conventions=profile.avoid_ros_namespace_conventions)
+    return qos_from_names(
+        history=profile.history.name,
+        depth=profile.depth,
+        reliability=profile.reliability.name,
+        durability=profile.durability.name,
+        deadline_ns=profile.deadline.nanoseconds,
+        lifespan_ns=profile.lifespan.nanoseconds,
+        liveliness=profile.liveliness.name,
+        liveliness_lease_duration_ns=profile.liveliness_lease_duration.nanoseconds,
+        avoid_ros_namespace_conventions=profile.avoid_ros_namespace_conventions,
+    )
 
 
 def subscription_qos(infos, depth: int) -> QoSProfile:
     """Reliable unless a publisher is best effort; transient-local only if every publisher is."""
     reliable = all(i.qos_profile.reliability == ReliabilityPolicy.RELIABLE for i in infos)
     latched = all(i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL for i in infos)
-    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
-                      reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
-                      durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=depth,
+        reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE,
+    )
 
 
 def renice_process(increment: int) -> None:
-    """Lower the priority of every thread of this process (DDS's included; Linux nice is per thread)."""
+    """Lower the priority of every thread of this process (DDS's included; Linux nice is per
+    thread)."""
     try:
         tids = [int(t) for t in os.listdir('/proc/self/task')]
     except OSError:
         tids = [0]
     for tid in tids:
         try:
-            os.setpriority(os.PRIO_PROCESS, tid, min(19, os.getpriority(os.PRIO_PROCESS, tid) + increment))
+            os.setpriority(
+                os.PRIO_PROCESS, tid, min(19, os.getpriority(os.PRIO_PROCESS, tid) + increment)
+            )
         except OSError:
             pass
 
 
 # --- the node ------------------------------------------------------------------------------------
 
+
 class BagRecorder(Node):
-    """Raw subscriptions into a BagWriter, taken in batches; the topic list grows as publishers appear.
+    """Raw subscriptions into a BagWriter, taken in batches; the topic list grows as publishers
+    appear.
 
     The subscriptions belong to a second node, ``<name>_io``, that no executor spins: a timer
     of this node takes what they hold every ``batch_period_s`` (no wake-up per message). Each
@@ -145,17 +167,18 @@ class BagRecorder(Node):
         self._last = set(p['last_topics'])
         self._depth = p['queue_depth']
         self._sim_time = bool(self.get_parameter('use_sim_time').value)
-        self._sim_ns = 0                        # simulated time: the last /clock received
+        self._sim_ns = 0  # simulated time: the last /clock received
         if self._sim_time:
-            # The log time comes from the /clock messages this node takes itself, each at its reception;
-            # rclpy's TimeSource subscription (a Python callback per /clock, i.e. per step) is not needed:
-            # turning use_sim_time off destroys it (the bag records use_sim_time as given).
+            # The log time comes from the /clock messages this node takes itself, each at its
+            # reception; rclpy's TimeSource subscription (a Python callback per /clock, i.e. per
+            # step) is not needed: turning use_sim_time off destroys it (the bag records
+            # use_sim_time as given).
             self.set_parameters([Parameter('use_sim_time', Parameter.Type.BOOL, False)])
         name = p['bag_name'] or datetime.now(timezone.utc).strftime('rvd_%Y%m%d_%H%M%S')
         self.bag_dir = Path(p['output_dir']).expanduser().absolute() / name
-        self._subs: dict[str, object] = {}      # recorded topic -> subscription (on the io node)
+        self._subs: dict[str, object] = {}  # recorded topic -> subscription (on the io node)
         self._stamped: dict[str, bool] = {}
-        self._clock_sub = None                  # /clock for the log time when it is not recorded
+        self._clock_sub = None  # /clock for the log time when it is not recorded
         self._skipped: set[str] = set()
         self._gate_open = not self._last
         self._ready_looks = 0
@@ -170,25 +193,46 @@ class BagRecorder(Node):
         self.error = ''
         self.written = 0
         try:
-            self.writer = BagWriter(self.bag_dir, file_name=f'{name}_0.mcap', allow_other_files=True,
-                                    compression=p['compression'], max_chunk_interval_s=p['max_chunk_interval_s'],
-                                    metadata=self._run_metadata(scenario_given))
+            self.writer = BagWriter(
+                self.bag_dir,
+                file_name=f'{name}_0.mcap',
+                allow_other_files=True,
+                compression=p['compression'],
+                max_chunk_interval_s=p['max_chunk_interval_s'],
+                metadata=self._run_metadata(scenario_given),
+            )
         except FileExistsError:
-            raise ConfigError(f'bag_name: {self.bag_dir} already holds a bag (choose another bag_name or '
-                              'output_dir)') from None
+            raise ConfigError(
+                f'bag_name: {self.bag_dir} already holds a bag (choose another bag_name or '
+                'output_dir)'
+            ) from None
         except OSError as exc:
-            raise ConfigError(f'output_dir: cannot create the bag in {self.bag_dir}: {exc.strerror or exc}') from None
-        self._io = rclpy.create_node(f'{self.get_name()}_io', namespace=self.get_namespace(), context=self.context,
-                                     start_parameter_services=False, enable_rosout=False)
-        self.get_logger().info(f'recording {", ".join(self._topics) or "-"}'
-                               f'{f" and /{self._regex.pattern}/" if self._regex else ""} into {self.writer.path}'
-                               f' (log time: {"simulated, from /clock" if self._sim_time else "reception"})')
+            raise ConfigError(
+                f'output_dir: cannot create the bag in {self.bag_dir}: {exc.strerror or exc}'
+            ) from None
+        self._io = rclpy.create_node(
+            f'{self.get_name()}_io',
+            namespace=self.get_namespace(),
+            context=self.context,
+            start_parameter_services=False,
+            enable_rosout=False,
+        )
+        self.get_logger().info(
+            f'recording {", ".join(self._topics) or "-"}'
+            f'{f" and /{self._regex.pattern}/" if self._regex else ""} into {self.writer.path}'
+            f' (log time: {"simulated, from /clock" if self._sim_time else "reception"})'
+        )
         self._pub_status = self.create_publisher(DiagnosticArray, RECORDER_STATUS_TOPIC, LOOP_QOS)
         self.guard = GraphGuard(self, p, self._on_intrusion)
         self._discover()
-        self._timers = [self.create_timer(p['discovery_period_s'], guarded(self, self._discover, 'discovery'),
-                                          clock=self._steady),
-                        self.create_timer(p['batch_period_s'], self._drain, clock=self._steady)]
+        self._timers = [
+            self.create_timer(
+                p['discovery_period_s'],
+                guarded(self, self._discover, 'discovery'),
+                clock=self._steady,
+            ),
+            self.create_timer(p['batch_period_s'], self._drain, clock=self._steady),
+        ]
         self.create_timer(p['status_period_s'], self._publish_status, clock=self._steady)
 
     # --- metadata -----------------------------------------------------------------------------
@@ -196,16 +240,27 @@ class BagRecorder(Node):
         argv = list(sys.argv)
         started = datetime.now(timezone.utc).isoformat(timespec='seconds')
         meta = {
-            'scenario': {'yaml': self.cfg.to_yaml(),
-                         'source': 'parameters' if scenario_given else 'defaults (no scenario.* parameter given)'},
+            'scenario': {
+                'yaml': self.cfg.to_yaml(),
+                'source': 'parameters'
+                if scenario_given
+                else 'defaults (no scenario.* parameter given)',
+            },
             'software': software_info(),
             'command_line': {
-                'argv': json.dumps(argv), 'cwd': os.getcwd(), 'launch_command': self.p['launch_command'],
-                'node': self.get_fully_qualified_name(), 'start_time_utc': started,
-                'hostname': socket.gethostname(), 'use_sim_time': json.dumps(self._sim_time),
+                'argv': json.dumps(argv),
+                'cwd': os.getcwd(),
+                'launch_command': self.p['launch_command'],
+                'node': self.get_fully_qualified_name(),
+                'start_time_utc': started,
+                'hostname': socket.gethostname(),
+                'use_sim_time': json.dumps(self._sim_time),
                 'ros_domain_id': os.environ.get('ROS_DOMAIN_ID', ''),
-                'ros_automatic_discovery_range': os.environ.get('ROS_AUTOMATIC_DISCOVERY_RANGE', ''),
-                'rmw_implementation': rclpy.get_rmw_implementation_identifier()},
+                'ros_automatic_discovery_range': os.environ.get(
+                    'ROS_AUTOMATIC_DISCOVERY_RANGE', ''
+                ),
+                'rmw_implementation': rclpy.get_rmw_implementation_identifier(),
+            },
             'recorder': {k: json.dumps(v) for k, v in self.p.items()},
         }
         for i, f in enumerate(params_files(argv)):
@@ -216,12 +271,15 @@ class BagRecorder(Node):
                 meta[f'params_file_{i}'] = {'path': str(path), 'error': str(exc)}
         return meta
 
-    # --- subscriptions ----------------------------------------------------------------------------
+    # --- subscriptions ---------------------------------------------------------------------------
     def _wanted(self, topic: str) -> bool:
-        return topic in self._topics or (self._regex is not None and self._regex.search(topic) is not None)
+        return topic in self._topics or (
+            self._regex is not None and self._regex.search(topic) is not None
+        )
 
     def _others_matched(self) -> list[str]:
-        """The topics of ``topics`` (other than last_topics) not yet subscribed and matched with every publisher."""
+        """The topics of ``topics`` (other than last_topics) not yet subscribed and matched with
+        every publisher."""
         missing = []
         for t in self._topics:
             if t in self._last:
@@ -232,7 +290,8 @@ class BagRecorder(Node):
         return missing
 
     def _update_gate(self, now: float, waiting: bool) -> None:
-        """Open the gate of last_topics once the others are matched (READY_LOOKS looks in a row) or on timeout."""
+        """Open the gate of last_topics once the others are matched (READY_LOOKS looks in a row)
+        or on timeout."""
         missing = self._others_matched()
         self._ready_looks = 0 if missing else self._ready_looks + 1
         if waiting and self._gate_since is None:
@@ -241,27 +300,42 @@ class BagRecorder(Node):
         if self._ready_looks >= READY_LOOKS:
             self._gate_open = True
             self.get_logger().info(f'every other topic of `topics` matched: subscribing {last}')
-        elif (self._gate_since is not None and self.p['last_topics_timeout_s'] > 0
-              and now - self._gate_since > self.p['last_topics_timeout_s']):
+        elif (
+            self._gate_since is not None
+            and self.p['last_topics_timeout_s'] > 0
+            and now - self._gate_since > self.p['last_topics_timeout_s']
+        ):
             self._gate_open = True
-            self.get_logger().warning(f'{", ".join(missing)}: not matched with a publisher within '
-                                      f'last_topics_timeout_s = {self.p["last_topics_timeout_s"]} s; subscribing '
-                                      f'{last} anyway (the start of the run may be missing from the bag)')
+            self.get_logger().warning(
+                f'{", ".join(missing)}: not matched with a publisher within '
+                f'last_topics_timeout_s = {self.p["last_topics_timeout_s"]} s; subscribing '
+                f'{last} anyway (the start of the run may be missing from the bag)'
+            )
 
     def _discover(self) -> None:
-        """Subscribe every wanted topic that has publishers now; last_topics once the gate is open."""
+        """Subscribe every wanted topic that has publishers now; last_topics once the gate is
+        open."""
         found = []
         for topic, _types in self.get_topic_names_and_types():
             if topic in self._subs or topic in self._skipped or not self._wanted(topic):
-                if topic == CLOCK_TOPIC and self._sim_time and self._clock_sub is None and topic not in self._subs:
+                if (
+                    topic == CLOCK_TOPIC
+                    and self._sim_time
+                    and self._clock_sub is None
+                    and topic not in self._subs
+                ):
                     infos = self.get_publishers_info_by_topic(topic)
                     if infos:
                         self._clock_sub = self._io.create_subscription(
-                            import_message_type(infos[0].topic_type), topic, _no_callback,
-                            subscription_qos(infos, self._depth), raw=True)
+                            import_message_type(infos[0].topic_type),
+                            topic,
+                            _no_callback,
+                            subscription_qos(infos, self._depth),
+                            raw=True,
+                        )
                 continue
             infos = self.get_publishers_info_by_topic(topic)
-            if infos:                 # subscribers only: QoS and type unknown until a publisher shows
+            if infos:  # subscribers only: QoS and type unknown until a publisher shows
                 found.append((topic, infos))
         for topic, infos in found:
             if topic not in self._last:
@@ -272,16 +346,24 @@ class BagRecorder(Node):
             for topic, infos in found:
                 if topic in self._last:
                     self._subscribe(topic, infos)
-        if not self._ready_logged and self._gate_open and not self._others_matched() \
-                and all(t in self._subs for t in self._topics):
+        if (
+            not self._ready_logged
+            and self._gate_open
+            and not self._others_matched()
+            and all(t in self._subs for t in self._topics)
+        ):
             self._ready_logged = True
-            self.get_logger().info(f'all {len(self._topics)} topics of `topics` subscribed and matched')
+            self.get_logger().info(
+                f'all {len(self._topics)} topics of `topics` subscribed and matched'
+            )
 
     def _subscribe(self, topic: str, infos) -> None:
         type_name = infos[0].topic_type
         if len({i.topic_type for i in infos}) > 1:
-            self.get_logger().warning(f'{topic}: publishers of several types {sorted({i.topic_type for i in infos})}; '
-                                      f'recording {type_name}')
+            self.get_logger().warning(
+                f'{topic}: publishers of several types {sorted({i.topic_type for i in infos})}; '
+                f'recording {type_name}'
+            )
         try:
             msg_type = import_message_type(type_name)
             schema = message_schema(type_name)
@@ -292,19 +374,26 @@ class BagRecorder(Node):
         type_hash = str(infos[0].topic_type_hash)
         if not type_hash.startswith('RIHS01_'):
             type_hash = schema.type_hash
-        self.writer.add_topic(topic, type_name, [offered_qos(i.qos_profile) for i in infos],
-                              schema_text=schema.text, type_hash=type_hash)
+        self.writer.add_topic(
+            topic,
+            type_name,
+            [offered_qos(i.qos_profile) for i in infos],
+            schema_text=schema.text,
+            type_hash=type_hash,
+        )
         self._stamped[topic] = starts_with_stamp(schema.text, type_name)
-        self._subs[topic] = self._io.create_subscription(msg_type, topic, _no_callback,
-                                                         subscription_qos(infos, self._depth), raw=True)
+        self._subs[topic] = self._io.create_subscription(
+            msg_type, topic, _no_callback, subscription_qos(infos, self._depth), raw=True
+        )
         if topic == CLOCK_TOPIC and self._clock_sub is not None:
             self._io.destroy_subscription(self._clock_sub)
             self._clock_sub = None
         self.get_logger().info(f'recording {topic} ({type_name}, {len(infos)} publisher(s))')
 
-    # --- writing ----------------------------------------------------------------------------------
+    # --- writing ---------------------------------------------------------------------------------
     def _drain(self) -> int:
-        """Take and write what the subscriptions hold; a write error stops the recording (never the process)."""
+        """Take and write what the subscriptions hold; a write error stops the recording (never
+        the process)."""
         if self.state != 'recording':
             return 0
         try:
@@ -314,7 +403,8 @@ class BagRecorder(Node):
             return 0
 
     def _stop_recording(self, exc: OSError) -> None:
-        """The disk refused: drop the subscriptions, say so on the console and the status, keep the process."""
+        """The disk refused: drop the subscriptions, say so on the console and the status, keep
+        the process."""
         self.state = 'stopped'
         self.error = f'{exc.strerror or exc} ({type(exc).__name__}, errno {exc.errno})'
         for timer in self._timers:
@@ -323,9 +413,11 @@ class BagRecorder(Node):
             self._io.destroy_subscription(sub)
         self._subs.clear()
         self._clock_sub = None
-        self.get_logger().error(f'RECORDING STOPPED after {self.written} messages: cannot write {self.writer.path}: '
-                                f'{self.error}. The run goes on unrecorded; the bag holds what was written before '
-                                f'(finalize it with: rvd-bag repair {self.bag_dir})')
+        self.get_logger().error(
+            f'RECORDING STOPPED after {self.written} messages: cannot write {self.writer.path}: '
+            f'{self.error}. The run goes on unrecorded; the bag holds what was written before '
+            f'(finalize it with: rvd-bag repair {self.bag_dir})'
+        )
         self._publish_status()
 
     def _write_batch(self) -> int:
@@ -353,27 +445,40 @@ class BagRecorder(Node):
         self.written += n
         return n
 
-    # --- status and intrusions ----------------------------------------------------------------------
+    # --- status and intrusions -------------------------------------------------------------------
     def _on_intrusion(self, intrusion) -> None:
         if self.state == 'recording':
             try:
-                self.writer.add_metadata(f'intrusion_{len(self.guard.intrusions)}',
-                                         {k: str(v) for k, v in intrusion.as_dict().items()})
+                self.writer.add_metadata(
+                    f'intrusion_{len(self.guard.intrusions)}',
+                    {k: str(v) for k, v in intrusion.as_dict().items()},
+                )
             except OSError as exc:
                 self._stop_recording(exc)
         self._publish_status()
 
     def _publish_status(self) -> None:
-        values = {'state': self.state, 'messages': self.written, 'topics': len(self._subs),
-                  'path': str(self.writer.path), 'error': self.error, **self.guard.status_values(),
-                  'callback_errors': callback_errors(self)}
+        values = {
+            'state': self.state,
+            'messages': self.written,
+            'topics': len(self._subs),
+            'path': str(self.writer.path),
+            'error': self.error,
+            **self.guard.status_values(),
+            'callback_errors': callback_errors(self),
+        }
         level = ERROR if self.state == 'stopped' else (WARN if self.guard.intrusions else OK)
-        text = (f'recording stopped: {self.error}' if self.state == 'stopped'
-                else f'{self.state}: {self.written} messages')
+        text = (
+            f'recording stopped: {self.error}'
+            if self.state == 'stopped'
+            else f'{self.state}: {self.written} messages'
+        )
         stamp = self._sim_ns if self._sim_time else time.time_ns()
-        self._pub_status.publish(status_message(stamp, level, self.get_name(), 'recorder', text, values))
+        self._pub_status.publish(
+            status_message(stamp, level, self.get_name(), 'recorder', text, values)
+        )
 
-    # --- end --------------------------------------------------------------------------------------
+    # --- end -------------------------------------------------------------------------------------
     def close(self, interrupted: bool) -> None:
         if self.writer.closed or self.state == 'closed':
             return
@@ -382,21 +487,32 @@ class BagRecorder(Node):
             meta = self.writer.close()
         except OSError as exc:
             self.state = 'closed'
-            log(self, f'the bag could not be finalized: {exc.strerror or exc}; it holds {self.written} messages '
-                      f'up to its last complete chunk (finalize it with: rvd-bag repair {self.bag_dir})')
+            log(
+                self,
+                f'the bag could not be finalized: {exc.strerror or exc}; '
+                f'it holds {self.written} messages '
+                f'up to its last complete chunk (finalize it with: rvd-bag repair {self.bag_dir})',
+            )
             self._io.destroy_node()
             return
         self.state = 'closed'
         self._io.destroy_node()
-        counts = ', '.join(f'{t["topic_metadata"]["name"]} {t["message_count"]}'
-                           for t in meta['topics_with_message_count'])
+        counts = ', '.join(
+            f'{t["topic_metadata"]["name"]} {t["message_count"]}'
+            for t in meta['topics_with_message_count']
+        )
         usage = resource.getrusage(resource.RUSAGE_SELF)
-        log(self, f'bag closed: {meta["message_count"]} messages ({drained} taken at shutdown) in '
-                  f'{self.writer.path}: {counts or "no topics"}; cpu {usage.ru_utime + usage.ru_stime:.2f} s')
+        log(
+            self,
+            f'bag closed: {meta["message_count"]} messages ({drained} taken at shutdown) in '
+            f'{self.writer.path}: {counts or "no topics"}; '
+            f'cpu {usage.ru_utime + usage.ru_stime:.2f} s',
+        )
 
 
 def _no_callback(_data) -> None:
-    """Subscriptions of the io node are never spun: their messages are taken by BagRecorder._drain."""
+    """Subscriptions of the io node are never spun: their messages are taken by
+    BagRecorder._drain."""
 
 
 def _reception(item) -> int:
@@ -413,7 +529,9 @@ def _take_all(sub, topic, batch: list) -> None:
             return
         data, info = taken
         seq = info.get('publication_sequence_number') or 0
-        batch.append((info.get('received_timestamp') or time.time_ns(), topic, data, seq & 0xFFFFFFFF))
+        batch.append(
+            (info.get('received_timestamp') or time.time_ns(), topic, data, seq & 0xFFFFFFFF)
+        )
 
 
 def main(args=None) -> int:

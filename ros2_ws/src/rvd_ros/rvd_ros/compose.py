@@ -19,6 +19,7 @@ crash ends the recording too, and the bag then needs ``rvd-bag repair``) and its
 messages are taken and written between steps). A recorder whose disk fails stops recording
 and leaves the plant running (bag_recorder catches its own write errors).
 """
+
 from __future__ import annotations
 
 import importlib
@@ -31,7 +32,7 @@ from rvd import exitcodes
 
 from .runtime import run_nodes
 
-NODES = {                                   # executable name -> (module, class)
+NODES = {  # executable name -> (module, class)
     'plant_sim': ('plant_sim', 'PlantSim'),
     'state_estimator': ('state_estimator', 'StateEstimator'),
     'adaptive_controller': ('adaptive_controller', 'AdaptiveController'),
@@ -56,8 +57,11 @@ def main(args=None) -> int:
     names = remove_ros_args(argv)[1:]
     unknown = [n for n in names if n not in NODES]
     if not names or unknown or len(set(names)) != len(names):
-        print(f'compose: give distinct node names among {", ".join(NODES)}'
-              f'{f" (unknown: {unknown})" if unknown else ""}', file=sys.stderr)
+        print(
+            f'compose: give distinct node names among {", ".join(NODES)}'
+            f'{f" (unknown: {unknown})" if unknown else ""}',
+            file=sys.stderr,
+        )
         sys.exit(exitcodes.USAGE)
     linger = float(os.environ.get('RVD_COMPOSE_LINGER_S', LINGER_S))
     sys.exit(run_nodes([node_maker(n) for n in names], 'compose', args, linger_s=linger))

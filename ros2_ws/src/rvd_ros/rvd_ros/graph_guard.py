@@ -1,4 +1,5 @@
-"""Who is talking: every publisher of a loop topic that the run's description does not name is an intruder.
+"""Who is talking: every publisher of a loop topic that the run's description does not name is
+an intruder.
 
 rclpy 7.1.6's message info carries no publisher GID, so a message cannot be attributed to its
 sender. What ROS 2 does offer is the graph: ``get_publishers_info_by_topic`` names each
@@ -19,6 +20,7 @@ publishing on a ROS topic has no ROS node name at all). A second publisher of an
 name is an impostor once both have been there ``DUPLICATE_GRACE_S`` (a node killed and started
 again is in the graph twice until its old participant's lease ends).
 """
+
 from __future__ import annotations
 
 import time
@@ -29,7 +31,7 @@ from rvd.wire import TOPIC_TYPES
 
 _TOPIC_ROLE = {topic: role for role, topics in ROLE_TOPICS.items() for topic in topics}
 _UNKNOWN = "_NODE_NAME_UNKNOWN_"
-UNKNOWN_GRACE_S = 5.0             # a loaded machine can take seconds to tell a new node's name
+UNKNOWN_GRACE_S = 5.0  # a loaded machine can take seconds to tell a new node's name
 #: Two publishers of one node name are an impostor only if both last longer than a killed process
 #: stays in the graph (the participant lease of config/fastdds_discovery.xml, 4 s, and a margin).
 DUPLICATE_GRACE_S = 6.0
@@ -38,16 +40,23 @@ DUPLICATE_GRACE_S = 6.0
 @dataclass(frozen=True)
 class Intrusion:
     """A publisher the run's description does not name."""
+
     topic: str
-    node: str              # fully qualified node name of the publisher
-    gid: str               # hex
+    node: str  # fully qualified node name of the publisher
+    gid: str  # hex
     topic_type: str
-    t_s: float             # the node's clock [s] when it was first seen
+    t_s: float  # the node's clock [s] when it was first seen
     why: str
 
     def as_dict(self) -> dict:
-        return {"topic": self.topic, "node": self.node, "gid": self.gid, "type": self.topic_type, "t_s": self.t_s,
-                "why": self.why}
+        return {
+            "topic": self.topic,
+            "node": self.node,
+            "gid": self.gid,
+            "type": self.topic_type,
+            "t_s": self.t_s,
+            "why": self.why,
+        }
 
     def text(self) -> str:
         return f"{self.node} (gid {self.gid[:16]}…) publishes {self.topic}: {self.why}"
@@ -72,15 +81,22 @@ class GraphGuard:
         self.roles = {role: list(values[f"graph_guard.{role}"]) for role in ROLE_TOPICS}
         self.intrusions: list[Intrusion] = []
         self._seen: set[tuple[str, str]] = set()
-        self._unknown_since: dict[str, float] = {}      # gid -> wall time its node name was first unknown
-        self._duplicate_since: dict[str, float] = {}    # gid -> wall time it was first a second one of its name
-        self._adopt = False                             # the plant waits to learn its controller's name
+        self._unknown_since: dict[
+            str, float
+        ] = {}  # gid -> wall time its node name was first unknown
+        self._duplicate_since: dict[
+            str, float
+        ] = {}  # gid -> wall time it was first a second one of its name
+        self._adopt = False  # the plant waits to learn its controller's name
         self._on_intrusion = on_intrusion
         if self.policy != "off":
-            self._timer = node.create_timer(values["graph_guard.period_s"], self.look, clock=_steady())
+            self._timer = node.create_timer(
+                values["graph_guard.period_s"], self.look, clock=_steady()
+            )
 
     def adopt_controller(self) -> str | None:
-        """The plant's handshake was answered: the one node publishing the controller's topic is the controller.
+        """The plant's handshake was answered: the one node publishing the controller's topic is
+        the controller.
 
         Returns its name once the graph knows it (until then the at-most-one rule stands and a
         later look adopts it); None when the role was named already or several publish.
@@ -95,7 +111,7 @@ class GraphGuard:
         infos = self.node.get_publishers_info_by_topic(topic)
         names = {_fqn(i.node_namespace, i.node_name) for i in infos}
         if len(names) != 1 or any(i.node_name == _UNKNOWN for i in infos):
-            return None                               # not yet known, or not one: the guard's rules decide
+            return None  # not yet known, or not one: the guard's rules decide
         self._adopt = False
         self.roles["controller"] = [names.pop()]
         self.node.get_logger().info(f"the controller of this run: {self.roles['controller'][0]}")
@@ -118,7 +134,7 @@ class GraphGuard:
                 if info.node_name == _UNKNOWN:
                     first = self._unknown_since.setdefault(gid, wall)
                     if wall - first < UNKNOWN_GRACE_S:
-                        continue                      # discovery has not told its node's name yet
+                        continue  # discovery has not told its node's name yet
                     why = f"a publisher of no known ROS node for {UNKNOWN_GRACE_S:g} s"
                 per_node[fqn] = per_node.get(fqn, 0) + 1
                 if why:
@@ -130,8 +146,11 @@ class GraphGuard:
                 elif per_node[fqn] > 1:
                     first = self._duplicate_since.setdefault(gid, wall)
                     if wall - first < DUPLICATE_GRACE_S:
-                        continue                      # maybe a restarted node whose old self has not left yet
-                    why = f"a second publisher of node {fqn} for {DUPLICATE_GRACE_S:g} s (two nodes of one name)"
+                        continue  # maybe a restarted node whose old self has not left yet
+                    why = (
+                        f"a second publisher of node {fqn} for {DUPLICATE_GRACE_S:g} s "
+                        "(two nodes of one name)"
+                    )
                 elif not allowed and len(per_node) > 1:
                     why = f"a second {role} (this run has one: {next(iter(per_node))})"
                 if why and (topic, gid) not in self._seen:
@@ -139,17 +158,24 @@ class GraphGuard:
                     new.append(Intrusion(topic, fqn, gid, info.topic_type, now, why))
         for i in new:
             self.intrusions.append(i)
-            self.node.get_logger().error(f"INTRUDER on the loop: {i.text()} (graph_guard.policy: {self.policy})")
+            self.node.get_logger().error(
+                f"INTRUDER on the loop: {i.text()} (graph_guard.policy: {self.policy})"
+            )
             if self._on_intrusion is not None:
                 self._on_intrusion(i)
         return new
 
     def status_values(self) -> dict:
         """For the node's status: how many, and the first few by name."""
-        return {"intrusions": len(self.intrusions),
-                "intruders": ", ".join(sorted({f"{i.node} on {i.topic}" for i in self.intrusions}))[:1000]}
+        return {
+            "intrusions": len(self.intrusions),
+            "intruders": ", ".join(sorted({f"{i.node} on {i.topic}" for i in self.intrusions}))[
+                :1000
+            ],
+        }
 
 
 def _steady():
     from rclpy.clock import Clock, ClockType
+
     return Clock(clock_type=ClockType.STEADY_TIME)

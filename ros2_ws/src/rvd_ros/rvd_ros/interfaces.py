@@ -1,4 +1,6 @@
-"""The rclpy QoS profiles of the wire interface (the names, types and QoS numbers are rvd.wire's)."""
+"""The rclpy QoS profiles of the wire interface (the names, types and QoS numbers are
+rvd.wire's)."""
+
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from rvd import wire
@@ -6,9 +8,12 @@ from rvd import wire
 
 def qos_profile(spec: dict) -> QoSProfile:
     """An rclpy QoSProfile from rvd.wire's plain description of one."""
-    return QoSProfile(reliability=ReliabilityPolicy[spec["reliability"].upper()],
-                      history=HistoryPolicy[spec["history"].upper()], depth=int(spec["depth"]),
-                      durability=DurabilityPolicy[spec["durability"].upper()])
+    return QoSProfile(
+        reliability=ReliabilityPolicy[spec["reliability"].upper()],
+        history=HistoryPolicy[spec["history"].upper()],
+        depth=int(spec["depth"]),
+        durability=DurabilityPolicy[spec["durability"].upper()],
+    )
 
 
 #: The loop topics (target, truth, estimate, wrench, statuses).

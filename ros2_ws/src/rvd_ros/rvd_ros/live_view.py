@@ -109,7 +109,9 @@ class _SdkLog(logging.Handler):
                 reason = (
                     'invalid_message'
                     if 'Invalid message' in text
-                    else 'handshake_failed' if 'handshake' in text else 'client_error'
+                    else 'handshake_failed'
+                    if 'handshake' in text
+                    else 'client_error'
                 )
                 c.refusals.count(reason, text)
 

@@ -7,6 +7,7 @@ read-only (read once at start-up) with dynamic typing, so ``400000`` and ``40000
 accepted where the scenario wants a number. ROS parameter files cannot type an empty list
 (``K1: []`` arrives as "not set"): it is read as the empty list.
 """
+
 from __future__ import annotations
 
 from typing import Any
@@ -19,27 +20,41 @@ from .rclpy_private import parameter_overrides
 
 
 def read_parameters(node, own: dict[str, NodeParameter]) -> tuple[ScenarioConfig, dict[str, Any]]:
-    """(scenario, {own and graph_guard.* parameter: value}) of ``node``; declares them all; ConfigError on any bad one."""
+    """(scenario, {own and graph_guard.* parameter: value}) of ``node``; declares them all;
+    ConfigError on any bad one."""
     from rcl_interfaces.msg import ParameterDescriptor
     from rclpy.parameter import Parameter
 
     cfg, values = check_values(node.get_name(), own, parameter_overrides(node))
-    budget.check(cfg, force=True)          # a node refuses what cannot fit in memory; long is the launcher's call
+    budget.check(
+        cfg, force=True
+    )  # a node refuses what cannot fit in memory; long is the launcher's call
     ro = ParameterDescriptor(read_only=True, dynamic_typing=True)
     for name, v in cfg.flat_parameters().items():
-        if v == []:   # an empty list has no ROS type: declared as an unset double array
-            node.declare_parameter(name, Parameter.Type.DOUBLE_ARRAY, ParameterDescriptor(read_only=True),
-                                   ignore_override=True)
+        if v == []:  # an empty list has no ROS type: declared as an unset double array
+            node.declare_parameter(
+                name,
+                Parameter.Type.DOUBLE_ARRAY,
+                ParameterDescriptor(read_only=True),
+                ignore_override=True,
+            )
         else:
             node.declare_parameter(name, v, ro, ignore_override=True)
     table = {**COMMON_PARAMETERS, **own}
     for name, spec in table.items():
         v = values[name]
         if v == [] and isinstance(spec.default, list):
-            node.declare_parameter(name, Parameter.Type.STRING_ARRAY,
-                                   ParameterDescriptor(read_only=True, description=spec.description),
-                                   ignore_override=True)
+            node.declare_parameter(
+                name,
+                Parameter.Type.STRING_ARRAY,
+                ParameterDescriptor(read_only=True, description=spec.description),
+                ignore_override=True,
+            )
             continue
-        node.declare_parameter(name, v, ParameterDescriptor(read_only=True, description=spec.description),
-                               ignore_override=True)
+        node.declare_parameter(
+            name,
+            v,
+            ParameterDescriptor(read_only=True, description=spec.description),
+            ignore_override=True,
+        )
     return cfg, values

@@ -6,29 +6,32 @@ the timer slots missed because a tick came a whole period or more late (overruns
 simulation then falls behind the wall clock, ``behind_s``), and the time spent inside a tick.
 The command watchdog itself is ROS-free (:class:`rvd.safety.CommandWatchdog`).
 """
+
 from __future__ import annotations
 
 import math
 
 
 class LoopStats:
-    """Period jitter, overruns and tick compute time of a timer of nominal period ``period_s`` [s]."""
+    """Period jitter, overruns and tick compute time of a timer of nominal period
+    ``period_s`` [s]."""
 
     def __init__(self, period_s: float):
         self.period_ns = int(round(period_s * 1e9))
         self.ticks = 0
-        self.overruns = 0               # timer slots missed (a tick >= 1.5 periods after the previous one)
-        self.jitter_max_s = 0.0         # largest |interval - period| [s]
+        self.overruns = 0  # timer slots missed (a tick >= 1.5 periods after the previous one)
+        self.jitter_max_s = 0.0  # largest |interval - period| [s]
         self._jitter_sq = 0.0
         self.window_jitter_max_s = 0.0  # the same since the last status
-        self.compute_max_s = 0.0        # longest time spent in a tick [s]
+        self.compute_max_s = 0.0  # longest time spent in a tick [s]
         self._compute_sum = 0.0
-        self._t0 = None                 # first tick [ns]
+        self._t0 = None  # first tick [ns]
         self._last = None
         self.last_interval_s = math.nan
 
     def tick(self, now_ns: int) -> float:
-        """A tick of the timer at ``now_ns`` (monotonic); returns its interval from the previous one [s]."""
+        """A tick of the timer at ``now_ns`` (monotonic); returns its interval from the previous
+        one [s]."""
         if self._last is None:
             self.start(now_ns)
             return math.nan
@@ -69,10 +72,16 @@ class LoopStats:
         return (now_ns - self._t0 - self.ticks * self.period_ns) / 1e9
 
     def values(self, now_ns: int) -> dict:
-        out = {'period_nominal_s': self.period_ns / 1e9, 'period_last_s': self.last_interval_s,
-               'jitter_rms_s': self.jitter_rms_s, 'jitter_max_s': self.jitter_max_s,
-               'jitter_max_window_s': self.window_jitter_max_s, 'overruns': self.overruns,
-               'tick_compute_mean_s': self.compute_mean_s, 'tick_compute_max_s': self.compute_max_s,
-               'behind_s': self.behind_s(now_ns)}
+        out = {
+            'period_nominal_s': self.period_ns / 1e9,
+            'period_last_s': self.last_interval_s,
+            'jitter_rms_s': self.jitter_rms_s,
+            'jitter_max_s': self.jitter_max_s,
+            'jitter_max_window_s': self.window_jitter_max_s,
+            'overruns': self.overruns,
+            'tick_compute_mean_s': self.compute_mean_s,
+            'tick_compute_max_s': self.compute_max_s,
+            'behind_s': self.behind_s(now_ns),
+        }
         self.window_jitter_max_s = 0.0
         return out

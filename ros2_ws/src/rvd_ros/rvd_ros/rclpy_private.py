@@ -10,6 +10,7 @@
 ``tests/test_ros_conversions.py::test_private_rclpy_adapter`` exercises both on a real node and
 fails loudly when a new rclpy changes them.
 """
+
 from __future__ import annotations
 
 
@@ -20,8 +21,13 @@ def parameter_overrides(node) -> dict:
     try:
         overrides = node._parameter_overrides
     except AttributeError as exc:  # pragma: no cover - a new rclpy
-        raise RuntimeError("rclpy changed: Node._parameter_overrides is gone (see rvd_ros.rclpy_private)") from exc
-    return {name: ([] if p.type_ == Parameter.Type.NOT_SET else p.value) for name, p in overrides.items()}
+        raise RuntimeError(
+            "rclpy changed: Node._parameter_overrides is gone (see rvd_ros.rclpy_private)"
+        ) from exc
+    return {
+        name: ([] if p.type_ == Parameter.Type.NOT_SET else p.value)
+        for name, p in overrides.items()
+    }
 
 
 def take(subscription):
@@ -29,6 +35,7 @@ def take(subscription):
     try:
         take_message = subscription.handle.take_message
     except AttributeError as exc:  # pragma: no cover - a new rclpy
-        raise RuntimeError("rclpy changed: Subscription.handle.take_message is gone (see rvd_ros.rclpy_private)") \
-            from exc
+        raise RuntimeError(
+            "rclpy changed: Subscription.handle.take_message is gone (see rvd_ros.rclpy_private)"
+        ) from exc
     return take_message(subscription.msg_type, True)

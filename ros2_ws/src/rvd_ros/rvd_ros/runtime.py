@@ -1,4 +1,5 @@
-"""The ``main`` shared by the nodes: init, parameters, spin, clean shutdown, exit code; guarded callbacks.
+"""The ``main`` shared by the nodes: init, parameters, spin, clean shutdown, exit code; guarded
+callbacks.
 
 Exit codes (rvd.exitcodes): 0 normal end or SIGINT/SIGTERM; 2 invalid parameters or arguments
 (the message names the parameter); other values as the node sets them (the plant: 3 no
@@ -15,6 +16,7 @@ neither runs timers nor returns on SIGINT, whereas ``spin_once`` with a timeout
 does both (rclpy's signal handler shuts the context down, spin_once raises
 ExternalShutdownException).
 """
+
 from __future__ import annotations
 
 import sys
@@ -31,7 +33,8 @@ from rvd.refusals import Refusals
 
 
 def guarded(node, fn, what: str):
-    """``fn`` as a callback that never raises: an exception is counted (:func:`callback_errors`) and logged."""
+    """``fn`` as a callback that never raises: an exception is counted (:func:`callback_errors`)
+    and logged."""
     errors = getattr(node, "_rvd_callback_errors", None)
     if errors is None:
         errors = node._rvd_callback_errors = Refusals()
@@ -41,9 +44,12 @@ def guarded(node, fn, what: str):
             return fn(*args)
         except Exception as exc:  # noqa: BLE001 - a hostile message must never stop the node
             if errors.count(what, f"{type(exc).__name__}: {exc}"):
-                node.get_logger().error(f"{what}: {type(exc).__name__}: {exc} (counted as callback_errors; the "
-                                        f"node goes on)\n{traceback.format_exc(limit=6)}")
+                node.get_logger().error(
+                    f"{what}: {type(exc).__name__}: {exc} (counted as callback_errors; the "
+                    f"node goes on)\n{traceback.format_exc(limit=6)}"
+                )
             return None
+
     return callback
 
 
@@ -54,7 +60,8 @@ def callback_errors(node) -> int:
 
 
 def log(node, text: str) -> None:
-    """Info log that still prints once the context is shut down (after SIGINT); a full log disk is not an error."""
+    """Info log that still prints once the context is shut down (after SIGINT); a full log disk
+    is not an error."""
     if rclpy.ok():
         node.get_logger().info(text)
     else:
@@ -65,7 +72,8 @@ def log(node, text: str) -> None:
 
 
 def _flush_quietly() -> None:
-    """The log file may be on a full disk: what cannot be written is lost, the exit code is the node's."""
+    """The log file may be on a full disk: what cannot be written is lost, the exit code is the
+    node's."""
     for stream in (sys.stdout, sys.stderr):
         try:
             stream.flush()
@@ -74,7 +82,8 @@ def _flush_quietly() -> None:
 
 
 def run(make_node, name: str, args=None) -> int:
-    """Create the node with ``make_node()`` and spin it until it sets ``exit_code`` or is signalled."""
+    """Create the node with ``make_node()`` and spin it until it sets ``exit_code`` or is
+    signalled."""
     return run_nodes([make_node], name, args)
 
 
@@ -113,11 +122,13 @@ def run_nodes(makers, name: str, args=None, linger_s: float = 0.0) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         interrupted = True
     except Exception:
-        interrupted = True      # a node failed: the others close as if stopped (the plant saves its run so far)
+        interrupted = (
+            True  # a node failed: the others close as if stopped (the plant saves its run so far)
+        )
         raise
     finally:
         errors = []
-        for node in nodes:                  # every node is closed, whatever another one raises
+        for node in nodes:  # every node is closed, whatever another one raises
             try:
                 node.close(interrupted)
             except Exception as exc:  # noqa: BLE001 - re-raised below, once all are closed

@@ -1,9 +1,11 @@
-"""The ``diagnostic_msgs/DiagnosticArray`` statuses every node of the run publishes (docs/interfaces.md).
+"""The ``diagnostic_msgs/DiagnosticArray`` statuses every node of the run publishes
+(docs/interfaces.md).
 
 One ``DiagnosticStatus``: ``name`` the node, ``hardware_id`` what it stands for, ``level`` OK /
 WARN / ERROR, a one-line ``message`` and ``values`` as strings (floats as ``repr`` so they parse
 back exactly, booleans ``true``/``false``).
 """
+
 from __future__ import annotations
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -26,10 +28,19 @@ def text(v) -> str:
     return str(v)
 
 
-def status_message(stamp_ns: int, level, name: str, hardware_id: str, message: str, values: dict) -> DiagnosticArray:
+def status_message(
+    stamp_ns: int, level, name: str, hardware_id: str, message: str, values: dict
+) -> DiagnosticArray:
     """A DiagnosticArray of one status with ``values`` as strings."""
     msg = DiagnosticArray()
     set_stamp(msg.header.stamp, stamp_ns)
-    msg.status = [DiagnosticStatus(level=level, name=name, message=message, hardware_id=hardware_id,
-                                   values=[KeyValue(key=k, value=text(v)) for k, v in values.items()])]
+    msg.status = [
+        DiagnosticStatus(
+            level=level,
+            name=name,
+            message=message,
+            hardware_id=hardware_id,
+            values=[KeyValue(key=k, value=text(v)) for k, v in values.items()],
+        )
+    ]
     return msg
