@@ -298,6 +298,11 @@ def test_diverging_raising_and_overlong_runs_are_recorded_and_the_campaign_compl
             {"base": {"/**": {"ros__parameters": {"scenario": {"spacecraft": {"mass_kg": -1}}}}}},
             "scenario.spacecraft.mass_kg: must be > 0",
         ),
+        (   # a node section only the DDS run reads: checked all the same (demo.sh --config of an extracted run)
+            {"base": {"/**": {"ros__parameters": {"scenario": {}}},
+                      "plant_sim": {"ros__parameters": {"mode": "lockstpe"}}}},
+            "plant_sim: mode: must be one of lockstep, realtime",
+        ),
     ],
 )
 def test_hostile_campaign_files_are_refused_before_any_run(tmp_path, capsys, change, message):

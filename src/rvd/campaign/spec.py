@@ -31,9 +31,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from ..config import ConfigError, ScenarioConfig, scenario_section
+from ..config import ConfigError, ScenarioConfig
 from ..metrics import METRIC_KEYS
 from ..nodeparams import LoopConfig, loop_from_parameter_file
+from ..system.params import check_parameter_file
 from ..yamlio import YamlError
 from ..yamlio import load as load_yaml
 from .dists import Distribution, parse_distribution
@@ -139,7 +140,7 @@ def parse_campaign(doc: Any, root: Path, name: str = "<campaign>") -> Campaign:
     runs = _int(doc.get("runs", 100), f"{name}: runs", 1, MAX_RUNS)
     seed = _int(doc.get("seed", 0), f"{name}: seed", 0, 2**63 - 1)
     base_doc = _base_document(doc.get("base"), root, name)
-    cfg = ScenarioConfig.from_dict(scenario_section(base_doc, f"{name}: base"))
+    cfg = check_parameter_file(base_doc, f"{name}: base")      # every node section, by the nodes' own tables
     loop = loop_from_parameter_file(base_doc, f"{name}: base")
     scen = cfg.to_dict()
     disp_doc = doc.get("dispersions") or {}

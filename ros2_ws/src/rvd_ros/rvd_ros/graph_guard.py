@@ -81,12 +81,9 @@ class GraphGuard:
         self.roles = {role: list(values[f"graph_guard.{role}"]) for role in ROLE_TOPICS}
         self.intrusions: list[Intrusion] = []
         self._seen: set[tuple[str, str]] = set()
-        self._unknown_since: dict[
-            str, float
-        ] = {}  # gid -> wall time its node name was first unknown
-        self._duplicate_since: dict[
-            str, float
-        ] = {}  # gid -> wall time it was first a second one of its name
+        # gid -> wall time its node name was first unknown / it was first a second one of its name
+        self._unknown_since: dict[str, float] = {}
+        self._duplicate_since: dict[str, float] = {}
         self._adopt = False  # the plant waits to learn its controller's name
         self._on_intrusion = on_intrusion
         if self.policy != "off":

@@ -181,13 +181,14 @@ class PlantSim(Node):
             self._truth.encode(ns, plant.x),
         )
         self._retries = 0
-        self._sent_ns = time.perf_counter_ns()
-        self._send_step()
+        self._send_step(first=True)
 
-    def _send_step(self) -> None:
+    def _send_step(self, first: bool = False) -> None:
         clock, target, truth = self._step_bytes
         self._pub_clock.publish(clock)
         self._pub_target.publish(target)
+        if first:  # the cycle time runs from the truth's first publish (docs/interfaces.md)
+            self._sent_ns = time.perf_counter_ns()
         self._pub_truth.publish(truth)
 
     # --- start-up ---------------------------------------------------------------
