@@ -19,7 +19,9 @@ ExternalShutdownException).
 
 from __future__ import annotations
 
+import os
 import sys
+import threading
 import time
 import traceback
 
@@ -104,6 +106,7 @@ def run_nodes(makers, name: str, args=None, linger_s: float = 0.0) -> int:
     nodes = []
     interrupted = False
     code = 0
+    executor = None
     try:
         executor = EventsExecutor()
         for make_node in makers:
@@ -133,10 +136,34 @@ def run_nodes(makers, name: str, args=None, linger_s: float = 0.0) -> int:
                 node.close(interrupted)
             except Exception as exc:  # noqa: BLE001 - re-raised below, once all are closed
                 errors.append(exc)
-            finally:
-                node.destroy_node()
+        # everything is written; tearing the middleware down can still hang (seen once in ~400
+        # runs: a node stuck after close() until SIGKILL): exit anyway after TEARDOWN_S
+        done = _exit_if_stuck(exitcodes.FAILURE if errors else code)
+        if executor is not None:
+            executor.shutdown(timeout_sec=1.0)  # before the nodes go (rclpy's order)
+        for node in nodes:
+            node.destroy_node()
         rclpy.try_shutdown()
         _flush_quietly()
+        done.set()
         if errors:
             raise errors[0]
     return code
+
+
+TEARDOWN_S = 3.0
+
+
+def _exit_if_stuck(code: int) -> threading.Event:
+    """A watchdog of the teardown: ``os._exit(code)`` unless the returned event is set within
+    TEARDOWN_S (the launcher's SIGINT grace is 5 s: a stuck node still ends with its own code)."""
+    done = threading.Event()
+
+    def watch() -> None:
+        if not done.wait(TEARDOWN_S):
+            print(f'teardown did not finish within {TEARDOWN_S} s: exiting', file=sys.stderr)
+            _flush_quietly()
+            os._exit(code)
+
+    threading.Thread(target=watch, name='teardown-watchdog', daemon=True).start()
+    return done
