@@ -7,7 +7,7 @@
   what its subscriptions hold in batches, with no wake-up per message): ``Subscription.handle
   .take_message``.
 
-``tests/test_ros_conversions.py::test_private_rclpy_adapter`` exercises both on a real node and
+``tests/test_codec.py::test_private_rclpy_adapter`` exercises both on a real node and
 fails loudly when a new rclpy changes them.
 """
 
