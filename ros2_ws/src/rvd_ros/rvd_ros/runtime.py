@@ -136,8 +136,8 @@ def run_nodes(makers, name: str, args=None, linger_s: float = 0.0) -> int:
                 node.close(interrupted)
             except Exception as exc:  # noqa: BLE001 - re-raised below, once all are closed
                 errors.append(exc)
-        # everything is written; tearing the middleware down can still hang (seen once in ~400
-        # runs: a node stuck after close() until SIGKILL): exit anyway after TEARDOWN_S
+        # everything is written; tearing the middleware down can still hang (seen once in a full
+        # test run: a node stuck after close() until SIGKILL): exit anyway after TEARDOWN_S
         done = _exit_if_stuck(exitcodes.FAILURE if errors else code)
         if executor is not None:
             executor.shutdown(timeout_sec=1.0)  # before the nodes go (rclpy's order)
