@@ -17,7 +17,7 @@ import yaml
 
 from .config import ConfigError, parameter_sections, unflatten
 from .estimation import EstimatorConfig
-from .system.params import ESTIMATOR_PARAMETERS, PLANT_PARAMETERS, estimator_config
+from .system.params import ESTIMATOR_PARAMETERS, PLANT_PARAMETERS, checked_value, estimator_config
 
 #: The plant parameters that change the in-process loop (their defaults and checks: PLANT_PARAMETERS).
 PLANT_KEYS = ("command_lag_s", "timeout_policy", "watchdog_periods")
@@ -67,13 +67,7 @@ def _name(prefix: str, key: str) -> str:
 
 def _checked(table: dict, param: str, v, label: str):
     """``v`` checked by the node table's own rule for ``param`` (rvd.system.params: one validator)."""
-    spec = table[param]
-    if isinstance(spec.default, float) and isinstance(v, int) and not isinstance(v, bool):
-        v = float(v)
-    err = spec.check(v)
-    if err:
-        raise ConfigError(f"{label}: {err}")
-    return v
+    return checked_value(table[param], v, label)
 
 
 def estimator_from_dict(d: dict, prefix: str = "estimator") -> EstimatorConfig:

@@ -113,12 +113,10 @@ def description_from_args(args) -> RunDescription:
     from ..cli.sim import scenario_from_args
 
     controller = args.controller if args.controller in CONTROLLERS else "adaptive"
+    cfg = scenario_from_args(args)                   # reads and checks every section of --config
     base = {}
-    if args.config is not None:
-        doc = read_parameter_file(args.config)
-        check_parameter_file(doc, str(args.config))
-        base = node_sections(doc)                  # the file's node sections reach the nodes (lose to options)
-    cfg = scenario_from_args(args)
+    if args.config is not None:                      # its node sections reach the nodes (lose to options)
+        base = node_sections(read_parameter_file(args.config))
     if not args.speed_factor > 0:
         raise ValueError("--speed-factor must be > 0")
     for name in ("lockstep_timeout", "startup_timeout", "timeout"):

@@ -351,14 +351,19 @@ def check_values(node: str, own: dict[str, NodeParameter], given: dict[str, Any]
                               + (f" (did you mean {hint[0]!r}?)" if hint else f" (its own: {known})"))
     cfg = ScenarioConfig.from_dict(unflatten(flat))
     for name, spec in table.items():
-        v = values.get(name, spec.default)
-        if isinstance(spec.default, float) and isinstance(v, int) and not isinstance(v, bool):
-            v = float(v)
-        err = spec.check(v)
-        if err:
-            raise ConfigError(f"{name}: {err}")
-        values[name] = v
+        values[name] = checked_value(spec, values.get(name, spec.default), name)
     return cfg, values
+
+
+def checked_value(spec: NodeParameter, v, label: str):
+    """``v`` by ``spec``'s rule (an integer where a float is the default is taken as that float);
+    ConfigError ``label: why`` otherwise."""
+    if isinstance(spec.default, float) and isinstance(v, int) and not isinstance(v, bool):
+        v = float(v)
+    err = spec.check(v)
+    if err:
+        raise ConfigError(f"{label}: {err}")
+    return v
 
 
 def flatten_section(params: dict, prefix: str = "") -> dict[str, Any]:
