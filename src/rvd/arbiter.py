@@ -13,9 +13,12 @@ serve step k: the newest not yet taken. Per step the arbiter records a :class:`S
 Refusals (counted per reason in :attr:`CommandArbiter.refusals`, never applied):
 ``non_finite``; ``off_grid`` (a stamp that is no step's); ``future`` (a step not reached yet);
 ``stale`` (older than the window, or than a command already taken); ``conflict`` (a second,
-*different* command for a stamp already taken: evidence of a second source); ``duplicate``
-(the same command again, e.g. an answer to the repeated start-up step: benign, not applied
-twice).
+*different* command for a stamp already taken: evidence of a second source). The same command
+again for a stamp already taken (e.g. the answer to the repeated start-up step) is no refusal:
+it is counted as ``repeated_commands`` and not applied twice.
+
+Every offered command is counted in exactly one of ``accepted_commands``, ``repeated_commands``
+and the refusals (``refused_commands_total``).
 """
 from __future__ import annotations
 
@@ -39,6 +42,7 @@ class Verdict(Enum):
     """What became of an offered command."""
     APPLY = "apply"        # lockstep: apply it now over step k (the step is answered)
     TAKEN = "taken"        # realtime: taken, held from now on
+    REPEAT = "repeat"      # the command already taken for its stamp, again: counted, not applied twice
     REFUSED = "refused"    # see CommandArbiter.refusals / last_reason
 
 
@@ -69,7 +73,8 @@ class CommandArbiter:
         self._latest = -1                                  # stamp index of the newest command taken
         self._u_last = np.zeros(6)                         # applied over the previous step
         self._u_latest = np.zeros(6)                       # realtime: the newest command taken (held)
-        self.counters = dict(timeouts=0, late_commands=0, late_taken_commands=0, clipped_commands=0)
+        self.counters = dict(accepted_commands=0, repeated_commands=0, timeouts=0, late_commands=0,
+                             late_taken_commands=0, clipped_commands=0)
         from .refusals import Refusals
         self.refusals = Refusals()
         self.last_reason = ""
@@ -78,10 +83,14 @@ class CommandArbiter:
     def offer(self, k: int, stamp_ns: int, u) -> Verdict:
         """A command stamped ``stamp_ns`` arrives while step ``k`` is open (lockstep: awaited)."""
         reason = self._refusal(k, int(stamp_ns), u)
+        if reason == "repeat":
+            self.counters["repeated_commands"] += 1
+            return Verdict.REPEAT
         if reason is not None:
             self.last_reason = reason
             self.refusals.count(reason)
             return Verdict.REFUSED
+        self.counters["accepted_commands"] += 1
         i = int(stamp_ns) // self.T_ns
         u = np.array(u, dtype=float)
         self._taken[i] = True
@@ -110,7 +119,7 @@ class CommandArbiter:
         if i > k:
             return "future"
         if self._taken[i]:
-            return "duplicate" if np.array_equal(self._taken_u[i], np.asarray(u, float)) else "conflict"
+            return "repeat" if np.array_equal(self._taken_u[i], np.asarray(u, float)) else "conflict"
         if i <= self._latest:
             return "stale"
         if self.mode == "lockstep" and not (i >= k - self.lag and self.state[k] == StepState.NONE):

@@ -57,6 +57,7 @@ class PlantRun:
         self.status_seen = np.zeros(K + 1, dtype=bool)
         self.status_refusals = Refusals()
         self.statuses_received = 0
+        self.statuses_repeated = 0                       # the same status of a stamp again
         self.diverged = ""
 
     @property
@@ -89,6 +90,7 @@ class PlantRun:
         if reason != "repeat":
             self.status_refusals.count(reason)
             return reason
+        self.statuses_repeated += 1
         return None
 
     def _status_refusal(self, stamp_ns: int, values: dict) -> str | None:
@@ -125,7 +127,8 @@ class PlantRun:
                    command_received=a.received[:n], period_s=self.period_s[:n], steps=n, steps_planned=self.K,
                    complete=n == self.K, timeout_policy=a.policy, control_period_s=self.T,
                    diverged=self.diverged, diverged_at_s=n * self.T_ns / 1e9 if self.diverged else float("nan"),
-                   statuses_received=self.statuses_received, scenario_yaml=self.cfg.to_yaml())
+                   statuses_received=self.statuses_received, statuses_repeated=self.statuses_repeated,
+                   scenario_yaml=self.cfg.to_yaml())
         out.update(a.values())
         out.update(self.status_refusals.values("refused_status_"))
         return out

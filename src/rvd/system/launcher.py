@@ -551,7 +551,7 @@ def summary_lines(outcome: RunOutcome) -> list[str]:
         lines.append(f"cycle (state published -> wrench back) median {np.median(cyc):.2f} ms, "
                      f"p99 {np.percentile(cyc, 99):.2f} ms")
     for i in outcome.intrusions:
-        lines.append(f"INTRUDED: node {i['node']!r} published {i['topic']} (first seen at t = {i['t_s']:g} s)")
+        lines.append(f"INTRUDED: node {i['node']!r} published {i['topic']} (named at t = {i['t_s']:g} s)")
     if outcome.diverged:
         lines.append(f"DIVERGED at t = {r['diverged_at_s']:g} s: {outcome.diverged}")
     if not r["complete"] and not outcome.interrupted:

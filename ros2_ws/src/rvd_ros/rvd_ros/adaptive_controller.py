@@ -60,7 +60,7 @@ from rvd.wire import (
 from .graph_guard import GraphGuard
 from .interfaces import LOOP_QOS
 from .params import read_parameters
-from .runtime import callback_errors, guarded, log, run
+from .runtime import callback_errors, guarded, log, run, taken
 from .status import set_stamp
 
 TARGET_BUFFER = 256  # target odometries kept for matching stamps (delayed estimates too)
@@ -87,7 +87,8 @@ TARGET_REASONS = (
 # a target further ahead of the node's clock is another source's (it would block the real ones)
 TARGET_MAX_FUTURE_S = 1.0
 COUNTER_KEYS = (
-    ('answered', 'repeated', 'accepted')
+    ('answered', 'repeated', 'accepted', 'taken_estimate', 'new_estimates', 'waiting_repeats')
+    + ('inactive_estimates', 'taken_target', 'new_targets', 'repeated_targets')
     + tuple(f'refused_{r}' for r in ESTIMATE_REASONS)
     + ('refused_total', 'missed_estimates', 'unanswered_no_target')
     + tuple(f'refused_target_{r}' for r in TARGET_REASONS)
@@ -135,6 +136,10 @@ class AdaptiveController(LifecycleNode):
         self.target_refusals = Refusals()
         self._log_limit = Refusals()
         self.answered = self.repeated = self.missed = self.unanswered_no_target = 0
+        # every estimate taken is one of: inactive, refused, repeated, waiting repeat, new; every
+        # target one of: refused, repeated, new (taken_* = their sum, docs/interfaces.md)
+        self.inactive_estimates = self.waiting_repeats = self.new_estimates = 0
+        self.new_targets = self.repeated_targets = 0
         self.saturated_steps = self.non_finite_outputs = 0
         self._t_counters = 0.0
         self._counters_mark = None
@@ -243,6 +248,7 @@ class AdaptiveController(LifecycleNode):
         self.get_logger().info('active: answering estimates')
         latest, self._inactive_latest = self._inactive_latest, None
         if latest is not None:
+            self.inactive_estimates -= 1  # taken once: its outcome is now the answer's
             self._on_estimate(latest)  # the estimate the plant may be waiting for now
         return ret
 
@@ -317,13 +323,16 @@ class AdaptiveController(LifecycleNode):
                 self._refuse_target(
                     'conflict', f'a second, different target for t = {ns_to_seconds(stamp)} s'
                 )
-            return  # the same again (a repeated step)
+            else:
+                self.repeated_targets += 1  # the same again (a repeated step)
+            return
         if self._targets and stamp < next(reversed(self._targets)):
             self._refuse_target(
                 'backwards', f'target stamp {ns_to_seconds(stamp)} s is before the newest one'
             )
             return
         self._targets[stamp] = tgt
+        self.new_targets += 1
         while len(self._targets) > TARGET_BUFFER:
             self._targets.popitem(last=False)
         pending = self._pending.pop(stamp, None)
@@ -336,6 +345,7 @@ class AdaptiveController(LifecycleNode):
 
     def _on_estimate(self, data) -> None:
         if not self._active:
+            self.inactive_estimates += 1
             self._inactive_latest = data
             return
         try:
@@ -369,7 +379,10 @@ class AdaptiveController(LifecycleNode):
                     'conflict',
                     f'a second, different estimate for t = {ns_to_seconds(stamp)} s: refused',
                 )
+            else:
+                self.waiting_repeats += 1  # the same estimate again, still waiting for its target
             return
+        self.new_estimates += 1
         x = relative_state_from_fields(v[0:3], v[3:7], v[7:10], v[10:13])
         tgt = self._targets.get(stamp)
         if tgt is not None:
@@ -434,6 +447,7 @@ class AdaptiveController(LifecycleNode):
     # --- status -----------------------------------------------------------------
     def counters(self) -> dict:
         g = self.admission.guard
+        taken_counts = taken(self)
         counts = self.admission.refusals.counts + self.decode_refusals.counts
         refused = {f'refused_{r}': counts.get(r, 0) for r in ESTIMATE_REASONS}
         target = {
@@ -443,6 +457,13 @@ class AdaptiveController(LifecycleNode):
             'answered': self.answered,
             'repeated': self.repeated,
             'accepted': g.accepted,
+            'taken_estimate': taken_counts.get('taken_estimate', 0),
+            'new_estimates': self.new_estimates,
+            'waiting_repeats': self.waiting_repeats,
+            'inactive_estimates': self.inactive_estimates,
+            'taken_target': taken_counts.get('taken_target', 0),
+            'new_targets': self.new_targets,
+            'repeated_targets': self.repeated_targets,
             **refused,
             'refused_total': sum(refused.values()),
             'missed_estimates': self.missed,

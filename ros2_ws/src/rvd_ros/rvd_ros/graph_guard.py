@@ -45,8 +45,10 @@ class Intrusion:
     node: str  # fully qualified node name of the publisher
     gid: str  # hex
     topic_type: str
-    t_s: float  # the node's clock [s] when it was first seen
+    t_s: float  # the node's clock [s] when it was named
     why: str
+    looks_before: int = 0  # looks that showed it (named) before the one that named it
+
 
     def as_dict(self) -> dict:
         return {
@@ -56,6 +58,7 @@ class Intrusion:
             "type": self.topic_type,
             "t_s": self.t_s,
             "why": self.why,
+            "looks_before": self.looks_before,
         }
 
     def text(self) -> str:
@@ -81,6 +84,8 @@ class GraphGuard:
         self.roles = {role: list(values[f"graph_guard.{role}"]) for role in ROLE_TOPICS}
         self.intrusions: list[Intrusion] = []
         self._seen: set[tuple[str, str]] = set()
+        self._looks = 0  # looks done
+        self._first_look: dict[str, int] = {}  # gid -> the first look that showed it, named
         # gid -> wall time its node name was first unknown / it was first a second one of its name
         self._unknown_since: dict[str, float] = {}
         self._duplicate_since: dict[str, float] = {}
@@ -120,6 +125,8 @@ class GraphGuard:
         new = []
         now = self._time_s()
         wall = time.monotonic()
+        look = self._looks
+        self._looks += 1
         for topic, role in _TOPIC_ROLE.items():
             allowed = self.roles[role]
             infos = self.node.get_publishers_info_by_topic(topic)
@@ -133,6 +140,7 @@ class GraphGuard:
                     if wall - first < UNKNOWN_GRACE_S:
                         continue  # discovery has not told its node's name yet
                     why = f"a publisher of no known ROS node for {UNKNOWN_GRACE_S:g} s"
+                first_look = self._first_look.setdefault(gid, look)  # shown with its name (or none)
                 per_node[fqn] = per_node.get(fqn, 0) + 1
                 if why:
                     pass
@@ -152,7 +160,9 @@ class GraphGuard:
                     why = f"a second {role} (this run has one: {next(iter(per_node))})"
                 if why and (topic, gid) not in self._seen:
                     self._seen.add((topic, gid))
-                    new.append(Intrusion(topic, fqn, gid, info.topic_type, now, why))
+                    new.append(
+                        Intrusion(topic, fqn, gid, info.topic_type, now, why, look - first_look)
+                    )
         for i in new:
             self.intrusions.append(i)
             self.node.get_logger().error(

@@ -67,7 +67,7 @@ from .graph_guard import GraphGuard
 from .interfaces import CLOCK_QOS, LOOP_QOS, qos_profile
 from .params import read_parameters
 from .plant_monitor import LoopStats
-from .runtime import callback_errors, guarded, log, run
+from .runtime import callback_errors, guarded, log, run, taken
 from .status import ERROR, OK, WARN, status_message
 
 HANDSHAKE_PERIOD_S = 0.5
@@ -107,7 +107,15 @@ class PlantSim(Node):
         self.cycle_ns, self.period_s = self.plant_run.cycle_ns, self.plant_run.period_s
         self._code = exitcodes.OK
         self._status_log = Refusals()  # rate limit of the status-refusal warnings
-        self.counters = dict(handshake_publishes=0, retransmissions=0)
+        # every message taken on an input is counted once: taken_<input> (runtime.guarded) = the
+        # sum of its outcomes (docs/interfaces.md, "Counters")
+        self.counters = dict(
+            handshake_publishes=0,
+            retransmissions=0,
+            commands_outside_run=0,
+            controller_counter_statuses=0,
+            estimator_statuses=0,
+        )
         self.peers: dict[str, dict] = {}  # the latest counters of the estimator and controller
         self.end_reason = ''
         self._sent_ns = 0  # first publish of the current step (wall, perf counter)
@@ -289,7 +297,8 @@ class PlantSim(Node):
         t_recv = time.perf_counter_ns()
         phase = self._phase
         if phase not in ('running', 'handshake'):
-            return  # before the start, or the answer to the final state
+            self.counters['commands_outside_run'] += 1  # before the start, or the final answer
+            return
         try:
             stamp, u = decode_wrench_command(data)
         except WireError as exc:
@@ -298,12 +307,14 @@ class PlantSim(Node):
         k = self.k
         late = self.arbiter.counters['late_taken_commands']
         verdict = self.arbiter.offer(k, stamp, u)
+        if verdict is Verdict.REPEAT:
+            return  # the answer to a repeated step: counted (repeated_commands), benign
         if verdict is Verdict.REFUSED:
-            reason = self.arbiter.last_reason
-            if reason != 'duplicate':  # the answers to a repeated step: benign
-                self._refused(
-                    reason, f'wrench stamped {ns_to_seconds(stamp)} s at step {k}', counted=True
-                )
+            self._refused(
+                self.arbiter.last_reason,
+                f'wrench stamped {ns_to_seconds(stamp)} s at step {k}',
+                counted=True,
+            )
             return
         if self.arbiter.is_own(k, stamp) and self.cycle_ns[k] < 0:
             self.cycle_ns[k] = t_recv - self._sent_ns
@@ -341,6 +352,7 @@ class PlantSim(Node):
             self._status_refused(exc.reason, f'controller status refused: {exc}')
             return
         if 'h' not in values:  # the controller's counters status
+            self.counters['controller_counter_statuses'] += 1
             self._keep_peer('controller', values)
             return
         reason = self.plant_run.take_status(stamp, values)
@@ -366,24 +378,13 @@ class PlantSim(Node):
         except WireError as exc:
             self.plant_run.status_refusals.count(exc.reason)
             return
+        self.counters['estimator_statuses'] += 1
         self._keep_peer('estimator', values)
 
     def _keep_peer(self, role: str, values: dict) -> None:
-        """The refusal and intrusion counters a peer reports (for the run's summary: every
-        refusal counted)."""
-        self.peers[role] = {
-            k: v
-            for k, v in values.items()
-            if k.startswith('refused_')
-            or k
-            in (
-                'intrusions',
-                'callback_errors',
-                'missed_estimates',
-                'dropped',
-                'unanswered_no_target',
-            )
-        }
+        """The latest counters a peer reports, all of them (for the results and the run's
+        summary: every message it took and what became of it)."""
+        self.peers[role] = dict(values)
 
     def _on_lockstep_timer(self) -> None:
         """lockstep: retransmit the step while its wrench is late; the timeout policy once it is
@@ -464,8 +465,7 @@ class PlantSim(Node):
             return
         self._next_progress = now + PROGRESS_PERIOD_S
         a = self.arbiter
-        refused = (a.refusals.total - a.refusals.counts['duplicate']
-                   + self.plant_run.status_refusals.total)
+        refused = a.refusals.total + self.plant_run.status_refusals.total
         self.get_logger().info(
             f'progress: phase={self._phase} t_s={self.k * self.T_ns / 1e9:.3f} '
             f'duration_s={self.K * self.T_ns / 1e9:g} '
@@ -491,6 +491,7 @@ class PlantSim(Node):
         values.update(self.plant_run.status_refusals.values('refused_status_'))
         values.update(self.guard.status_values())
         values['callback_errors'] = callback_errors(self)
+        values.update(taken(self))
         if self.mode == 'realtime':
             values.update(self.stats.values(time.perf_counter_ns()))
         if self.guard.intrusions:
@@ -574,6 +575,7 @@ class PlantSim(Node):
             peers_json=json.dumps(self.peers),
             callback_errors=callback_errors(self),
             **self.counters,
+            **taken(self),
         )
         return out
 

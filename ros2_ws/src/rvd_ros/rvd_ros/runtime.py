@@ -5,9 +5,11 @@ Exit codes (rvd.exitcodes): 0 normal end or SIGINT/SIGTERM; 2 invalid parameters
 (the message names the parameter); other values as the node sets them (the plant: 3 no
 controller, 4 diverged, 5 intruded).
 
-:func:`guarded` wraps every callback that takes bytes from DDS: whatever a message does to the
-code behind it, the exception is counted (``callback_errors``), logged at a limited rate with
-its traceback, and the node goes on. Decoders refuse hostile bytes themselves
+:func:`guarded` wraps every callback that takes bytes from DDS: it counts every message the
+node takes on that input (:func:`taken`, the ``taken_<input>`` keys of the statuses: what
+reached the node, whatever a publisher sent), and whatever a message does to the code behind
+it, the exception is counted (``callback_errors``), logged at a limited rate with its
+traceback, and the node goes on. Decoders refuse hostile bytes themselves
 (``rvd.cdr.WireError``); this is the second line.
 
 The executor is ``rclpy.experimental.EventsExecutor`` (the fastest here), spun
@@ -35,13 +37,19 @@ from rvd.refusals import Refusals
 
 
 def guarded(node, fn, what: str):
-    """``fn`` as a callback that never raises: an exception is counted (:func:`callback_errors`)
-    and logged."""
+    """``fn`` as a callback that never raises: each call is counted as a message taken on input
+    ``what`` (:func:`taken`), an exception is counted (:func:`callback_errors`) and logged."""
     errors = getattr(node, "_rvd_callback_errors", None)
     if errors is None:
         errors = node._rvd_callback_errors = Refusals()
+    counts = getattr(node, "_rvd_taken", None)
+    if counts is None:
+        counts = node._rvd_taken = {}
+    key = "taken_" + what.replace(" ", "_")
+    counts.setdefault(key, 0)
 
     def callback(*args):
+        counts[key] += 1
         try:
             return fn(*args)
         except Exception as exc:  # noqa: BLE001 - a hostile message must never stop the node
@@ -53,6 +61,11 @@ def guarded(node, fn, what: str):
             return None
 
     return callback
+
+
+def taken(node) -> dict[str, int]:
+    """``{"taken_<input>": messages}``: every message each guarded callback of the node took."""
+    return dict(getattr(node, "_rvd_taken", {}))
 
 
 def callback_errors(node) -> int:

@@ -48,7 +48,7 @@ from rvd.wire import ESTIMATE_TOPIC, ESTIMATOR_STATUS_TOPIC, TRUTH_TOPIC, ns_to_
 from .graph_guard import GraphGuard
 from .interfaces import LOOP_QOS
 from .params import read_parameters
-from .runtime import callback_errors, guarded, log, run
+from .runtime import callback_errors, guarded, log, run, taken
 from .status import ERROR, OK, WARN, status_message
 
 
@@ -159,6 +159,7 @@ class StateEstimator(Node):
 
     def counters(self) -> dict:
         out = {
+            **taken(self),  # taken_truth = received + repeats + refused_truth_total
             'received': self.received,
             'published': self.published,
             'repeats': self.repeats,
