@@ -318,7 +318,7 @@ def test_rogue_wrench_with_policy_flag_goes_on_flagged(workspace, tmp_path):
     # every second wrench of a stamp refused and counted, and the controller never reset
     assert out.exit_code() == exitcodes.INTRUDED and r["end_reason"] in ("completed", "diverged"), r["end_reason"]
     assert json.loads(r["intrusions_json"])[0]["node"] == "/rogue_wrench"
-    refused = sum(int(r.get(f"refused_commands_{k}", 0)) for k in ("conflict", "duplicate", "stale", "future"))
+    refused = sum(int(r.get(f"refused_commands_{k}", 0)) for k in ("conflict", "stale", "future"))
     assert refused > 0, "the rogue's wrenches were never refused"
     assert "reset" not in out.logs["adaptive_controller"].read_text()
 
