@@ -76,13 +76,15 @@ def _one_line_refusal(code: int, err: str, needle: str) -> None:
 
 
 @pytest.mark.parametrize("name,content,needle", BAD_FILES, ids=[c[0] for c in BAD_FILES])
-def test_rvd_sim_refuses_every_bad_file_in_one_line(tmp_path, capsys, name, content, needle):
+def test_rvd_sim_refuses_every_bad_file_in_one_line(tmp_path, capsys, monkeypatch, name, content, needle):
     path = _make(tmp_path, name, content)
-    t0 = time.monotonic()
+    computed = []
+    monkeypatch.setattr(sim, "run_closed_loop", lambda *a, **k: computed.append(a))   # a refusal comes before
+    monkeypatch.setattr(sim, "run_compiled", lambda *a, **k: computed.append(a))      # any computing
     code = sim.main(["--config", str(path), "--json", str(tmp_path / "m.json")])
     err = capsys.readouterr().err
     _one_line_refusal(code, err, needle)
-    assert time.monotonic() - t0 < 30, "a refusal must come before any computing"
+    assert not computed, "rvd-sim computed before refusing the file"
     assert not (tmp_path / "m.json").exists()
 
 

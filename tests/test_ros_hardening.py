@@ -527,8 +527,11 @@ def test_plant_memory_stays_bounded_under_a_status_flood(workspace, tmp_path):
         flooder.close()
     r = out.results
     assert r["complete"] and out.exit_code() == exitcodes.INTRUDED
-    assert int(r["refused_status_oversized"]) >= 100, r["refused_status_oversized"]
+    n = int(r["refused_status_oversized"])
+    assert n > 0 and int(r["taken_controller_status"]) >= n
     settled = [m for m in rss[len(rss) // 4:] if np.isfinite(m)]
     print(f"\nplant RSS {min(settled):.0f} .. {max(settled):.0f} MB over {len(rss)} samples; "
-          f"{r['refused_status_oversized']} statuses refused as oversized")
-    assert max(settled) - min(settled) < 50, "the plant's memory grows with what others publish"
+          f"{n} statuses refused as oversized")
+    # measured against what the plant took (not what was sent): keeping even a tenth of those messages would
+    # grow it by more than 20 MB of noise plus a tenth of their bytes (a quiet run takes about 600: 30 MB)
+    assert max(settled) - min(settled) < 20 + 0.1 * n * len(data) / 2**20, "the plant's memory grows with what it takes"

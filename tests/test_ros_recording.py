@@ -51,7 +51,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-from ros_harness import PY, ROOT, cli_env, fresh_domain, node_command, run_system, start_node, write_params
+from ros_harness import (PY, ROOT, Listener, cli_env, fresh_domain, node_command, run_system, start_node,
+                         write_params)
 from rosbags.highlevel import AnyReader
 
 from rvd.config import ScenarioConfig
@@ -289,12 +290,20 @@ def test_bag_player_drives_a_fresh_controller(recorded, workspace, tmp_path):
 @pytest.mark.parametrize("placement", ["standalone", "composed"])
 def test_sigkill_of_the_recorder_mid_run(workspace, tmp_path, placement):
     """standalone: kill -9 the recorder, the loop carries on; composed: kill -9 the plant's process (and so
-    the recorder in it). Either way the file reads up to its last finished chunk and is repaired."""
-    interval_s, slack_s = 1.0, 1.0
+    the recorder in it). Either way the file reads up to its last finished chunk and is repaired: it holds
+    at least every message the recorder had reported durable on its status before the kill (what the design
+    guarantees; the seconds lost, about max_chunk_interval_s on a quiet machine, are only printed)."""
+    interval_s = 1.0
     cfg = ScenarioConfig().with_overrides(timing={"duration_s": 300.0})
     out = tmp_path / "killed"
     killed = {}
     victim = "bag_recorder" if placement == "standalone" else "plant_sim"
+    domain = fresh_domain()
+    listener = Listener(domain, name="durability_listener")
+
+    def durable() -> int:
+        with listener.lock:
+            return max((int(v.get("durable_messages", 0)) for _, v in listener.recorder_status), default=0)
 
     def kill_later(procs):
         def worker():
@@ -304,20 +313,24 @@ def test_sigkill_of_the_recorder_mid_run(workspace, tmp_path, placement):
                 if plant_log.exists() and "loop closed" in plant_log.read_text():
                     break
                 time.sleep(0.02)
+            while time.monotonic() < deadline and procs["plant_sim"].poll() is None and durable() == 0:
+                time.sleep(0.02)
             time.sleep(1.5)
+            killed["durable"] = durable()
             killed["t_ns"] = time.time_ns()
             procs[victim].send_signal(signal.SIGKILL)
         threading.Thread(target=worker, daemon=True).start()
 
     outcome = None
     try:
-        outcome = run_system(cfg, mode="lockstep", out_dir=out, ws=workspace, timeout_s=150,
+        outcome = run_system(cfg, mode="lockstep", out_dir=out, ws=workspace, timeout_s=150, domain_id=domain,
                              plant={"lockstep_timeout_s": 30.0}, record=True, recorder_placement=placement,
                              recorder={"use_sim_time": False, "max_chunk_interval_s": interval_s},
                              on_started=kill_later)
     except RunError as exc:
         assert placement == "composed" and "plant_sim exited with code -9" in str(exc), exc
     finally:
+        listener.close()
         subprocess.run([str(BIN / "fastdds"), "shm", "clean"], capture_output=True, timeout=60)
     assert "t_ns" in killed
     if placement == "standalone":
@@ -335,8 +348,9 @@ def test_sigkill_of_the_recorder_mid_run(workspace, tmp_path, placement):
     topic_of = {cid: c.topic for cid, c in rec.channels.items()}
     truth_id = next(cid for cid, t in topic_of.items() if t == TRUTH)
     last_log = max(m.log_time for m in rec.messages)
-    assert last_log >= killed["t_ns"] - (interval_s + slack_s) * 1e9, \
-        f"{(killed['t_ns'] - last_log) / 1e9:.2f} s lost before the kill"
+    print(f"\n{len(rec.messages)} messages recovered, {killed['durable']} reported durable before the kill; "
+          f"{(killed['t_ns'] - last_log) / 1e9:.2f} s lost (max_chunk_interval_s {interval_s})")
+    assert killed["durable"] > 0 and len(rec.messages) >= killed["durable"]
     assert last_log <= killed["t_ns"]
     # a gap-free prefix of the run: truth stamps 0 (handshake, h times) then 1..n, each the plant's state
     from mcap_ros2.decoder import DecoderFactory

@@ -393,6 +393,13 @@ class BagWriter:
         return sum(t.message_count for t in self._topics.values())
 
     @property
+    def durable_messages(self) -> int:
+        """Messages known to be in finished chunks handed to the OS (at the last flush): what a
+        SIGKILL from now on cannot take. At least the first ``durable_messages`` of the file are
+        safe; later ones may be in the open chunk."""
+        return self._durable
+
+    @property
     def closed(self) -> bool:
         """True once ``close`` ran."""
         return self._closed
@@ -411,6 +418,7 @@ class BagWriter:
         self._writer.flush()
         if self._fsync:
             os.fsync(self._stream.fileno())
+        self._durable = self.message_count
         self._dirty = False
         if self._interval_s is not None:
             self._deadline = time.monotonic() + self._interval_s

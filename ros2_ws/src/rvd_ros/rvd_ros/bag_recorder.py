@@ -461,6 +461,7 @@ class BagRecorder(Node):
         values = {
             'state': self.state,
             'messages': self.written,
+            'durable_messages': self.writer.durable_messages,  # safe from a SIGKILL from now on
             'topics': len(self._subs),
             'path': str(self.writer.path),
             'error': self.error,

@@ -140,7 +140,7 @@ class GraphGuard:
                     if wall - first < UNKNOWN_GRACE_S:
                         continue  # discovery has not told its node's name yet
                     why = f"a publisher of no known ROS node for {UNKNOWN_GRACE_S:g} s"
-                first_look = self._first_look.setdefault(gid, look)  # shown with its name (or none)
+                first_look = self._first_look.setdefault(gid, look)  # shown with a name, or none
                 per_node[fqn] = per_node.get(fqn, 0) + 1
                 if why:
                     pass
