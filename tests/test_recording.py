@@ -485,9 +485,9 @@ def _read_line(proc: subprocess.Popen, timeout_s: float) -> str:
 def test_sigkill_keeps_finished_chunks_and_repair_finalizes(tmp_path):
     """A child writes 5000 Odometry/s with huge chunks (only time-based chunk closing) and is
     SIGKILLed 1.2 s after it reported a finished chunk. Complete chunks read with mcap's
-    StreamReader; repair_bag gives a bag rosbags reads, holding every message the writer had reported durable before the kill
-    (what the design guarantees; the seconds lost, about max_chunk_interval_s on a quiet machine,
-    are the machine's and only printed)."""
+    StreamReader; repair_bag gives a bag rosbags reads, holding every message the writer had
+    reported durable before the kill (what the design guarantees; the seconds lost, about
+    max_chunk_interval_s on a quiet machine, are the machine's and only printed)."""
     interval_s, rate_hz = 0.5, 5000.0
     bag = tmp_path / "crash"
     script = tmp_path / "child.py"
