@@ -119,9 +119,11 @@ def test_bad_settings_and_oversized_scenes_are_refused():
     for name, bad in (("port", 70000), ("address", "a b"), ("topics", ["/nope"])):
         with pytest.raises(ConfigError, match=name):
             check_values("live_view", NODE_PARAMETERS["live_view"], {name: bad})
-    b = SceneBuilder(SceneConfig(trail_points=20000))
-    for i in range(12000):
-        markers = b.markers(X + 1e-3 * i, U)
+    # a scene larger than the MarkerArray limit: a trail of 12000 points (built directly: growing it one
+    # call at a time is quadratic, 90 s on a loaded machine, for the same check of the encoder)
+    markers = SceneBuilder(SceneConfig(trail_points=20000)).markers(X, U)
+    trail = next(m for m in markers if m.ns == "trail")
+    trail.points = X[0:3] + 1e-3 * np.arange(12000)[:, None]
     with pytest.raises(ValueError, match="more than the"):
         encode_marker_array(0, "target_lvlh", markers)
 
