@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Benchmark the loop's codec: rvd.codec (raw CDR) against rclpy's serializer, per control step.
+"""Benchmark the loop's codec: rvd.wire.codec (raw CDR) against rclpy's serializer, per control step.
 
     .venv/bin/python scripts/bench_codec.py [--steps 2000] [--repeats 15]
 
@@ -31,14 +31,22 @@ from nav_msgs.msg import Odometry
 from rclpy.serialization import deserialize_message, serialize_message
 from rosgraph_msgs.msg import Clock
 
-from rvd.codec import (RelativeStateEncoder, TargetEncoder, WrenchEncoder, check_relative_state, decode_relative_state,
-                       decode_target, decode_wrench_command, encode_clock)
-from rvd.cdr import decode_diagnostic_values
-from rvd.config import ScenarioConfig
-from rvd.orbit import KeplerOrbit
-from rvd.simulation import run_closed_loop
-from rvd.wire import (BODY_FRAME, ECI_FRAME, LVLH_FRAME, NS_PER_S, relative_state_fields, relative_state_from_fields,
-                      target_fields, target_from_fields)
+from rvd.dynamics.orbit import KeplerOrbit
+from rvd.params.scenario import ScenarioConfig
+from rvd.sim.closed_loop import run_closed_loop
+from rvd.wire.cdr import decode_diagnostic_values
+from rvd.wire.codec import (
+    RelativeStateEncoder,
+    TargetEncoder,
+    WrenchEncoder,
+    check_relative_state,
+    decode_relative_state,
+    decode_target,
+    decode_wrench_command,
+    encode_clock,
+)
+from rvd.wire.fields import relative_state_fields, relative_state_from_fields, target_fields, target_from_fields
+from rvd.wire.names import BODY_FRAME, ECI_FRAME, LVLH_FRAME, NS_PER_S
 
 
 def _stamp(ns: int) -> Time:
@@ -76,7 +84,7 @@ def status_bytes(ns: int, h: float) -> bytes:
 
 
 def step_rvd(enc, ns, x, r_eci, v_eci, u, status, mu):
-    """One step through rvd.codec."""
+    """One step through rvd.wire.codec."""
     clock = encode_clock(ns)
     target = enc[1].encode(ns, r_eci, v_eci)
     truth = enc[0].encode(ns, x)

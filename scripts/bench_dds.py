@@ -31,8 +31,8 @@ from pathlib import Path
 
 import numpy as np
 
-from rvd.config import ScenarioConfig
-from rvd.simulation import run_closed_loop
+from rvd.params.scenario import ScenarioConfig
+from rvd.sim.closed_loop import run_closed_loop
 from rvd.system import domain as domains
 from rvd.system.description import RunDescription
 from rvd.system.launcher import Workspace, run

@@ -33,12 +33,12 @@ os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 os.environ.setdefault("FASTRTPS_DEFAULT_PROFILES_FILE", str(Path(__file__).resolve().parents[1] / "ros2_ws" / "src"
                                                             / "rvd_ros" / "config" / "fastdds_discovery.xml"))
 
-from rvd.codec import RelativeStateEncoder, WrenchEncoder
-from rvd.config import ScenarioConfig
+from rvd.params.scenario import ScenarioConfig
 from rvd.system import domain as domains
 from rvd.system.description import RunDescription
 from rvd.system.launcher import Workspace, run
-from rvd.wire import CLOCK_TOPIC, ESTIMATE_TOPIC, PLANT_STATUS_TOPIC, WRENCH_TOPIC
+from rvd.wire.codec import RelativeStateEncoder, WrenchEncoder
+from rvd.wire.names import CLOCK_TOPIC, ESTIMATE_TOPIC, PLANT_STATUS_TOPIC, WRENCH_TOPIC
 
 
 class _Node:
@@ -76,7 +76,6 @@ def one(kind: str, ws: Workspace) -> float:
     from geometry_msgs.msg import WrenchStamped
     from nav_msgs.msg import Odometry
     from rosgraph_msgs.msg import Clock
-
     from rvd_ros.interfaces import LOOP_QOS
 
     topic, msg_type = {"wrench": (WRENCH_TOPIC, WrenchStamped), "estimate": (ESTIMATE_TOPIC, Odometry),

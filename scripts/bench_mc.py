@@ -43,13 +43,13 @@ ref = importlib.util.module_from_spec(spec)
 sys.modules["reference_loop"] = ref          # its numba cache refers to the module by this name
 spec.loader.exec_module(ref)
 
-from rvd.backstepping import controller_step, make_controller  # noqa: E402
 from rvd.campaign.runner import run_local, warm_up  # noqa: E402
 from rvd.campaign.spec import load_campaign  # noqa: E402
-from rvd.config import ScenarioConfig  # noqa: E402
-from rvd.loop import run_compiled  # noqa: E402
-from rvd.plant import Plant, rk4_steps, rk4_work  # noqa: E402
-from rvd.simulation import run_closed_loop  # noqa: E402
+from rvd.control.backstepping import controller_step, make_controller  # noqa: E402
+from rvd.dynamics.plant import Plant, rk4_steps, rk4_work  # noqa: E402
+from rvd.params.scenario import ScenarioConfig  # noqa: E402
+from rvd.sim.closed_loop import run_closed_loop  # noqa: E402
+from rvd.sim.compiled import run_compiled  # noqa: E402
 
 CAMPAIGN = ROOT / "examples" / "campaign_paper.yaml"
 

@@ -41,11 +41,11 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from rvd.config import ScenarioConfig
+from rvd.params.nodes import params_file_text
+from rvd.params.scenario import ScenarioConfig
 from rvd.system import domain as domains
 from rvd.system.description import RunDescription
 from rvd.system.launcher import Workspace, run, start_node, stop_processes
-from rvd.system.params import params_file_text
 
 PUBLISHER = r'''
 import json, struct, sys, time

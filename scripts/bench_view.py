@@ -39,7 +39,7 @@ sys.path.insert(0, str(ROOT / "tests"))
 
 from foxglove_ws import collect, wait_for_port  # noqa: E402
 
-from rvd.config import ScenarioConfig  # noqa: E402
+from rvd.params.scenario import ScenarioConfig  # noqa: E402
 from rvd.system import launcher  # noqa: E402
 from rvd.system.description import RunDescription  # noqa: E402
 

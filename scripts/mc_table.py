@@ -19,7 +19,7 @@ from pathlib import Path
 
 import yaml
 
-from rvd.yamlio import load as load_yaml
+from rvd.base.yamlio import load as load_yaml
 
 ROOT = Path(__file__).resolve().parents[1]
 CAMPAIGN = ROOT / "examples" / "campaign_paper.yaml"

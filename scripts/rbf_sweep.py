@@ -10,10 +10,10 @@ controller on the paper scenario. The README's table and the default
 import argparse
 import itertools
 
-from rvd.config import load_scenario
-from rvd.metrics import compute_metrics
-from rvd.rbfnn import RBFNetwork
-from rvd.simulation import run_closed_loop
+from rvd.control.rbfnn import RBFNetwork
+from rvd.params.scenario import load_scenario
+from rvd.sim.closed_loop import run_closed_loop
+from rvd.sim.metrics import compute_metrics
 
 
 def main():

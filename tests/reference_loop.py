@@ -14,11 +14,12 @@ from collections import deque
 import numpy as np
 from numba import njit
 
-from rvd.arbiter import CommandArbiter, StepState, Verdict
-from rvd.attitude import dcm_to_mrp
-from rvd.orbit import KeplerOrbit
-from rvd.rbfnn import RBFNetwork
-from rvd.safety import divergence_reason, lag_steps, saturate
+from rvd.control.rbfnn import RBFNetwork
+from rvd.dynamics.attitude import dcm_to_mrp
+from rvd.dynamics.orbit import KeplerOrbit
+from rvd.sim.arbiter import CommandArbiter, StepState, Verdict
+from rvd.sim.safety import divergence_reason, lag_steps, saturate
+
 
 @njit(cache=True)
 def skew(x):

@@ -15,12 +15,12 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from rvd.codec import RelativeStateEncoder, TargetEncoder, WrenchEncoder, decode_relative_state
+from rvd.params.nodes import params_file_text
 from rvd.system import domain as domains
 from rvd.system import launcher
 from rvd.system.description import PD_NODE, PD_PACKAGE, RunDescription
-from rvd.system.params import params_file_text
-from rvd.wire import NS_PER_S
+from rvd.wire.codec import RelativeStateEncoder, TargetEncoder, WrenchEncoder, decode_relative_state
+from rvd.wire.names import NS_PER_S
 
 ROOT = Path(__file__).resolve().parents[1]
 PY = sys.executable
@@ -201,10 +201,16 @@ class Listener(Participant):
         from geometry_msgs.msg import WrenchStamped
         from nav_msgs.msg import Odometry
         from rosgraph_msgs.msg import Clock
-
-        from rvd.wire import (ESTIMATOR_STATUS_TOPIC, PLANT_STATUS_TOPIC, RECORDER_STATUS_TOPIC, STATUS_TOPIC,
-                              TRUTH_TOPIC, WRENCH_TOPIC)
         from rvd_ros.interfaces import LOOP_QOS
+
+        from rvd.wire.names import (
+            ESTIMATOR_STATUS_TOPIC,
+            PLANT_STATUS_TOPIC,
+            RECORDER_STATUS_TOPIC,
+            STATUS_TOPIC,
+            TRUTH_TOPIC,
+            WRENCH_TOPIC,
+        )
 
         self.sim_ns = 0
         self.plant_status, self.controller_status, self.wrenches = [], [], []
@@ -268,9 +274,9 @@ class Responder(Participant):
         from geometry_msgs.msg import WrenchStamped
         from nav_msgs.msg import Odometry
         from rosgraph_msgs.msg import Clock
-
-        from rvd.wire import CLOCK_TOPIC, TARGET_TOPIC, TRUTH_TOPIC, WRENCH_TOPIC
         from rvd_ros.interfaces import LOOP_QOS
+
+        from rvd.wire.names import CLOCK_TOPIC, TARGET_TOPIC, TRUTH_TOPIC, WRENCH_TOPIC
 
         self.T_ns, self.skip = int(round(T * 1e9)), skip
         self.truth, self.target_stamps, self.clock_stamps = {}, [], []

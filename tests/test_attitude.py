@@ -3,8 +3,18 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from rvd.attitude import (dcm_to_mrp, mrp_G, mrp_G_dot, mrp_shadow, mrp_to_dcm, mrp_to_quat, mrp_to_short,
-                          quat_to_dcm, quat_to_mrp, skew)
+from rvd.dynamics.attitude import (
+    dcm_to_mrp,
+    mrp_G,
+    mrp_G_dot,
+    mrp_shadow,
+    mrp_to_dcm,
+    mrp_to_quat,
+    mrp_to_short,
+    quat_to_dcm,
+    quat_to_mrp,
+    skew,
+)
 
 vec = st.lists(st.floats(-3.0, 3.0, allow_nan=False), min_size=3, max_size=3).map(np.array)
 small = st.lists(st.floats(-1.0, 1.0, allow_nan=False), min_size=3, max_size=3).map(np.array)

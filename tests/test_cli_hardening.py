@@ -13,11 +13,11 @@ import time
 from pathlib import Path
 
 import pytest
+from ros_harness import cli_env
 
-from rvd import exitcodes
+from rvd.base import exitcodes
 from rvd.cli import sim
 from rvd.system import cli as system_cli
-from ros_harness import cli_env
 
 ROOT = Path(__file__).resolve().parents[1]
 PY = sys.executable
@@ -114,8 +114,8 @@ def test_yaml_1_2_numbers_are_numbers_and_the_run_happens(tmp_path, capsys):
 
 
 def test_an_estimated_hour_long_run_needs_force(tmp_path):
-    from rvd import budget
-    from rvd.config import ConfigError, load_scenario
+    from rvd.params import budget
+    from rvd.params.scenario import ConfigError, load_scenario
 
     cfg = load_scenario(None, network={"nodes": 1_000_000})
     with pytest.raises(ConfigError, match="give --force"):

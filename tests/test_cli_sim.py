@@ -4,7 +4,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from rvd.metrics import METRIC_KEYS
+from rvd.sim.metrics import METRIC_KEYS
 
 RVD_SIM = [str(Path(sys.executable).parent / "rvd-sim")]
 

@@ -2,9 +2,9 @@
 import numpy as np
 import pytest
 
-from rvd.config import load_scenario
-from rvd.metrics import compute_metrics
-from rvd.simulation import run_closed_loop
+from rvd.params.scenario import load_scenario
+from rvd.sim.closed_loop import run_closed_loop
+from rvd.sim.metrics import compute_metrics
 
 ADAPTIVE = ("full", "robust", "nn")
 

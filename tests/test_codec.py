@@ -1,4 +1,5 @@
-"""The loop's codec (rvd.cdr, rvd.codec) against rclpy's serializer, hostile bytes, and the shipped parameter file.
+"""The loop's codec (rvd.wire.cdr, rvd.wire.codec) against rclpy's serializer, hostile bytes, and the shipped
+parameter file.
 
 No DDS, no processes. What is validated and why:
 
@@ -16,7 +17,7 @@ No DDS, no processes. What is validated and why:
   ``WireError`` and a reason — never any other exception;
 * the private rclpy adapter still works with this rclpy (fails loudly when a new one changes it);
 * the shipped config/scenario.yaml is the dataclass defaults plus the nodes' defaults (one source
-  of truth), and loads with rvd.config to ScenarioConfig().
+  of truth), and loads with rvd.params.scenario to ScenarioConfig().
 """
 import struct
 from pathlib import Path
@@ -32,11 +33,12 @@ from nav_msgs.msg import Odometry
 from rclpy.serialization import deserialize_message, serialize_message
 from rosgraph_msgs.msg import Clock
 
-from rvd import cdr, codec
-from rvd.config import ScenarioConfig, load_scenario
-from rvd.orbit import KeplerOrbit, TargetState, lvlh_dcm
-from rvd.system.params import COMMON_PARAMETERS, NODE_PARAMETERS, SHIPPED_HEADER, WALL_TIME_NODES, params_file_text
-from rvd.wire import ns_to_seconds, relative_state_fields, relative_state_from_fields, seconds_to_ns
+from rvd.dynamics.orbit import KeplerOrbit, TargetState, lvlh_dcm
+from rvd.params.nodes import COMMON_PARAMETERS, NODE_PARAMETERS, SHIPPED_HEADER, WALL_TIME_NODES, params_file_text
+from rvd.params.scenario import ScenarioConfig, load_scenario
+from rvd.wire import cdr, codec
+from rvd.wire.fields import relative_state_fields, relative_state_from_fields
+from rvd.wire.names import ns_to_seconds, seconds_to_ns
 
 ROOT = Path(__file__).resolve().parents[1]
 PKG = ROOT / "ros2_ws" / "src" / "rvd_ros"
@@ -268,7 +270,6 @@ def test_private_rclpy_adapter():
     import rclpy
     from rclpy.context import Context
     from rclpy.signals import SignalHandlerOptions
-
     from rvd_ros.rclpy_private import parameter_overrides, take
 
     ctx = Context()
@@ -296,7 +297,7 @@ def test_private_rclpy_adapter():
 def test_shipped_parameter_file_is_the_dataclass_defaults():
     text = (PKG / "config" / "scenario.yaml").read_text()
     assert text == SHIPPED_HEADER + params_file_text(), \
-        "regenerate: python -m rvd.system.params > ros2_ws/src/rvd_ros/config/scenario.yaml"
+        "regenerate: python -m rvd.params.nodes > ros2_ws/src/rvd_ros/config/scenario.yaml"
     doc = yaml.safe_load(text)
     assert doc["/**"] == yaml.safe_load(ScenarioConfig().to_yaml())["/**"]
     assert load_scenario(PKG / "config" / "scenario.yaml") == ScenarioConfig()

@@ -2,7 +2,7 @@
 import pytest
 import yaml
 
-from rvd.config import ConfigError, ScenarioConfig, load_scenario, unflatten
+from rvd.params.scenario import ConfigError, ScenarioConfig, load_scenario, unflatten
 
 
 def test_defaults_are_the_paper_scenario():

@@ -2,10 +2,10 @@
 import numpy as np
 import pytest
 
-from rvd.backstepping import alpha_dot, backstepping_terms, make_controller
-from rvd.config import GAIN_PRESETS, VARIANTS, ScenarioConfig
-from rvd.plant import Plant
-from rvd.relative_dynamics import model_terms, relative_derivative
+from rvd.control.backstepping import alpha_dot, backstepping_terms, make_controller
+from rvd.dynamics.plant import Plant
+from rvd.dynamics.relative import model_terms, relative_derivative
+from rvd.params.scenario import GAIN_PRESETS, VARIANTS, ScenarioConfig
 
 
 def state_samples(n=5, seed=3):
@@ -52,7 +52,7 @@ def _CT(x, plant, t, K1):
 
 def _rk4(plant, x, t, u, dt):
     """One fine RK4 step of the true plant of size dt (may be negative)."""
-    from rvd.plant import rk4_propagate
+    from rvd.dynamics.plant import rk4_propagate
     return rk4_propagate(x, t, u, dt, 1, plant._m, plant._J, plant._J_inv, plant._orb, plant._dist_n,
                          plant._dist_amp)
 

@@ -23,10 +23,10 @@ import re
 import runpy
 import shlex
 import sys
-import tomllib
 from pathlib import Path
 
 import pytest
+import tomllib
 import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -276,7 +276,7 @@ def test_compose_builds_the_image_from_the_repository():
 @pytest.mark.parametrize("profile,controller", [("adaptive", "adaptive"), ("pd", "pd")])
 def test_compose_runs_the_processes_of_the_run_description(profile, controller):
     """Each profile's node services are exactly RunDescription(...).processes() (standalone recorder and view)."""
-    from rvd.config import ScenarioConfig
+    from rvd.params.scenario import ScenarioConfig
     from rvd.system.description import RunDescription
 
     desc = RunDescription(ScenarioConfig(), controller=controller, record=True, recorder_placement="standalone",
@@ -336,7 +336,7 @@ def _allowed(patterns, topic):
 def test_security_policy_covers_every_documented_topic_with_its_publisher_only():
     perms = policy_permissions()
     topics = documented_topics()
-    from rvd.wire import TOPIC_TYPES
+    from rvd.wire.names import TOPIC_TYPES
     assert set(topics) == set(TOPIC_TYPES), "docs/interfaces.md and rvd.wire list different topics"
     for topic, publisher in topics.items():
         owners = {e for e, p in perms.items() if _allowed(p["publish"], topic)}

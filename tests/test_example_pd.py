@@ -5,7 +5,7 @@ What is validated and why:
 * the package is written only against the interface: no module of it imports ``rvd`` (a
   third party would not have it), and the law ``pd_law`` needs nothing but NumPy;
 * the shipped parameters (``config/pd.yaml``) are the law's defaults and they make the pursuer
-  converge on the true plant of the paper's scenario (``rvd.plant.Plant``) from the paper's
+  converge on the true plant of the paper's scenario (``rvd.dynamics.plant.Plant``) from the paper's
   initial state: |r| < 0.5 m and |sigma| < 0.05 within 200 s, with the true model and with the
   adaptive controller's wrong estimates (52 kg, diag(3, 6, 3)) in the feedforward. The plant
   state is turned into exactly the numbers the two Odometry messages carry (position in
@@ -28,14 +28,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-
 from rvd_example_pd.pd_law import PDParams, TargetRates, pd_wrench
 
-from rvd.attitude import dcm_to_mrp, mrp_to_dcm, mrp_to_quat
-from rvd.config import ScenarioConfig
-from rvd.orbit import lvlh_dcm
-from rvd.plant import Plant, rk4_propagate
-from rvd.relative_dynamics import relative_derivative
+from rvd.dynamics.attitude import dcm_to_mrp, mrp_to_dcm, mrp_to_quat
+from rvd.dynamics.orbit import lvlh_dcm
+from rvd.dynamics.plant import Plant, rk4_propagate
+from rvd.dynamics.relative import relative_derivative
+from rvd.params.scenario import ScenarioConfig
 
 ROOT = Path(__file__).resolve().parents[1]
 PKG = ROOT / "ros2_ws" / "src" / "rvd_example_pd"
@@ -116,7 +115,7 @@ def test_its_copy_of_the_wire_names_is_the_interface():
     """The package keeps its own topic names (it depends on no rvd code): they must be rvd.wire's."""
     from rvd_example_pd import pd_controller_node as node
 
-    from rvd import wire
+    from rvd.wire import names as wire
     assert (node.ESTIMATE_TOPIC, node.TARGET_TOPIC, node.WRENCH_TOPIC, node.BODY_FRAME) == \
         (wire.ESTIMATE_TOPIC, wire.TARGET_TOPIC, wire.WRENCH_TOPIC, wire.BODY_FRAME)
 

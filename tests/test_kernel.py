@@ -17,16 +17,17 @@
 """
 import numpy as np
 import pytest
-
 import reference_loop as ref
-from rvd.backstepping import VARIANT_CODE, Variant, make_controller
-from rvd.config import GAIN_PRESETS, VARIANTS, ScenarioConfig
-from rvd.estimation import EstimatorConfig, run_closed_loop_estimated
-from rvd.loop import run_compiled
-from rvd.nodeparams import LoopConfig
-from rvd.plant import Plant
-from rvd.safety import saturate
-from rvd.simulation import run_closed_loop
+
+from rvd.control.backstepping import VARIANT_CODE, Variant, make_controller
+from rvd.dynamics.plant import Plant
+from rvd.params.estimator import EstimatorConfig
+from rvd.params.loop import LoopConfig
+from rvd.params.scenario import GAIN_PRESETS, VARIANTS, ScenarioConfig
+from rvd.sim.closed_loop import run_closed_loop
+from rvd.sim.compiled import run_compiled
+from rvd.sim.estimator import run_closed_loop_estimated
+from rvd.sim.safety import saturate
 
 TOL = 1e-12
 ERRORS = EstimatorConfig(
@@ -143,7 +144,7 @@ def test_controller_kernel_equals_reference_on_the_same_inputs(variant, mode):
 
 
 def _target(arr, plant):
-    from rvd.orbit import TargetState
+    from rvd.dynamics.orbit import TargetState
 
     return TargetState(arr[0], 0.0, arr[1], arr[2], arr[3], arr[4])
 

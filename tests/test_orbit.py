@@ -3,8 +3,8 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from rvd.config import ScenarioConfig
-from rvd.orbit import KeplerOrbit, TargetState, lvlh_dcm
+from rvd.dynamics.orbit import KeplerOrbit, TargetState, lvlh_dcm
+from rvd.params.scenario import ScenarioConfig
 
 
 @pytest.fixture(scope="module")

@@ -2,13 +2,13 @@
 
 Basilisk's ``spacecraft`` module with a point-mass Earth of the same mu (no SPICE) propagates
 the target from the same initial ECI state with its own RK4 at 0.5 s; the Kepler solution of
-:mod:`rvd.orbit` must agree at several times over one and a half orbits.
+:mod:`rvd.dynamics.orbit` must agree at several times over one and a half orbits.
 """
 import numpy as np
 import pytest
 
-from rvd.config import ScenarioConfig
-from rvd.orbit import KeplerOrbit
+from rvd.dynamics.orbit import KeplerOrbit
+from rvd.params.scenario import ScenarioConfig
 
 pytest.importorskip("Basilisk", reason="Basilisk (pip install bsk) is not installed: optional check")
 

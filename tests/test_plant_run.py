@@ -1,13 +1,13 @@
-"""rvd.plant_run: the plant node's run without ROS (step statuses, divergence, the results file)."""
+"""rvd.sim.plant_run: the plant node's run without ROS (step statuses, divergence, the results file)."""
 import math
 import os
 
 import numpy as np
 import pytest
 
-from rvd.config import ConfigError, ScenarioConfig
-from rvd.plant_run import PlantRun, write_results
-from rvd.simulation import run_closed_loop
+from rvd.params.scenario import ConfigError, ScenarioConfig
+from rvd.sim.closed_loop import run_closed_loop
+from rvd.sim.plant_run import PlantRun, write_results
 
 
 def _run(**kw):

@@ -14,10 +14,10 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from rvd.attitude import mrp_to_dcm, skew
-from rvd.config import ScenarioConfig
-from rvd.orbit import KeplerOrbit, lvlh_dcm
-from rvd.plant import Plant
+from rvd.dynamics.attitude import mrp_to_dcm, skew
+from rvd.dynamics.orbit import KeplerOrbit, lvlh_dcm
+from rvd.dynamics.plant import Plant
+from rvd.params.scenario import ScenarioConfig
 
 T = 0.1
 

@@ -1,4 +1,4 @@
-"""One progress display (rvd.progress): a tqdm bar on a terminal, plain lines otherwise, nothing when off.
+"""One progress display (rvd.base.progress): a tqdm bar on a terminal, plain lines otherwise, nothing when off.
 
 * On a pseudo-terminal (``pty``) a child process that feeds the plant's progress lines to
   :class:`rvd.system.run_progress.RunProgress` draws a tqdm bar (carriage returns, ``%|``,
@@ -24,7 +24,7 @@ import termios
 import time
 from pathlib import Path
 
-from rvd.progress import Progress
+from rvd.base.progress import Progress
 from rvd.system.run_progress import parse
 
 PLANT = Path(__file__).resolve().parents[1] / "ros2_ws" / "src" / "rvd_ros" / "rvd_ros" / "plant_sim.py"

@@ -42,7 +42,7 @@ from rvd.recording import (
     recover_records,
     repair_bag,
 )
-from rvd.recording.repair import is_finalized
+from rvd.recording.reading import is_finalized
 from rvd.recording.schemas import full_message_text, share_search_paths
 
 T0_NS = 1_750_000_000_000_000_000  # [ns] an arbitrary epoch time for log stamps
@@ -600,13 +600,7 @@ def test_metadata_yaml_text_keeps_yaml_cpp_layout(tmp_path):
 
 def test_run_info_helpers():
     """The recorder's ROS-free helpers, on real rclpy-serialized messages and schema texts."""
-    from rvd.recording.run_info import (
-        leading_stamp_ns,
-        params_files,
-        qos_from_names,
-        software_info,
-        starts_with_stamp,
-    )
+    from rvd.recording.run_info import leading_stamp_ns, params_files, qos_from_names, software_info, starts_with_stamp
 
     t_ns = T0_NS + 123_456_789
     for msg in (make_wrench(1, t_ns), make_odom(2, t_ns), make_clock(3, t_ns)):

@@ -1,6 +1,6 @@
 """rvd-report, rvd-replay and rvd.recording.runs on real bags.
 
-The bags are recorded from in-process closed-loop runs (rvd.simulation.run_closed_loop) of the
+The bags are recorded from in-process closed-loop runs (rvd.sim.closed_loop.run_closed_loop) of the
 paper scenario: every sample becomes real ROS 2 messages (nav_msgs/Odometry, WrenchStamped,
 Clock, DiagnosticArray) serialized by rclpy (no DDS) and written with BagWriter, with the
 scenario metadata record, as the recorder node writes them. The controller sees a slightly
@@ -26,28 +26,22 @@ from nav_msgs.msg import Odometry
 from rclpy.serialization import serialize_message
 from rosgraph_msgs.msg import Clock
 
-from rvd.attitude import mrp_to_short
-from rvd.backstepping import DIAG_FIELDS, make_controller
 from rvd.cli.replay import main as replay_main
 from rvd.cli.report import main as report_main
-from rvd.config import load_scenario
-from rvd.metrics import METRIC_KEYS, compute_metrics, format_table, format_value
-from rvd.orbit import KeplerOrbit, TargetState, lvlh_rates_from_eci
+from rvd.control.backstepping import DIAG_FIELDS, make_controller
+from rvd.dynamics.attitude import mrp_to_short
+from rvd.dynamics.orbit import KeplerOrbit, TargetState, lvlh_rates_from_eci
+from rvd.params.scenario import load_scenario
 from rvd.recording import BagWriter, check_bag
-from rvd.recording.runs import (
-    load_run,
-    odometry_to_state,
-    odometry_to_target,
-    seconds_to_ns,
-    state_to_odometry,
-)
-from rvd.simulation import run_closed_loop
-from rvd.wire import CLOCK_TOPIC as TOPIC_CLOCK
-from rvd.wire import ESTIMATE_TOPIC as TOPIC_ESTIMATE
-from rvd.wire import STATUS_TOPIC as TOPIC_STATUS
-from rvd.wire import TARGET_TOPIC as TOPIC_TARGET
-from rvd.wire import TRUTH_TOPIC as TOPIC_TRUTH
-from rvd.wire import WRENCH_TOPIC as TOPIC_WRENCH
+from rvd.recording.runs import load_run, odometry_to_state, odometry_to_target, seconds_to_ns, state_to_odometry
+from rvd.sim.closed_loop import run_closed_loop
+from rvd.sim.metrics import METRIC_KEYS, compute_metrics, format_table, format_value
+from rvd.wire.names import CLOCK_TOPIC as TOPIC_CLOCK
+from rvd.wire.names import ESTIMATE_TOPIC as TOPIC_ESTIMATE
+from rvd.wire.names import STATUS_TOPIC as TOPIC_STATUS
+from rvd.wire.names import TARGET_TOPIC as TOPIC_TARGET
+from rvd.wire.names import TRUTH_TOPIC as TOPIC_TRUTH
+from rvd.wire.names import WRENCH_TOPIC as TOPIC_WRENCH
 
 NOISE = np.array([1e-3] * 3 + [1e-4] * 3 + [1e-4] * 3 + [1e-5] * 3)  # estimate noise (1 sigma)
 LATENCY_NS = 2_000_000  # [ns] wrench and status received 2 ms after the estimate
@@ -593,7 +587,7 @@ def test_readers_never_crash_on_flipped_loop_bags(bags, tmp_path, capsys):
 
 def test_runs_does_not_import_the_controller():
     code = ("import sys, rvd.recording.runs; "
-            "bad = [m for m in ('rvd.backstepping', 'rvd.simulation') if m in sys.modules]; "
+            "bad = [m for m in ('rvd.control.backstepping', 'rvd.sim.closed_loop') if m in sys.modules]; "
             "print(bad); sys.exit(1 if bad else 0)")
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0, proc.stdout + proc.stderr

@@ -17,7 +17,7 @@ What is validated and why:
 * 20 % estimator dropout with best-effort QoS on the estimate topic (realtime): the loop
   converges, about a fifth of the steps go without a fresh command, the topic really is best effort;
 * lockstep with estimator noise, biases and a 0.3 s transport delay equals, to 1e-9, the
-  in-process loop :func:`rvd.estimation.run_closed_loop_estimated` (same seeded errors, the
+  in-process loop :func:`rvd.sim.estimator.run_closed_loop_estimated` (same seeded errors, the
   plant taking the wrench of t_k - 0.3 s): the estimator model, the delay rule and the
   command_lag_s rule of the plant are the documented ones;
 * lockstep watchdog coherent with the timeout policy: a responder that stops answering for 8
@@ -31,17 +31,33 @@ import json
 import signal
 import time
 
-import yaml
-
 import numpy as np
 import pytest
-from ros_harness import (Listener, Responder, assert_nodes_reject, bag_messages, converged, fresh_domain, params_doc,
-                         relative_state_msg, run_plant_alone, run_system, set_stamp, shm_clean, start_node,
-                         start_with_param_files, target_msg, wait_for, write_params)
+import yaml
+from ros_harness import (
+    Listener,
+    Responder,
+    assert_nodes_reject,
+    bag_messages,
+    converged,
+    fresh_domain,
+    params_doc,
+    relative_state_msg,
+    run_plant_alone,
+    run_system,
+    set_stamp,
+    shm_clean,
+    start_node,
+    start_with_param_files,
+    target_msg,
+    wait_for,
+    write_params,
+)
 
-from rvd.arbiter import StepState
-from rvd.config import ScenarioConfig
-from rvd.estimation import EstimatorConfig, run_closed_loop_estimated
+from rvd.params.estimator import EstimatorConfig
+from rvd.params.scenario import ScenarioConfig
+from rvd.sim.arbiter import StepState
+from rvd.sim.estimator import run_closed_loop_estimated
 from rvd.system.launcher import load_results, stop_processes
 
 pytestmark = pytest.mark.ros
@@ -126,9 +142,9 @@ def test_sigkill_controller_watchdog_engages_then_loop_recovers(workspace, tmp_p
 
 def test_injected_garbage_never_yields_a_bad_wrench(workspace, tmp_path):
     from nav_msgs.msg import Odometry
-
-    from rvd.wire import ESTIMATE_TOPIC, TARGET_TOPIC
     from rvd_ros.interfaces import LOOP_QOS
+
+    from rvd.wire.names import ESTIMATE_TOPIC, TARGET_TOPIC
 
     limits = np.array([40.0, 40.0, 40.0, 5.0, 5.0, 5.0])
     cfg = ScenarioConfig().with_overrides(timing={"duration_s": 40.0},

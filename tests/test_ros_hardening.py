@@ -29,18 +29,27 @@ import time
 
 import numpy as np
 import pytest
-from ros_harness import (PY, Participant, cli_env, fresh_domain, run_system, set_stamp,
-                         start_node, wait_for, write_params)
+from ros_harness import (
+    PY,
+    Participant,
+    cli_env,
+    fresh_domain,
+    run_system,
+    set_stamp,
+    start_node,
+    wait_for,
+    write_params,
+)
 
-from rvd import exitcodes
-from rvd.cdr import OdometryWriter
-from rvd.arbiter import StepState
-from rvd.codec import RelativeStateEncoder, WrenchEncoder
-from rvd.config import ScenarioConfig
-from rvd.simulation import run_closed_loop
+from rvd.base import exitcodes
+from rvd.params.scenario import ScenarioConfig
+from rvd.sim.arbiter import StepState
+from rvd.sim.closed_loop import run_closed_loop
 from rvd.system.launcher import load_results, stop_processes
-from rvd.wire import (CLOCK_TOPIC, ESTIMATE_TOPIC, STATUS_TOPIC, TARGET_TOPIC, TRUTH_TOPIC, WRENCH_TOPIC,
-                      relative_state_fields)
+from rvd.wire.cdr import OdometryWriter
+from rvd.wire.codec import RelativeStateEncoder, WrenchEncoder
+from rvd.wire.fields import relative_state_fields
+from rvd.wire.names import CLOCK_TOPIC, ESTIMATE_TOPIC, STATUS_TOPIC, TARGET_TOPIC, TRUTH_TOPIC, WRENCH_TOPIC
 
 pytestmark = pytest.mark.ros
 T_NS = 100_000_000
@@ -55,7 +64,6 @@ class Injector(Participant):
         from geometry_msgs.msg import WrenchStamped
         from nav_msgs.msg import Odometry
         from rosgraph_msgs.msg import Clock
-
         from rvd_ros.interfaces import LOOP_QOS
         types = {CLOCK_TOPIC: Clock, TARGET_TOPIC: Odometry, TRUTH_TOPIC: Odometry, ESTIMATE_TOPIC: Odometry,
                  WRENCH_TOPIC: WrenchStamped, STATUS_TOPIC: DiagnosticArray}
@@ -327,7 +335,7 @@ FLOOD = """\
 import sys, threading, rclpy
 import numpy as np
 from nav_msgs.msg import Odometry
-from rvd.codec import RelativeStateEncoder
+from rvd.wire.codec import RelativeStateEncoder
 from rvd_ros.interfaces import LOOP_QOS
 rclpy.init(domain_id=int(sys.argv[1]))
 n = rclpy.create_node('flooder')

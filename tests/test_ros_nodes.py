@@ -4,7 +4,7 @@ What is validated and why:
 
 * lockstep over DDS is the in-process loop: the paper scenario (gains 29, 200 s) run as three
   processes (plant_sim -> state_estimator -> adaptive_controller -> plant_sim) ends in the state of
-  ``rvd.simulation.run_closed_loop`` to 1e-9 relative, with the same metrics; a second run of the
+  ``rvd.sim.closed_loop.run_closed_loop`` to 1e-9 relative, with the same metrics; a second run of the
   same configuration is identical bit for bit (lockstep must be deterministic);
 * real time at speed factor 10 converges like the in-process run of the same 60 s (|r| falls
   from 24.5 m to below 2 % of it), takes at least the wall time the speed factor implies, and
@@ -34,13 +34,25 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from ros_harness import (LOOP_NODES, PY, Listener, cli_env, Responder, assert_nodes_reject, fresh_domain, params_doc,
-                         run_plant_alone, run_system, start_node, write_params)
+from ros_harness import (
+    LOOP_NODES,
+    PY,
+    Listener,
+    Responder,
+    assert_nodes_reject,
+    cli_env,
+    fresh_domain,
+    params_doc,
+    run_plant_alone,
+    run_system,
+    start_node,
+    write_params,
+)
 
-from rvd import exitcodes
-from rvd.config import ScenarioConfig
-from rvd.metrics import compute_metrics
-from rvd.simulation import run_closed_loop
+from rvd.base import exitcodes
+from rvd.params.scenario import ScenarioConfig
+from rvd.sim.closed_loop import run_closed_loop
+from rvd.sim.metrics import compute_metrics
 from rvd.system.launcher import load_results, stop_processes
 
 pytestmark = pytest.mark.ros

@@ -51,18 +51,23 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-from ros_harness import (PY, ROOT, Listener, cli_env, fresh_domain, node_command, run_system, start_node,
-                         write_params)
+from ros_harness import PY, ROOT, Listener, cli_env, fresh_domain, node_command, run_system, start_node, write_params
 from rosbags.highlevel import AnyReader
 
-from rvd.config import ScenarioConfig
+from rvd.params.scenario import ScenarioConfig
 from rvd.recording import message_schema
-from rvd.recording.repair import is_finalized, recover_records
+from rvd.recording.reading import is_finalized
+from rvd.recording.repair import recover_records
 from rvd.recording.runs import odometry_to_state, scenario_from_yaml, wrench_to_array
-from rvd.simulation import run_closed_loop
+from rvd.sim.closed_loop import run_closed_loop
 from rvd.system.launcher import RunError, load_results, stop_processes
-from rvd.wire import (CLOCK_TOPIC as CLOCK, ESTIMATE_TOPIC as ESTIMATE, STATUS_TOPIC as STATUS,
-                      TARGET_TOPIC as TARGET, TOPIC_TYPES, TRUTH_TOPIC as TRUTH, WRENCH_TOPIC as WRENCH)
+from rvd.wire.names import CLOCK_TOPIC as CLOCK
+from rvd.wire.names import ESTIMATE_TOPIC as ESTIMATE
+from rvd.wire.names import STATUS_TOPIC as STATUS
+from rvd.wire.names import TARGET_TOPIC as TARGET
+from rvd.wire.names import TOPIC_TYPES
+from rvd.wire.names import TRUTH_TOPIC as TRUTH
+from rvd.wire.names import WRENCH_TOPIC as WRENCH
 
 pytestmark = pytest.mark.ros
 BIN = Path(PY).parent
@@ -218,7 +223,7 @@ def test_offline_replay_and_report_reproduce_the_live_run(recorded, tmp_path):
     live = json.loads((recorded["dir"] / "metrics.json").read_text())
     from_bag = json.loads((tmp_path / "report" / "metrics.json").read_text())
     # the step statuses' values travel with the bag (the counters statuses are no steps): the network's output too
-    from rvd.backstepping import DIAG_FIELDS
+    from rvd.control.backstepping import DIAG_FIELDS
     from rvd.recording.runs import load_run
     series, _, _ = load_run(recorded["dir"])
     assert series.diag_fields == (*DIAG_FIELDS, "compute_time_s") and np.isfinite(series.diag).all()

@@ -23,11 +23,21 @@ import time
 
 import numpy as np
 import pytest
-from ros_harness import (PY, Listener, bag_messages, cli_env, converged, fresh_domain, run_system, start_node,
-                         wait_for, write_params)
+from ros_harness import (
+    PY,
+    Listener,
+    bag_messages,
+    cli_env,
+    converged,
+    fresh_domain,
+    run_system,
+    start_node,
+    wait_for,
+    write_params,
+)
 from test_example_pd import closed_loop, shipped_params
 
-from rvd.config import ScenarioConfig
+from rvd.params.scenario import ScenarioConfig
 from rvd.system.launcher import load_results, stop_processes
 
 pytestmark = pytest.mark.ros

@@ -33,10 +33,10 @@ from foxglove_ws import collect, decoders, hostile, wait_for_port
 from ros_harness import PY, cli_env, fresh_domain, start_node, write_params
 from rosbags.highlevel import AnyReader
 
-from rvd.attitude import mrp_to_dcm
+from rvd.dynamics.attitude import mrp_to_dcm
 from rvd.recording.schemas import message_schema
 from rvd.system.launcher import stop_processes
-from rvd.wire import SCENE_TOPIC, TOPIC_TYPES, TRUTH_TOPIC, WRENCH_TOPIC
+from rvd.wire.names import SCENE_TOPIC, TOPIC_TYPES, TRUTH_TOPIC, WRENCH_TOPIC
 
 pytestmark = pytest.mark.ros
 DURATION_S = 30.0

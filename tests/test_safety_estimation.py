@@ -2,9 +2,11 @@
 import numpy as np
 import pytest
 
-from rvd.attitude import mrp_to_dcm, mrp_to_quat
-from rvd.estimation import EstimatorConfig, EstimatorModel
-from rvd.safety import GuardConfig, StateGuard, saturate
+from rvd.dynamics.attitude import mrp_to_dcm, mrp_to_quat
+from rvd.params.estimator import EstimatorConfig
+from rvd.params.guard import GuardConfig
+from rvd.sim.estimator import EstimatorModel
+from rvd.sim.safety import StateGuard, saturate
 
 Q = mrp_to_quat(np.array([0.1, -0.2, 0.05]))
 GOOD = dict(position=[1.0, 2.0, 3.0], quaternion=Q, linear=[0.1, 0.0, 0.0], angular=[0.0, 0.01, 0.0],

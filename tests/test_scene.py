@@ -1,4 +1,4 @@
-"""The 3D scene (rvd.scene), its MarkerArray CDR (rvd.marker_cdr) and the Foxglove layout, without DDS.
+"""The 3D scene (rvd.report.scene), its MarkerArray CDR (rvd.wire.markers) and the Foxglove layout, without DDS.
 
 * The bytes decode, with mcap_ros2's reader built from the installed ros2msg schema (what a bag and
   the live view advertise) and with rclpy's deserializer, into the markers that were built: header
@@ -24,14 +24,15 @@ import pytest
 from mcap_ros2._dynamic import generate_dynamic
 from scipy.spatial.transform import Rotation
 
-from rvd.attitude import mrp_to_dcm, mrp_to_quat
-from rvd.codec import RelativeStateEncoder, WrenchEncoder
-from rvd.config import ConfigError
-from rvd.marker_cdr import TYPE, encode_marker_array
+from rvd.dynamics.attitude import mrp_to_dcm, mrp_to_quat
+from rvd.params.nodes import NODE_PARAMETERS, check_values
+from rvd.params.scenario import ConfigError
+from rvd.params.scene import SceneConfig
 from rvd.recording.schemas import message_schema
-from rvd.scene import SceneBuilder, SceneConfig
-from rvd.system.params import NODE_PARAMETERS, check_values
-from rvd.wire import TOPIC_TYPES
+from rvd.report.scene import SceneBuilder
+from rvd.wire.codec import RelativeStateEncoder, WrenchEncoder
+from rvd.wire.markers import TYPE, encode_marker_array
+from rvd.wire.names import TOPIC_TYPES
 
 LAYOUT = Path(__file__).resolve().parents[1] / "docs" / "foxglove" / "rvd_layout.json"
 X = np.array([20.0, 10.0, -10.0, -0.3, -0.4, 0.2, 0.5, -0.5, 0.1, 0.01, -0.02, 0.03])

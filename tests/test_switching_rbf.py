@@ -4,9 +4,9 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from rvd.config import NetworkConfig, ScenarioConfig
-from rvd.rbfnn import RBFNetwork, median_nn_distance, rbf_phi, sphere_centres
-from rvd.switching import h_region, h_tilde, wrap_angle
+from rvd.control.rbfnn import RBFNetwork, median_nn_distance, rbf_phi, sphere_centres
+from rvd.control.switching import h_region, h_tilde, wrap_angle
+from rvd.params.scenario import NetworkConfig, ScenarioConfig
 
 A, B, N = 5.0, 15.0, 2
 

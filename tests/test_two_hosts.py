@@ -7,7 +7,7 @@ What is validated and why (issue 5, item 6):
   (10.213.7.1 / 10.213.7.2, addresses that exist only inside these namespaces). Estimate and target
   odometry go one way, wrench and status the other, through a real network interface;
 * the lockstep paper scenario (gains 29, 200 s) run so ends in the state of
-  ``rvd.simulation.run_closed_loop`` to 1e-9 relative, as on one host (lockstep is deterministic);
+  ``rvd.sim.closed_loop.run_closed_loop`` to 1e-9 relative, as on one host (lockstep is deterministic);
 * the traffic really crossed the veth: its packet counters grew by at least two datagrams per step
   from the plant's side (estimate and target odometry; /clock too) and one per step back (the
   wrench; the status too), and no node maps any Fast DDS shared memory (namespaces still share
@@ -34,14 +34,13 @@ import subprocess
 import time
 from pathlib import Path
 
+import netns_hosts
 import numpy as np
 import pytest
-
-import netns_hosts
 from ros_harness import LOOP_NODES, node_command, write_params
 
-from rvd.config import ScenarioConfig
-from rvd.simulation import run_closed_loop
+from rvd.params.scenario import ScenarioConfig
+from rvd.sim.closed_loop import run_closed_loop
 from rvd.system.launcher import load_results, stop_processes
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -18,9 +18,9 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import stats
 
-from ..attitude import dcm_to_mrp, mrp_to_dcm
-from ..config import ConfigError
-from ..estimation import rotvec_to_dcm
+from rvd.dynamics.attitude import dcm_to_mrp, mrp_to_dcm
+from rvd.params.scenario import ConfigError
+from rvd.sim.estimator import rotvec_to_dcm
 
 SCALAR = ("uniform", "normal", "loguniform", "choice")
 VECTOR = ("box", "ball", "shell")

@@ -12,9 +12,9 @@ from typing import Any
 
 import numpy as np
 
-from ..config import ScenarioConfig
-from ..nodeparams import LoopConfig
-from .spec import Campaign, resolve, with_values
+from rvd.campaign.spec import Campaign, resolve, with_values
+from rvd.params.loop import LoopConfig
+from rvd.params.scenario import ScenarioConfig
 
 
 @dataclass(frozen=True)

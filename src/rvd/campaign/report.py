@@ -15,10 +15,10 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from .. import __version__  # noqa: E402
-from ..cli.report import _CSS, _table  # noqa: E402  (the style of rvd-report)
-from . import stats  # noqa: E402
-from .store import CampaignStore  # noqa: E402
+from rvd import __version__  # noqa: E402
+from rvd.campaign import stats  # noqa: E402
+from rvd.campaign.store import CampaignStore  # noqa: E402
+from rvd.cli.report import _CSS, _table  # noqa: E402  (the style of rvd-report)
 
 KEY_METRICS = (
     "final_position_error_m",

@@ -1,8 +1,8 @@
 """Running a campaign's runs: one run (:func:`run_one`), a local process pool, or a Dask cluster.
 
 A job is (campaign, run index): the worker draws the run itself (:func:`rvd.campaign.draws.draw_run`),
-runs the compiled loop (:func:`rvd.loop.run_compiled`), takes the metrics of ``rvd-sim``
-(:meth:`rvd.simulation.RunSeries.metrics`), judges the criteria and samples the retained series.
+runs the compiled loop (:func:`rvd.sim.compiled.run_compiled`), takes the metrics of ``rvd-sim``
+(:meth:`rvd.sim.closed_loop.RunSeries.metrics`), judges the criteria and samples the retained series.
 Whatever happens, a :class:`RunResult` comes back: status ``ok`` (met the criteria), ``failed``,
 ``diverged`` (``RunSeries.diverged``) or ``error`` (an exception, or the wall-time limit) with its
 reason. Engines yield results as runs finish; the caller stores them at once.
@@ -19,13 +19,12 @@ from functools import lru_cache
 
 import numpy as np
 
-from ..arbiter import StepState
-from ..backstepping import BacksteppingController
-from ..loop import WallTimeExceeded, run_compiled
-from ..rbfnn import RBFNetwork
-from .draws import draw_run
-from .spec import Campaign, metric_columns
-
+from rvd.campaign.draws import draw_run
+from rvd.campaign.spec import Campaign, metric_columns
+from rvd.control.backstepping import BacksteppingController
+from rvd.control.rbfnn import RBFNetwork
+from rvd.sim.arbiter import StepState
+from rvd.sim.compiled import WallTimeExceeded, run_compiled
 
 
 @dataclass
@@ -66,7 +65,7 @@ def retained_series(run, names, every: int, samples: int) -> np.ndarray:
 @lru_cache(maxsize=8)
 def _network(nodes, iota, spread_factor, seed):
     """Centres and spreads are a function of these four numbers: built once per worker."""
-    from ..config import NetworkConfig
+    from rvd.params.scenario import NetworkConfig
     return RBFNetwork.from_config(
         NetworkConfig(nodes=nodes, iota=iota, spread_factor=spread_factor, seed=seed)
     )
@@ -128,9 +127,9 @@ def samples_per_run(camp: Campaign) -> int:
 
 def warm_up() -> None:
     """Load (or compile) the kernels of a whole run once in this process."""
-    from ..config import ScenarioConfig
-    from ..nodeparams import LoopConfig
-    from ..estimation import EstimatorConfig
+    from rvd.params.estimator import EstimatorConfig
+    from rvd.params.loop import LoopConfig
+    from rvd.params.scenario import ScenarioConfig
 
     cfg = ScenarioConfig().with_overrides(timing={"duration_s": 0.2}, network={"nodes": 2})
     run_compiled(cfg)

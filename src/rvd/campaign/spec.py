@@ -1,6 +1,6 @@
 """The campaign file: base scenario, runs, seed, dispersions by parameter path, criteria, retained series.
 
-A campaign file (YAML, read by :func:`rvd.yamlio.load`)::
+A campaign file (YAML, read by :func:`rvd.base.yamlio.load`)::
 
     runs: 1000                       # run indices 0 .. runs-1
     seed: 20261215                   # campaign seed: run i's draw depends on (seed, i) only
@@ -16,10 +16,10 @@ A campaign file (YAML, read by :func:`rvd.yamlio.load`)::
     wall_limit_s: 60                 # per run; a run computing longer is recorded as an error
     csv: false                       # also write runs.csv
 
-Parameter paths: ``scenario.<section>.<field>`` (:class:`rvd.config.ScenarioConfig`),
-``estimator.<field>`` (:class:`rvd.estimation.EstimatorConfig`) and ``plant_sim.<field>``
+Parameter paths: ``scenario.<section>.<field>`` (:class:`rvd.params.scenario.ScenarioConfig`),
+``estimator.<field>`` (:class:`rvd.params.estimator.EstimatorConfig`) and ``plant_sim.<field>``
 (``command_lag_s``, ``timeout_policy``, ``watchdog_periods``): the names of a parameter file.
-Every problem is a :class:`rvd.config.ConfigError` naming it, raised before any run starts.
+Every problem is a :class:`rvd.params.scenario.ConfigError` naming it, raised before any run starts.
 """
 
 from __future__ import annotations
@@ -31,13 +31,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from ..config import ConfigError, ScenarioConfig
-from ..metrics import METRIC_KEYS
-from ..nodeparams import LoopConfig, loop_from_parameter_file
-from ..system.params import check_parameter_file
-from ..yamlio import YamlError
-from ..yamlio import load as load_yaml
-from .dists import Distribution, parse_distribution
+from rvd.base.yamlio import YamlError
+from rvd.base.yamlio import load as load_yaml
+from rvd.campaign.dists import Distribution, parse_distribution
+from rvd.params.loop import LoopConfig, loop_from_parameter_file
+from rvd.params.nodes import check_parameter_file
+from rvd.params.scenario import ConfigError, ScenarioConfig
+from rvd.sim.metrics import METRIC_KEYS
 
 KEYS = ("runs", "seed", "base", "dispersions", "criteria", "retain", "wall_limit_s", "csv", "name")
 DEFAULT_CRITERIA = {
@@ -311,7 +311,7 @@ def _check_support(d: Dispersion, camp: Campaign, name: str) -> None:
 
 def with_values(camp: Campaign, values: dict[str, Any]) -> tuple[ScenarioConfig, LoopConfig]:
     """The base with the parameter paths set to ``values``: (scenario, loop), both validated."""
-    from ..nodeparams import loop_from_dict
+    from rvd.params.loop import loop_from_dict
 
     scen = copy.deepcopy(camp.scenario)
     loop = {

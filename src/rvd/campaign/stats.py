@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 from scipy import stats
 
-from .spec import metric_columns
+from rvd.campaign.spec import metric_columns
 
 PERCENTILES = (50, 90, 99)
 ENVELOPE = (50, 90, 99, 100)

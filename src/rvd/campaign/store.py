@@ -27,12 +27,12 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from .. import __version__
-from ..config import ConfigError
-from ..yamlio import YamlError
-from ..yamlio import load as load_yaml
-from .runner import RunResult, samples_per_run
-from .spec import Campaign, metric_columns, parse_campaign
+from rvd import __version__
+from rvd.base.yamlio import YamlError
+from rvd.base.yamlio import load as load_yaml
+from rvd.campaign.runner import RunResult, samples_per_run
+from rvd.campaign.spec import Campaign, metric_columns, parse_campaign
+from rvd.params.scenario import ConfigError
 
 COUNTERS = ("steps", "held_steps", "watchdog_steps", "dropped_samples")
 

@@ -20,12 +20,12 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from rvd import exitcodes
+from rvd.base import exitcodes
+from rvd.cli.helptext import plain
 from rvd.recording.check import CheckReport
 from rvd.recording.reading import BagReader
 from rvd.recording.repair import RepairError, RepairResult, repair_bag
 from rvd.recording.scan import FileScan
-from .helptext import plain
 
 MAX_PRINTED = 40  # problems printed by ``check`` without --json (all are in the JSON)
 

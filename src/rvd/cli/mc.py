@@ -20,10 +20,11 @@ import sys
 import time
 from pathlib import Path
 
-from .. import budget, exitcodes
-from ..config import ConfigError
-from ..progress import Progress
-from .helptext import plain
+from rvd.base import exitcodes
+from rvd.base.progress import Progress
+from rvd.cli.helptext import plain
+from rvd.params import budget
+from rvd.params.scenario import ConfigError
 
 PROG = "rvd-mc"
 TABLE_PERIOD_S = 30.0        # runs.parquet is rewritten from the journal this often during a campaign
@@ -36,7 +37,7 @@ def _err(msg: str, code: int = exitcodes.USAGE) -> int:
 
 def _check_draws(camp, n: int):
     """Every run's draw builds a valid scenario within the budget: the first problem as ConfigError."""
-    from ..campaign.draws import draw_run
+    from rvd.campaign.draws import draw_run
     for i in range(n):
         try:
             d = draw_run(camp, i)
@@ -46,9 +47,9 @@ def _check_draws(camp, n: int):
 
 
 def cmd_run(args) -> int:
-    from ..campaign.runner import run_dask, run_local
-    from ..campaign.spec import load_campaign
-    from ..campaign.store import CampaignStore
+    from rvd.campaign.runner import run_dask, run_local
+    from rvd.campaign.spec import load_campaign
+    from rvd.campaign.store import CampaignStore
     try:
         camp = load_campaign(args.campaign)
         store = CampaignStore(args.out)
@@ -122,7 +123,7 @@ def cmd_run(args) -> int:
             file=sys.stderr,
         )
         return exitcodes.INTERRUPTED
-    from ..campaign.report import summarize
+    from rvd.campaign.report import summarize
 
     summ, _ = summarize(store)
     lo, hi = summ["success_ci95"]
@@ -143,8 +144,8 @@ def _raise_interrupt(signum, frame):
 
 
 def cmd_report(args) -> int:
-    from ..campaign.report import write_report
-    from ..campaign.store import CampaignStore
+    from rvd.campaign.report import write_report
+    from rvd.campaign.store import CampaignStore
 
     store = CampaignStore(args.dir)
     try:
@@ -163,8 +164,8 @@ def cmd_report(args) -> int:
 
 
 def cmd_extract(args) -> int:
-    from ..campaign.draws import draw_run
-    from ..campaign.store import CampaignStore
+    from rvd.campaign.draws import draw_run
+    from rvd.campaign.store import CampaignStore
 
     store = CampaignStore(args.dir)
     try:
@@ -197,8 +198,8 @@ def cmd_extract(args) -> int:
 
 
 def cmd_compare(args) -> int:
-    from ..campaign import stats
-    from ..campaign.store import CampaignStore
+    from rvd.campaign import stats
+    from rvd.campaign.store import CampaignStore
 
     try:
         a, b = CampaignStore(args.dir_a), CampaignStore(args.dir_b)

@@ -36,15 +36,17 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import exitcodes
-from ..config import VARIANTS, ConfigError
-from ..system.params import load_scenario_checked
-from ..recording.losses import Losses
-from ..recording.runs import WRENCH_AXES, bag_scenario, first_by_stamp, read_stamped
-from ..safety import EstimateAdmission, GuardConfig
-from ..wire import ESTIMATE_TOPIC, TARGET_TOPIC, WRENCH_TOPIC, ns_to_seconds, target_from_fields
-from .bag import open_checked, print_skipped
-from .helptext import plain
+from rvd.base import exitcodes
+from rvd.cli.bag import open_checked, print_skipped
+from rvd.cli.helptext import plain
+from rvd.params.guard import GuardConfig
+from rvd.params.nodes import load_scenario_checked
+from rvd.params.scenario import VARIANTS, ConfigError
+from rvd.recording.losses import Losses
+from rvd.recording.runs import WRENCH_AXES, bag_scenario, first_by_stamp, read_stamped
+from rvd.sim.safety import EstimateAdmission
+from rvd.wire.fields import target_from_fields
+from rvd.wire.names import ESTIMATE_TOPIC, TARGET_TOPIC, WRENCH_TOPIC, ns_to_seconds
 
 PACKAGE = "rvd_ros"
 PLAYER = "bag_player"
@@ -62,7 +64,7 @@ def _odometry_fields(msg) -> tuple:
 
 def bag_guard_config(metadata) -> GuardConfig:
     """The controller's guard of the run (``guard.*`` of its section in the bag's parameter file), else the defaults."""
-    from ..yamlio import YamlError, loads
+    from rvd.base.yamlio import YamlError, loads
 
     values = {}
     for name, record in sorted(metadata.items()):
@@ -85,7 +87,7 @@ def rerun_controller(bag, cfg, variant: str | None = None, guard: GuardConfig | 
     """Feed the bag's estimates and targets through a fresh controller; compare the wrenches.
 
     The estimates are taken in the order they were received and admitted by the live
-    controller's own rules (:class:`rvd.safety.EstimateAdmission`: the guard with the run's
+    controller's own rules (:class:`rvd.sim.safety.EstimateAdmission`: the guard with the run's
     ``guard.*``, against the recorder's simulated reception time; repeats, conflicts and older
     stamps refused), so a bag with poison in it replays as the run did. Each admitted estimate is
     paired with the first target received of the same stamp (else the last earlier one; estimates
@@ -94,7 +96,7 @@ def rerun_controller(bag, cfg, variant: str | None = None, guard: GuardConfig | 
     Returns the per-axis maximum absolute difference, the steps compared, the other cases
     counted, and the skipped messages per topic and reason. ``bag``: a path or an open BagReader.
     """
-    from ..backstepping import make_controller
+    from rvd.control.backstepping import make_controller
 
     losses = Losses()
     msgs = read_stamped(bag, (ESTIMATE_TOPIC, TARGET_TOPIC, WRENCH_TOPIC), losses)

@@ -25,14 +25,15 @@ import json
 import sys
 from pathlib import Path
 
-from .. import __version__, exitcodes
-from ..config import ConfigError, ScenarioConfig
-from ..metrics import METRIC_KEYS, compute_metrics, format_table, format_value
-from ..progress import Progress
-from ..recording.runs import bag_name, load_run
-from ..wire import STATE_TOPICS
-from .bag import open_checked, print_skipped
-from .helptext import plain
+from rvd import __version__
+from rvd.base import exitcodes
+from rvd.base.progress import Progress
+from rvd.cli.bag import open_checked, print_skipped
+from rvd.cli.helptext import plain
+from rvd.params.scenario import ConfigError, ScenarioConfig
+from rvd.recording.runs import bag_name, load_run
+from rvd.sim.metrics import METRIC_KEYS, compute_metrics, format_table, format_value
+from rvd.wire.names import STATE_TOPICS
 
 
 def default_labels(bags: list[str]) -> list[str]:
@@ -108,7 +109,7 @@ _LONG = {"path", "software", "command line"}
 def render_html(labels: list[str], metrics: dict[str, dict], infos: list[dict],
                 cfgs: list[ScenarioConfig], figures: list[Path]) -> str:
     """The self-contained report page (long cells wrap: the page is never wider than the window)."""
-    from ..plots import caption
+    from rvd.report.plots import caption
     esc = html.escape
     parts = [
         "<!DOCTYPE html>", '<html lang="en"><head><meta charset="utf-8">',
@@ -201,8 +202,8 @@ def main(argv=None) -> int:
     payload = metrics[labels[0]] if len(labels) == 1 else metrics
     (out / "metrics.json").write_text(json.dumps(payload, indent=2) + "\n")
 
-    from ..plots import figure_set
-    from ..simulation import approximation_error
+    from rvd.report.plots import figure_set
+    from rvd.sim.closed_loop import approximation_error
     errs = {}
     for i, (run, cfg, info) in enumerate(zip(runs, cfgs, infos)):
         if run.diag is not None and info["variant"] != "nominal" and args.state == "truth":

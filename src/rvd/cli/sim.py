@@ -11,14 +11,15 @@ import json
 import sys
 from pathlib import Path
 
-from .. import budget, exitcodes
-from ..config import GAIN_PRESETS, VARIANTS, ConfigError
-from ..system.params import load_scenario_checked
-from ..loop import run_compiled
-from ..metrics import format_table
-from ..nodeparams import load_loop
-from ..simulation import approximation_error, progress_printer, run_closed_loop
-from .helptext import plain
+from rvd.base import exitcodes
+from rvd.cli.helptext import plain
+from rvd.params import budget
+from rvd.params.loop import load_loop
+from rvd.params.nodes import load_scenario_checked
+from rvd.params.scenario import GAIN_PRESETS, VARIANTS, ConfigError
+from rvd.sim.closed_loop import approximation_error, progress_printer, run_closed_loop
+from rvd.sim.compiled import run_compiled
+from rvd.sim.metrics import format_table
 
 
 def scenario_from_args(args, variants=VARIANTS):
@@ -93,7 +94,7 @@ def main(argv=None) -> int:
     if args.json and not write_json(args.json, metrics):
         code = code or exitcodes.FAILURE
     if args.plots:
-        from ..plots import figure_set
+        from rvd.report.plots import figure_set
         runs, errs = [run], {}
         if run.diag is not None and cfg.controller.variant != "nominal":
             errs[0] = approximation_error(run, cfg)

@@ -3,13 +3,13 @@ from rvd.recording.bag_writer import BagWriter, dump_qos_profiles, normalize_qos
 from rvd.recording.check import CheckReport, check_bag
 from rvd.recording.losses import Losses
 from rvd.recording.reading import (
-    BagMessage,
-    BagReader,
-    bag_topics,
-    is_finalized,
-    mcap_files,
-    read_bag_messages,
-    read_bag_metadata,
+                                   BagMessage,
+                                   BagReader,
+                                   bag_topics,
+                                   is_finalized,
+                                   mcap_files,
+                                   read_bag_messages,
+                                   read_bag_metadata,
 )
 from rvd.recording.repair import RepairError, RepairResult, recover_records, repair_bag
 from rvd.recording.schemas import MessageSchema, full_message_text, message_schema, type_hash

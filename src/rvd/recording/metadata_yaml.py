@@ -17,8 +17,8 @@ from typing import Any
 
 import yaml
 
+from rvd.base.yamlio import MAX_BYTES, YamlError, load, loads
 from rvd.recording.problems import Problem
-from rvd.yamlio import MAX_BYTES, YamlError, load, loads
 
 METADATA_FILE = "metadata.yaml"
 ROOT_KEY = "rosbag2_bagfile_information"
@@ -28,7 +28,7 @@ _YAML_ERRORS = (yaml.YAMLError, RecursionError, UnicodeDecodeError, ValueError)
 
 def read_yaml_text(text: str, name: str) -> Any:
     """A YAML document parsed by libyaml (rosbag2's YAML has no YAML-1.2-only scalars); what
-    libyaml refuses goes to :func:`rvd.yamlio.loads`, which names the fault (YamlError)."""
+    libyaml refuses goes to :func:`rvd.base.yamlio.loads`, which names the fault (YamlError)."""
     try:
         return yaml.load(text, Loader=_FAST_LOADER)
     except _YAML_ERRORS:
@@ -36,7 +36,7 @@ def read_yaml_text(text: str, name: str) -> Any:
 
 
 def read_yaml_file(path: Path) -> Any:
-    """:func:`read_yaml_text` of a file; an unusual file goes to :func:`rvd.yamlio.load` (YamlError)."""
+    """:func:`read_yaml_text` of a file; an unusual file goes to :func:`rvd.base.yamlio.load` (YamlError)."""
     try:
         raw = path.read_bytes() if path.is_file() and path.stat().st_size <= MAX_BYTES else None
         if raw is not None and b"\x00" not in raw:

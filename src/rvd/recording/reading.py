@@ -21,13 +21,13 @@ from typing import NamedTuple
 
 from mcap.records import Message, Schema
 
+from rvd.base.yamlio import YamlError
 from rvd.recording.bag_files import mcap_files
 from rvd.recording.check import CheckReport, check_scans
 from rvd.recording.chunks import CRC_MISMATCH, OK
 from rvd.recording.losses import Losses
 from rvd.recording.metadata_yaml import read_yaml_text
 from rvd.recording.scan import FileScan, chunk_records, footer_of, mapped, scan_file, summary_crc
-from rvd.yamlio import YamlError
 
 
 class BagMessage(NamedTuple):

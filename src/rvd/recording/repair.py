@@ -32,6 +32,7 @@ from pathlib import Path
 from mcap.records import Channel, Message, Metadata, Schema
 
 from rvd import __version__ as _RVD_VERSION
+from rvd.base.yamlio import YamlError
 from rvd.recording.bag_files import mcap_files
 from rvd.recording.bag_writer import (
     DEFAULT_CHUNK_SIZE,
@@ -44,15 +45,9 @@ from rvd.recording.bag_writer import (
 from rvd.recording.check import REPAIR_RECORD, CheckReport, check_bag, compare_bag_info
 from rvd.recording.chunks import OK
 from rvd.recording.metadata_yaml import METADATA_FILE, read_bag_info, read_yaml_text, write_metadata_yaml
-from rvd.recording.reading import (  # noqa: F401 (bag_player imports these three from here)
-    BagReader,
-    channel_qos,
-    is_finalized,
-    read_bag_messages,
-)
+from rvd.recording.reading import BagReader, channel_qos
 from rvd.recording.scan import FileScan, chunk_records, mapped
 from rvd.recording.schemas import message_schema
-from rvd.yamlio import YamlError
 
 STAGING_PREFIX = ".rvd-repair-"
 BACKUP_SUFFIX = ".orig"

@@ -17,7 +17,7 @@ from typing import Any
 
 import rvd
 from rvd.recording.bag_writer import normalize_qos
-from rvd.wire import NS_PER_S
+from rvd.wire.names import NS_PER_S
 
 #: CDR encapsulation flag byte -> the struct of a leading builtin_interfaces/Time (sec, nanosec).
 _STAMP = {1: struct.Struct("<iI"), 0: struct.Struct(">iI")}

@@ -1,4 +1,4 @@
-"""Rebuild a sampled run (:class:`rvd.runseries.RunSeries`) and its scenario from a recorded bag.
+"""Rebuild a sampled run (:class:`rvd.sim.series.RunSeries`) and its scenario from a recorded bag.
 
 ROS-free: messages are decoded from their CDR bytes with ``mcap_ros2`` using the ``ros2msg``
 schemas stored in the bag itself. The helpers that turn a message into controller inputs work
@@ -43,15 +43,17 @@ import numpy as np
 from mcap.records import Schema
 from mcap_ros2.decoder import DecoderFactory
 
-from rvd.config import ConfigError, ScenarioConfig, scenario_section
-from rvd.orbit import TargetState
+from rvd.base.yamlio import YamlError, loads
+from rvd.dynamics.orbit import TargetState
+from rvd.params.scenario import ConfigError, ScenarioConfig, scenario_section
 from rvd.recording.bag_writer import ROSBAG2_RECORD
 from rvd.recording.chunks import why
 from rvd.recording.losses import Losses
 from rvd.recording.reading import BagReader
 from rvd.recording.schemas import message_schema
-from rvd.runseries import RunSeries
-from rvd.wire import (
+from rvd.sim.series import RunSeries
+from rvd.wire.fields import relative_state_fields, relative_state_from_fields, target_from_fields
+from rvd.wire.names import (
     BODY_FRAME,
     ECI_FRAME,
     ESTIMATE_TOPIC,
@@ -63,12 +65,8 @@ from rvd.wire import (
     TRUTH_TOPIC,
     WRENCH_TOPIC,
     ns_to_seconds,
-    relative_state_fields,
-    relative_state_from_fields,
     seconds_to_ns,
-    target_from_fields,
 )
-from rvd.yamlio import YamlError, loads
 
 SCENARIO_RECORD = "scenario"
 SCENARIO_KEY = "yaml"
@@ -180,7 +178,7 @@ def _finite(values, what: str) -> np.ndarray:
 
 
 def _frames(msg: Any, frame: str, child: str) -> None:
-    """The nodes refuse other frame ids (rvd.codec): so do the readers of their bags."""
+    """The nodes refuse other frame ids (rvd.wire.codec): so do the readers of their bags."""
     got = (str(msg.header.frame_id), str(getattr(msg, "child_frame_id", child)))
     if got != (frame, child):
         raise Refused("wrong_frame", f"frames {got[0]!r} / {got[1]!r}, expected {frame!r} / {child!r}")

@@ -9,7 +9,7 @@
 
 The run is recorded unless --no-record: the output directory (--out, default runs/<timestamp>;
 --bag-name NAME puts it at <--out or runs>/NAME) is also a rosbag2 bag for rvd-bag, rvd-report
-and rvd-replay. Exit codes (rvd.exitcodes): 0 a clean run, 1 a failure, 2 an invalid option,
+and rvd-replay. Exit codes (rvd.base.exitcodes): 0 a clean run, 1 a failure, 2 an invalid option,
 configuration or parameter, 3 no controller answered, 4 diverged, 5 intruded, 130 interrupted.
 """
 from __future__ import annotations
@@ -21,17 +21,17 @@ import sys
 from dataclasses import fields
 from pathlib import Path
 
-from .. import exitcodes
-from ..config import VARIANTS, ConfigError, read_parameter_file
-from .description import CONTROLLERS, RECORDER_PLACEMENTS, VIEW_PLACEMENTS, RunDescription, node_sections
-from .domain import DomainError, validate
-from .params import GUARD_POLICIES, check_parameter_file
+from rvd.base import exitcodes
+from rvd.params.nodes import GUARD_POLICIES, check_parameter_file
+from rvd.params.scenario import VARIANTS, ConfigError, read_parameter_file
+from rvd.system.description import CONTROLLERS, RECORDER_PLACEMENTS, VIEW_PLACEMENTS, RunDescription, node_sections
+from rvd.system.domain import DomainError, validate
 
 CONTROLLER_CHOICES = VARIANTS + tuple(c for c in CONTROLLERS if c != "adaptive")
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from ..cli.sim import add_scenario_args
+    from rvd.cli.sim import add_scenario_args
 
     p = argparse.ArgumentParser(prog="demo.sh", description="Run plant, estimator and controller as ROS 2 "
                                 "processes over DDS and print the metrics table of rvd-sim.")
@@ -40,7 +40,7 @@ def build_parser() -> argparse.ArgumentParser:
         "controller; external: start no controller and wait for one node publishing /rvd/wrench_cmd"))
     p.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep", help="plant time discipline")
     p.add_argument("--estimator", action="append", default=[], metavar="NAME=VALUE",
-                   help="state_estimator error model (rvd.estimation.EstimatorConfig), repeatable: e.g. "
+                   help="state_estimator error model (rvd.params.estimator.EstimatorConfig), repeatable: e.g. "
                         "delay_s=0.3, position_noise_m=0.01, dropout_probability=0.2, position_bias_m=[0.1,0,0]")
     p.add_argument("--estimate-qos", choices=("reliable", "best_effort"),
                    help="reliability of /rvd/relative/estimate (estimator publisher and controller subscription)")
@@ -89,10 +89,10 @@ def build_parser() -> argparse.ArgumentParser:
 def parse_assignments(items) -> dict:
     """``['delay_s=0.3', 'position_bias_m=[0.1, 0, 0]']`` -> ``{'delay_s': 0.3, 'position_bias_m': [0.1, 0, 0]}``.
 
-    Names must be fields of rvd.estimation.EstimatorConfig; values are read as YAML.
+    Names must be fields of rvd.params.estimator.EstimatorConfig; values are read as YAML.
     """
-    from ..estimation import EstimatorConfig
-    from ..yamlio import YamlError, loads
+    from rvd.base.yamlio import YamlError, loads
+    from rvd.params.estimator import EstimatorConfig
 
     known = [f.name for f in fields(EstimatorConfig)]
     out = {}
@@ -110,7 +110,7 @@ def parse_assignments(items) -> dict:
 
 def description_from_args(args) -> RunDescription:
     """The run the command line asks for; ConfigError / ValueError naming the bad option."""
-    from ..cli.sim import scenario_from_args
+    from rvd.cli.sim import scenario_from_args
 
     controller = args.controller if args.controller in CONTROLLERS else "adaptive"
     cfg = scenario_from_args(args)                   # reads and checks every section of --config
@@ -141,14 +141,14 @@ def description_from_args(args) -> RunDescription:
                           controller_nodes=tuple(args.controller_node) if args.controller_node else None,
                           plant=plant, estimator=estimator, controller_params=ctl, base=base)
     # the run's whole parameter file, checked as the nodes will check it: a bad value is one line, before any build
-    from ..yamlio import loads
+    from rvd.base.yamlio import loads
     check_parameter_file(loads(desc.params_text(), "the run's parameters"), "the run's parameters")
     return desc
 
 
 def main(argv=None) -> int:
-    """demo.sh: exit codes of rvd.exitcodes; Ctrl-C or SIGTERM at any phase gives 130."""
-    from .launcher import interrupts_recorded
+    """demo.sh: exit codes of rvd.base.exitcodes; Ctrl-C or SIGTERM at any phase gives 130."""
+    from rvd.system.launcher import interrupts_recorded
 
     with interrupts_recorded():
         try:
@@ -159,8 +159,8 @@ def main(argv=None) -> int:
 
 
 def _main(argv) -> int:
-    from ..metrics import format_table
-    from .launcher import RunError, Workspace, run, summary_lines
+    from rvd.sim.metrics import format_table
+    from rvd.system.launcher import RunError, Workspace, run, summary_lines
 
     log = lambda s: print(s, file=sys.stderr, flush=True)  # noqa: E731
     try:
@@ -200,7 +200,7 @@ def _main(argv) -> int:
     print(format_table({outcome.label: outcome.metrics}))
     for line in summary_lines(outcome):
         log(f"[rvd] {line}")
-    from ..cli.sim import write_json
+    from rvd.cli.sim import write_json
     write_json(outcome.out_dir / "metrics.json", outcome.metrics)
     finalized = (outcome.out_dir / "metadata.yaml").exists()
     if outcome.bag and finalized:

@@ -13,10 +13,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from ..config import ConfigError, ScenarioConfig
-from ..safety import GuardConfig
-from ..wire import STATUS_TOPIC
-from .params import DEFAULT_ROLE_NODES, RECORDED_TOPICS, params_file_text
+from rvd.params.guard import GuardConfig
+from rvd.params.nodes import DEFAULT_ROLE_NODES, RECORDED_TOPICS, params_file_text
+from rvd.params.scenario import ConfigError, ScenarioConfig
+from rvd.wire.names import STATUS_TOPIC
 
 PACKAGE = "rvd_ros"
 PD_PACKAGE = "rvd_example_pd"
@@ -179,7 +179,7 @@ def _truthy(text: str, name: str) -> bool:
 
 def node_sections(doc) -> dict:
     """{node: flat values} of a checked parameter file's node sections (their scenario names left out)."""
-    from .params import flatten_section
+    from rvd.params.nodes import flatten_section
     return {node: {k: v for k, v in flatten_section(sec["ros__parameters"] or {}).items()
                    if not k.startswith("scenario")} for node, sec in doc.items() if node != "/**"}
 
@@ -193,8 +193,8 @@ def from_arguments(values: dict) -> RunDescription:
     ``view_address``, ``view_placement`` win over what it says. ConfigError naming the argument
     for a bad value.
     """
-    from ..config import read_parameter_file
-    from .params import check_parameter_file
+    from rvd.params.nodes import check_parameter_file
+    from rvd.params.scenario import read_parameter_file
 
     path = values["params_file"]
     doc = read_parameter_file(path)

@@ -7,7 +7,7 @@ environment ``source install/setup.bash`` gives, on a DDS domain of the run's ow
 the run; the others are then stopped with SIGINT (SIGTERM, SIGKILL if they do not exit).
 Warnings and errors the nodes log are echoed on the console as they come (what changes what
 the user gets is never only in the logs). Metrics come from the plant's results file with
-:mod:`rvd.metrics`, as in ``rvd-sim``.
+:mod:`rvd.sim.metrics`, as in ``rvd-sim``.
 
 Used by ``scripts/demo.sh`` (:mod:`rvd.system.cli`), the benchmarks and the tests.
 """
@@ -30,10 +30,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import exitcodes
-from . import domain as domains
-from .description import PACKAGE, PD_PACKAGE, RECORDER, RunDescription
-from .run_progress import RunProgress
+from rvd.base import exitcodes
+from rvd.system import domain as domains
+from rvd.system.description import PACKAGE, PD_PACKAGE, RECORDER, RunDescription
+from rvd.system.run_progress import RunProgress
 
 REPO = Path(__file__).resolve().parents[3]          # src/rvd/system/launcher.py -> the repository
 STOP_GRACE_S = (5.0, 2.0)        # wait after SIGINT, then after SIGTERM, before SIGKILL
@@ -336,7 +336,7 @@ class RunOutcome:
         return str((self.results or {}).get("diverged", "") or "")
 
     def exit_code(self) -> int:
-        """The launcher's exit code for this run (rvd.exitcodes)."""
+        """The launcher's exit code for this run (rvd.base.exitcodes)."""
         if self.interrupted:
             return exitcodes.INTERRUPTED
         if self.results is None:
@@ -374,7 +374,7 @@ def run(desc: RunDescription, *, out_dir: Path | None = None, domain_id: int | d
     SIGTERM mapped to it by the command line) stops the nodes cleanly and returns with
     ``interrupted=True``. RunError when a node fails (its ``code``: 2 for invalid parameters).
     """
-    from ..metrics import compute_metrics
+    from rvd.sim.metrics import compute_metrics
 
     ws = ws or Workspace()
     ws.ensure_built(log)
@@ -500,7 +500,7 @@ def run(desc: RunDescription, *, out_dir: Path | None = None, domain_id: int | d
 
 def _check_view(desc: RunDescription, log) -> None:
     """--view: its port must be free (one clear line and exit 2 otherwise); say what to open."""
-    from .view import exposed, links, port_problem
+    from rvd.system.view import exposed, links, port_problem
 
     address, port = desc.view_params.get("address", "127.0.0.1"), int(desc.view_params.get("port", 8765))
     problem = port_problem(address, port)

@@ -18,9 +18,9 @@ import subprocess
 import sys
 from pathlib import Path
 
-from .. import exitcodes
-from . import domain as domains
-from .launcher import RunError, Workspace
+from rvd.base import exitcodes
+from rvd.system import domain as domains
+from rvd.system.launcher import RunError, Workspace
 
 USAGE = "usage: ros2run PKG EXECUTABLE [ARGS...]   (as `ros2 run`; e.g. ros2run rvd_example_pd pd_controller)"
 

@@ -2,7 +2,7 @@
 
 ``plant_sim`` logs a line ``progress: phase=running t_s=12.300 duration_s=200 wall_s=0.14 ...``
 every 2 s of wall time (key=value pairs); the launcher's :class:`rvd.system.launcher.LogEcho`
-hands each such line to :meth:`RunProgress.line`, which drives one :class:`rvd.progress.Progress`
+hands each such line to :meth:`RunProgress.line`, which drives one :class:`rvd.base.progress.Progress`
 (a tqdm bar on a terminal, plain lines otherwise): simulated time of the duration, the
 real-time factor, and the watchdog, timeout and refusal counters.
 """
@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import re
 
-from ..progress import Progress
+from rvd.base.progress import Progress
 
 _LINE = re.compile(r"\]: progress: (.*)$")
 _PAIR = re.compile(r"(\w+)=(\S+)")

@@ -8,7 +8,6 @@ import math
 
 import numpy as np
 import pytest
-
 from rvd_example_pd.pd_law import (
     PDParams,
     TargetRates,

@@ -10,11 +10,11 @@ handover between controllers without stopping the plant). Activation and ``~/res
 (std_srvs/Trigger, a new run of the plant) start the adaptive law afresh (Ŵ = 0, Θ̂ = 0); no
 message ever does.
 
-Active: each estimate is checked (decodable; :class:`rvd.safety.StateGuard`: finite, frames,
+Active: each estimate is checked (decodable; :class:`rvd.sim.safety.StateGuard`: finite, frames,
 fresh against the node's sim clock, in range, a unit quaternion), refused with a counted reason
 otherwise, never answered. An accepted estimate stamped t waits (up to 16 of them) for the
 target odometry of the same stamp (the two topics are not ordered), then ``u = ctrl.compute(t,
-x, target)``, clipped with ``rvd.safety.saturate`` to ``scenario.actuator`` (as the in-process
+x, target)``, clipped with ``rvd.sim.safety.saturate`` to ``scenario.actuator`` (as the in-process
 loop does; a non-finite output becomes 0 on that axis, is counted, and resets the controller),
 is published on ``/rvd/wrench_cmd`` with the estimate's stamp, then ``/rvd/controller/status``.
 
@@ -38,24 +38,16 @@ from geometry_msgs.msg import WrenchStamped
 from nav_msgs.msg import Odometry
 from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
 from rclpy.qos_overriding_options import QoSOverridingOptions
+from rvd.base.refusals import Refusals
+from rvd.control.backstepping import DIAG_FIELDS, make_controller
+from rvd.dynamics.orbit import KeplerOrbit, TargetState
+from rvd.params.nodes import CONTROLLER_PARAMETERS, guard_config
+from rvd.params.scenario import ConfigError
+from rvd.sim.safety import EstimateAdmission, StateGuard, saturate, stamp_age_reason
+from rvd.wire.codec import WireError, WrenchEncoder, decode_odometry, decode_target
+from rvd.wire.fields import relative_state_fields, relative_state_from_fields
+from rvd.wire.names import ESTIMATE_TOPIC, STATUS_TOPIC, TARGET_TOPIC, WRENCH_TOPIC, ns_to_seconds
 from std_srvs.srv import SetBool, Trigger
-
-from rvd.backstepping import DIAG_FIELDS, make_controller
-from rvd.codec import WireError, WrenchEncoder, decode_odometry, decode_target
-from rvd.config import ConfigError
-from rvd.orbit import KeplerOrbit, TargetState
-from rvd.refusals import Refusals
-from rvd.safety import EstimateAdmission, StateGuard, saturate, stamp_age_reason
-from rvd.system.params import CONTROLLER_PARAMETERS, guard_config
-from rvd.wire import (
-    ESTIMATE_TOPIC,
-    STATUS_TOPIC,
-    TARGET_TOPIC,
-    WRENCH_TOPIC,
-    ns_to_seconds,
-    relative_state_fields,
-    relative_state_from_fields,
-)
 
 from .graph_guard import GraphGuard
 from .interfaces import LOOP_QOS
@@ -109,7 +101,7 @@ COUNTER_STATUS_PERIOD_S = (
 
 
 class AdaptiveController(LifecycleNode):
-    """Thin lifecycle shell around :class:`rvd.backstepping.BacksteppingController`."""
+    """Thin lifecycle shell around :class:`rvd.control.backstepping.BacksteppingController`."""
 
     def __init__(self):
         super().__init__('adaptive_controller')
@@ -408,7 +400,7 @@ class AdaptiveController(LifecycleNode):
         t0 = time.perf_counter()
         u_raw = self.ctrl.compute(ns_to_seconds(stamp), x, tgt)
         dt = time.perf_counter() - t0
-        u, saturated = saturate(u_raw, self.limits)  # exactly as rvd.simulation.run_closed_loop
+        u, saturated = saturate(u_raw, self.limits)  # as rvd.sim.closed_loop.run_closed_loop
         if saturated.any():
             self.saturated_steps += 1
         diag = self.ctrl.diag.tolist()

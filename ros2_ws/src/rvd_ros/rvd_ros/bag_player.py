@@ -34,6 +34,7 @@ import importlib
 import sys
 import time
 from pathlib import Path
+
 from rvd.cli.helptext import plain
 
 NS = 1_000_000_000
@@ -52,7 +53,6 @@ def bag_topics(bag):
 def bag_span_s(bag) -> float | None:
     """Log-time span of a bag [s] from its MCAP summary (None: an unfinished bag, no summary)."""
     from mcap.reader import make_reader
-
     from rvd.recording.bag_files import mcap_files
 
     stats = []
@@ -160,9 +160,9 @@ class Player:
                 return missing
 
     def play_once(self) -> bool:
-        """One pass over the bag; False when stopped by a shutdown. Its progress: rvd.progress
+        """One pass over the bag; False when stopped by a shutdown. Its progress: rvd.base.progress
         (stderr)."""
-        from rvd.progress import Progress
+        from rvd.base.progress import Progress
         from rvd.recording import read_bag_messages
 
         rate, offset_ns = self.args.rate, int(round(self.args.start_offset * NS))

@@ -62,8 +62,8 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-
-from rvd.config import ConfigError
+from rvd.params.nodes import RECORDER_PARAMETERS
+from rvd.params.scenario import ConfigError
 from rvd.recording import BagWriter
 from rvd.recording.run_info import (
     leading_stamp_ns,
@@ -73,8 +73,7 @@ from rvd.recording.run_info import (
     starts_with_stamp,
 )
 from rvd.recording.schemas import message_schema
-from rvd.system.params import RECORDER_PARAMETERS
-from rvd.wire import CLOCK_TOPIC, RECORDER_STATUS_TOPIC
+from rvd.wire.names import CLOCK_TOPIC, RECORDER_STATUS_TOPIC
 
 from .graph_guard import GraphGuard
 from .interfaces import LOOP_QOS

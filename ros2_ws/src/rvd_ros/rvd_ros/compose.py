@@ -27,8 +27,7 @@ import os
 import sys
 
 from rclpy.utilities import remove_ros_args
-
-from rvd import exitcodes
+from rvd.base import exitcodes
 
 from .runtime import run_nodes
 

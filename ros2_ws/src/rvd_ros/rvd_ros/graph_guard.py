@@ -4,7 +4,7 @@ an intruder.
 rclpy 7.1.6's message info carries no publisher GID, so a message cannot be attributed to its
 sender. What ROS 2 does offer is the graph: ``get_publishers_info_by_topic`` names each
 publisher's node and GID. Every node of a run builds one :class:`GraphGuard` from its
-``graph_guard.*`` parameters (the roles of ``rvd.system.params.ROLE_TOPICS``: plant, estimator,
+``graph_guard.*`` parameters (the roles of ``rvd.params.nodes.ROLE_TOPICS``: plant, estimator,
 controller, recorder, each a list of node names) and looks at the graph every
 ``graph_guard.period_s`` (0.25 s): any other publisher of a loop topic — a second ``/clock``, a
 rogue ``/rvd/wrench_cmd``, a spoofed estimate, a second node of an allowed name — is named
@@ -26,8 +26,8 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 
-from rvd.system.params import ROLE_TOPICS
-from rvd.wire import TOPIC_TYPES
+from rvd.params.nodes import ROLE_TOPICS
+from rvd.wire.names import TOPIC_TYPES
 
 _TOPIC_ROLE = {topic: role for role, topics in ROLE_TOPICS.items() for topic in topics}
 _UNKNOWN = "_NODE_NAME_UNKNOWN_"

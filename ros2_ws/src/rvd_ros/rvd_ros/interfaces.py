@@ -2,8 +2,7 @@
 rvd.wire's)."""
 
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-
-from rvd import wire
+from rvd.wire import names as wire
 
 
 def qos_profile(spec: dict) -> QoSProfile:

@@ -33,15 +33,14 @@ import threading
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-
-from rvd.codec import WireError, decode_diagnostic_values
-from rvd.config import ConfigError
+from rvd.base.refusals import Refusals
+from rvd.params.nodes import VIEW_PARAMETERS
+from rvd.params.scenario import ConfigError
 from rvd.recording.run_info import leading_stamp_ns, starts_with_stamp
 from rvd.recording.schemas import message_schema
-from rvd.refusals import Refusals
-from rvd.system.params import VIEW_PARAMETERS
 from rvd.system.view import exposed, links
-from rvd.wire import MAX_MESSAGE_BYTES, PLANT_STATUS_TOPIC, TOPIC_TYPES
+from rvd.wire.codec import WireError, decode_diagnostic_values
+from rvd.wire.names import MAX_MESSAGE_BYTES, PLANT_STATUS_TOPIC, TOPIC_TYPES
 
 from .bag_recorder import import_message_type
 from .io_node import io_node, never, take_all

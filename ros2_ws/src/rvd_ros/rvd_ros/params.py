@@ -1,10 +1,10 @@
-"""Reading a node's parameters with rclpy: validated against rvd.system.params, declared read-only.
+"""Reading a node's parameters with rclpy: validated against rvd.params.nodes, declared read-only.
 
-The tables (names, defaults, checks) are ROS-free in :mod:`rvd.system.params`; this is the rclpy
-side. Any unknown name or bad value raises :class:`rvd.config.ConfigError` naming the parameter;
-the node's ``main`` turns that into a message and exit code 2. All parameters are declared
-read-only (read once at start-up) with dynamic typing, so ``400000`` and ``400000.0`` are both
-accepted where the scenario wants a number. ROS parameter files cannot type an empty list
+The tables (names, defaults, checks) are ROS-free in :mod:`rvd.params.nodes`; this is the rclpy
+side. Any unknown name or bad value raises :class:`rvd.params.scenario.ConfigError` naming the
+parameter; the node's ``main`` turns that into a message and exit code 2. All parameters are
+declared read-only (read once at start-up) with dynamic typing, so ``400000`` and ``400000.0``
+are both accepted where the scenario wants a number. ROS parameter files cannot type an empty list
 (``K1: []`` arrives as "not set"): it is read as the empty list.
 """
 
@@ -12,9 +12,9 @@ from __future__ import annotations
 
 from typing import Any
 
-from rvd import budget
-from rvd.config import ScenarioConfig
-from rvd.system.params import COMMON_PARAMETERS, NodeParameter, check_values
+from rvd.params import budget
+from rvd.params.nodes import COMMON_PARAMETERS, NodeParameter, check_values
+from rvd.params.scenario import ScenarioConfig
 
 from .rclpy_private import parameter_overrides
 

@@ -1,8 +1,9 @@
-"""Node ``plant_sim``: the true plant (rvd.plant.Plant), the clock, and the loop's time discipline.
+"""Node ``plant_sim``: the true plant (rvd.dynamics.plant.Plant), the clock, and the loop's time
+discipline.
 
 For each control step k (t_k = k T, integer nanoseconds) it publishes ``/clock``,
 ``/rvd/target/odom`` and ``/rvd/relative/truth`` stamped t_k, then integrates [t_k, t_k+1)
-with ``plant.step(u, T)`` holding the wrench u that :class:`rvd.arbiter.CommandArbiter` decides
+with ``plant.step(u, T)`` holding the wrench u that :class:`rvd.sim.arbiter.CommandArbiter` decides
 (the command rules: stamp window and lag, duplicates and conflicts, stale, future and late
 stamps, timeout policy and watchdog, actuator limits — docs/interfaces.md, "Time and stepping"):
 
@@ -15,7 +16,7 @@ stamps, timeout policy and watchdog, actuator limits — docs/interfaces.md, "Ti
 Start-up: the plant publishes ``/rvd/plant/status`` with its phase and what it waits for;
 once its endpoints are matched (and the recorder's, ``wait_for_subscribers``) it publishes step
 0 every 0.5 s until the wrench of stamp 0 arrives, then runs. A state that diverges
-(``rvd.safety.divergence_reason``) ends the run at once (exit 4; a non-finite state is never
+(``rvd.sim.safety.divergence_reason``) ends the run at once (exit 4; a non-finite state is never
 published). :class:`rvd_ros.graph_guard.GraphGuard` watches who publishes on the loop; with
 ``graph_guard.policy: stop`` an intruder ends the run at once with the zero wrench (exit 5),
 with ``flag`` the run goes on marked (exit 5 at its end). At the end the plant publishes the
@@ -37,10 +38,13 @@ from nav_msgs.msg import Odometry
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
-
-from rvd import exitcodes, wire
-from rvd.arbiter import Verdict
-from rvd.codec import (
+from rvd.base import exitcodes
+from rvd.base.refusals import Refusals
+from rvd.params.nodes import PLANT_PARAMETERS
+from rvd.sim.arbiter import Verdict
+from rvd.sim.plant_run import PlantRun, write_results
+from rvd.wire import names as wire
+from rvd.wire.codec import (
     RelativeStateEncoder,
     TargetEncoder,
     WireError,
@@ -48,10 +52,7 @@ from rvd.codec import (
     decode_wrench_command,
     encode_clock,
 )
-from rvd.plant_run import PlantRun, write_results
-from rvd.refusals import Refusals
-from rvd.system.params import PLANT_PARAMETERS
-from rvd.wire import (
+from rvd.wire.names import (
     CLOCK_TOPIC,
     ESTIMATOR_STATUS_TOPIC,
     PLANT_STATUS_TOPIC,
@@ -79,8 +80,8 @@ STATUS_WAIT_S = 1.0
 
 
 class PlantSim(Node):
-    """The plant node; the maths is :class:`rvd.plant.Plant`, the command rules
-    :class:`rvd.arbiter.CommandArbiter`."""
+    """The plant node; the maths is :class:`rvd.dynamics.plant.Plant`, the command rules
+    :class:`rvd.sim.arbiter.CommandArbiter`."""
 
     def __init__(self):
         super().__init__('plant_sim')
@@ -557,7 +558,7 @@ class PlantSim(Node):
         )
 
     def results(self) -> dict:
-        """The run so far (:meth:`rvd.plant_run.PlantRun.results`) and what the node adds: time
+        """The run so far (:meth:`rvd.sim.plant_run.PlantRun.results`) and what the node adds: time
         discipline, realtime statistics, the end, intrusions, the peers' counters."""
         wall = (self._t_end or time.monotonic()) - self._t_run if self._t_run else float('nan')
         out = self.plant_run.results()

@@ -1,7 +1,7 @@
 """The ``main`` shared by the nodes: init, parameters, spin, clean shutdown, exit code; guarded
 callbacks.
 
-Exit codes (rvd.exitcodes): 0 normal end or SIGINT/SIGTERM; 2 invalid parameters or arguments
+Exit codes (rvd.base.exitcodes): 0 normal end or SIGINT/SIGTERM; 2 invalid parameters or arguments
 (the message names the parameter); other values as the node sets them (the plant: 3 no
 controller, 4 diverged, 5 intruded).
 
@@ -10,7 +10,7 @@ node takes on that input (:func:`taken`, the ``taken_<input>`` keys of the statu
 reached the node, whatever a publisher sent), and whatever a message does to the code behind
 it, the exception is counted (``callback_errors``), logged at a limited rate with its
 traceback, and the node goes on. Decoders refuse hostile bytes themselves
-(``rvd.cdr.WireError``); this is the second line.
+(``rvd.wire.cdr.WireError``); this is the second line.
 
 The executor is ``rclpy.experimental.EventsExecutor`` (the fastest here), spun
 with ``spin_once(timeout_sec=...)``: in rclpy 7.1.6 its blocking ``spin()``
@@ -30,10 +30,9 @@ import traceback
 import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.experimental import EventsExecutor
-
-from rvd import exitcodes
-from rvd.config import ConfigError
-from rvd.refusals import Refusals
+from rvd.base import exitcodes
+from rvd.base.refusals import Refusals
+from rvd.params.scenario import ConfigError
 
 
 def guarded(node, fn, what: str):

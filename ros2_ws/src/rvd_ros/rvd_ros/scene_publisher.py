@@ -2,10 +2,10 @@
 
 Every ``period_s`` of simulated time (the stamps of ``/rvd/relative/truth``: a scene at each
 truth stamp that crosses a multiple of the period) it publishes the markers of
-:class:`rvd.scene.SceneBuilder` in frame ``target_lvlh``, stamped with that truth's stamp: both
-bodies as boxes with their attitude, the docking axis and the approach cone, the pursuer's
+:class:`rvd.report.scene.SceneBuilder` in frame ``target_lvlh``, stamped with that truth's stamp:
+both bodies as boxes with their attitude, the docking axis and the approach cone, the pursuer's
 trail, the force vector of the wrench that answers that stamp (``/rvd/wrench_cmd``; the
-latest earlier one if it never comes). The CDR is :mod:`rvd.marker_cdr`'s, published
+latest earlier one if it never comes). The CDR is :mod:`rvd.wire.markers`'s, published
 pre-serialized.
 
 Meant to run in the plant's process (``compose plant_sim scene_publisher ...``, the launcher's
@@ -27,15 +27,14 @@ from nav_msgs.msg import Odometry
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rvd.base.refusals import Refusals
+from rvd.params.nodes import SCENE_PARAMETERS, scene_config
+from rvd.params.scenario import ConfigError
+from rvd.report.scene import SceneBuilder
+from rvd.wire.codec import WireError, decode_relative_state, decode_wrench_command
+from rvd.wire.markers import encode_marker_array
+from rvd.wire.names import LVLH_FRAME, SCENE_TOPIC, TRUTH_TOPIC, WRENCH_TOPIC, seconds_to_ns
 from visualization_msgs.msg import MarkerArray
-
-from rvd.codec import WireError, decode_relative_state, decode_wrench_command
-from rvd.config import ConfigError
-from rvd.marker_cdr import encode_marker_array
-from rvd.refusals import Refusals
-from rvd.scene import SceneBuilder
-from rvd.system.params import SCENE_PARAMETERS, scene_config
-from rvd.wire import LVLH_FRAME, SCENE_TOPIC, TRUTH_TOPIC, WRENCH_TOPIC, seconds_to_ns
 
 from .graph_guard import GraphGuard
 from .interfaces import LOOP_QOS

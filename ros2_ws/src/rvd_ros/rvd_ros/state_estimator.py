@@ -5,7 +5,7 @@ By default (every ``estimator.*`` parameter zero) each valid truth message is re
 is (same bytes: stamp, frames and numbers): the controller sees the true relative state of the
 stamp it answers, and lockstep equals the in-process loop.
 
-With ``estimator.*`` set, each truth sample goes through :class:`rvd.estimation.EstimatorModel`
+With ``estimator.*`` set, each truth sample goes through :class:`rvd.sim.estimator.EstimatorModel`
 (seeded noise on position, attitude, velocity and rate; constant biases; a fixed transport
 delay; random dropout). The delay is counted on the plant's stamps: the sample stamped t_k is
 published, with its own stamp, right after the truth of the first stamp >= t_k + delay arrives
@@ -34,23 +34,21 @@ from nav_msgs.msg import Odometry
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos_overriding_options import QoSOverridingOptions
+from rvd.base.refusals import Refusals
+from rvd.params.nodes import ESTIMATOR_PARAMETERS, estimator_config
+from rvd.params.scenario import ConfigError
+from rvd.sim.estimator import EstimatorModel
+from rvd.sim.safety import stamp_age_reason
+from rvd.wire.codec import RelativeStateEncoder, WireError, check_relative_state
+from rvd.wire.fields import relative_state_from_fields
+from rvd.wire.names import ESTIMATE_TOPIC, ESTIMATOR_STATUS_TOPIC, TRUTH_TOPIC, ns_to_seconds
 from std_srvs.srv import Trigger
-
-from rvd.codec import RelativeStateEncoder, WireError, check_relative_state
-from rvd.wire import relative_state_from_fields
-from rvd.config import ConfigError
-from rvd.estimation import EstimatorModel
-from rvd.refusals import Refusals
-from rvd.safety import stamp_age_reason
-from rvd.system.params import ESTIMATOR_PARAMETERS, estimator_config
-from rvd.wire import ESTIMATE_TOPIC, ESTIMATOR_STATUS_TOPIC, TRUTH_TOPIC, ns_to_seconds
 
 from .graph_guard import GraphGuard
 from .interfaces import LOOP_QOS
 from .params import read_parameters
 from .runtime import callback_errors, guarded, log, run, taken
 from .status import ERROR, OK, WARN, status_message
-
 
 #: A truth stamped further ahead of the node's (sim) clock than this is refused: the plant
 #: publishes /clock of a step before its truth, so only another source can be ahead (it would
@@ -60,7 +58,7 @@ MAX_FUTURE_S = 1.0
 
 class StateEstimator(Node):
     """Truth in, estimate out: a checked byte pass-through, or the error model of
-    rvd.estimation."""
+    rvd.sim.estimator."""
 
     def __init__(self):
         super().__init__('state_estimator')

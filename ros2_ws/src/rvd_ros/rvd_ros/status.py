@@ -9,8 +9,7 @@ back exactly, booleans ``true``/``false``).
 from __future__ import annotations
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-
-from rvd.wire import NS_PER_S
+from rvd.wire.names import NS_PER_S
 
 OK, WARN, ERROR = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR
 

@@ -15,7 +15,7 @@ relative to target_lvlh, docs/interfaces.md) and the applied wrench u = [f, tau]
 
 The scenario has no docking port: its goal is r = 0, sigma = 0 (the pursuer's centre on the
 target's, axes aligned); the docking axis and the cone are a display convention given by the
-parameters. :mod:`rvd.marker_cdr` turns the markers into visualization_msgs/MarkerArray CDR.
+parameters. :mod:`rvd.wire.markers` turns the markers into visualization_msgs/MarkerArray CDR.
 """
 from __future__ import annotations
 
@@ -25,30 +25,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .attitude import mrp_to_dcm, mrp_to_quat
+from rvd.dynamics.attitude import mrp_to_dcm, mrp_to_quat
+from rvd.params.scene import SceneConfig
 
 # visualization_msgs/Marker types used here
 ARROW, CUBE, LINE_STRIP, LINE_LIST, TEXT_VIEW_FACING = 0, 1, 4, 5, 9
 IDENTITY = (0.0, 0.0, 0.0, 1.0)
-
-
-@dataclass(frozen=True)
-class SceneConfig:
-    """Sizes [m], the docking axis (target_lvlh, normalised here), the cone, the trail and the force scale."""
-    target_size_m: tuple = (3.0, 3.0, 3.0)
-    pursuer_size_m: tuple = (1.6, 1.0, 0.7)
-    docking_axis: tuple = (1.0, 0.0, 0.0)
-    cone_half_angle_deg: float = 15.0
-    cone_length_m: float = 30.0
-    trail_points: int = 600
-    force_scale_m_per_N: float = 0.1
-
-    def axis(self) -> np.ndarray:
-        a = np.asarray(self.docking_axis, dtype=float)
-        n = float(np.linalg.norm(a))
-        if not (a.shape == (3,) and math.isfinite(n) and n > 0):
-            raise ValueError(f"docking_axis {list(self.docking_axis)}: a non-zero 3-vector")
-        return a / n
 
 
 @dataclass

@@ -21,8 +21,8 @@ from typing import Any, get_type_hints
 
 import numpy as np
 
-from .yamlio import YamlError, dumps
-from .yamlio import load as load_yaml
+from rvd.base.yamlio import YamlError, dumps
+from rvd.base.yamlio import load as load_yaml
 
 
 class ConfigError(ValueError):
@@ -221,7 +221,7 @@ class TimingConfig:
 
 @dataclass
 class DivergenceConfig:
-    """When a run has diverged (``rvd.safety.divergence_reason``): the state is not finite, or beyond these.
+    """When a run has diverged (``rvd.sim.safety.divergence_reason``): the state is not finite, or beyond these.
 
     Far outside anything a docking approach reaches (the paper's starts 24.5 m away at 0.7 m/s),
     and below where RK4 at 0.01 s stops meaning anything (rates of tens of rad/s).
@@ -423,7 +423,7 @@ def scenario_section(doc: Any, path: str = "<yaml>") -> dict:
     In the ``/**`` section only ``scenario`` (nested or dotted) and ROS's own parameters may
     appear: anything else (``scenaro:``) is an error, never silently the defaults. Node
     sections may hold their node's parameters besides (checked against the node's list by
-    ``rvd.system.params.check_parameter_file`` and by the node itself).
+    ``rvd.params.nodes.check_parameter_file`` and by the node itself).
     """
     sections = parameter_sections(doc, path)
     merged: dict = {}

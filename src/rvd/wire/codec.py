@@ -1,7 +1,7 @@
 """The loop's messages as bytes: rvd's numbers <-> CDR of the wire interface (docs/interfaces.md).
 
-One codec path per message type, ROS-free: :mod:`rvd.cdr` for the bytes, :mod:`rvd.wire` for
-the numbers <-> fields and the frame ids. Decoders refuse with :class:`rvd.cdr.WireError`
+One codec path per message type, ROS-free: :mod:`rvd.wire.cdr` for the bytes, :mod:`rvd.wire` for
+the numbers <-> fields and the frame ids. Decoders refuse with :class:`rvd.wire.cdr.WireError`
 (``reason``: ``malformed``, ``oversized``, ``unsupported_encoding``, ``wrong_frame``,
 ``non_finite``, ``not_a_rotation``) and never raise anything else.
 """
@@ -11,11 +11,21 @@ import math
 
 import numpy as np
 
-from .cdr import (OdometryWriter, WireError, WrenchWriter, decode_clock, decode_diagnostic_values,  # noqa: F401
-                  decode_odometry, decode_wrench, encode_clock)
-from .orbit import TargetState
-from .wire import (BODY_FRAME, ECI_FRAME, LVLH_FRAME, relative_state_fields, relative_state_from_fields,
-                   target_fields, target_from_fields)
+from rvd.dynamics.orbit import TargetState
+
+# the byte-level decoders are part of this module's face: every message's codec is imported from here
+from rvd.wire.cdr import (  # noqa: F401
+    OdometryWriter,
+    WireError,
+    WrenchWriter,
+    decode_clock,
+    decode_diagnostic_values,
+    decode_odometry,
+    decode_wrench,
+    encode_clock,
+)
+from rvd.wire.fields import relative_state_fields, relative_state_from_fields, target_fields, target_from_fields
+from rvd.wire.names import BODY_FRAME, ECI_FRAME, LVLH_FRAME
 
 
 def _frames(kind: str, frame: str, child: str | None, want_frame: str, want_child: str | None) -> None:

@@ -1,7 +1,7 @@
 """One run of the plant over its K control steps, without ROS: what ``plant_sim`` keeps and writes.
 
-:class:`PlantRun` holds the true plant (:class:`rvd.plant.Plant`), the command rules
-(:class:`rvd.arbiter.CommandArbiter`), the state at every stamp, the per-step records (cycle
+:class:`PlantRun` holds the true plant (:class:`rvd.dynamics.plant.Plant`), the command rules
+(:class:`rvd.sim.arbiter.CommandArbiter`), the state at every stamp, the per-step records (cycle
 time, realtime tick period), the controller's step statuses (h and compute time, one per stamp;
 refusals per reason) and the divergence check; :meth:`PlantRun.results` is the results file of
 docs/interfaces.md ("Results file"), :func:`write_results` writes it atomically, to a fallback
@@ -16,12 +16,12 @@ from pathlib import Path
 
 import numpy as np
 
-from .arbiter import CommandArbiter
-from .config import ConfigError, ScenarioConfig
-from .plant import Plant
-from .refusals import Refusals
-from .safety import divergence_reason, lag_steps
-from .wire import seconds_to_ns
+from rvd.base.refusals import Refusals
+from rvd.dynamics.plant import Plant
+from rvd.params.scenario import ConfigError, ScenarioConfig
+from rvd.sim.arbiter import CommandArbiter
+from rvd.sim.safety import divergence_reason, lag_steps
+from rvd.wire.names import seconds_to_ns
 
 
 class PlantRun:

@@ -5,11 +5,11 @@ Every controller has the interface of :class:`Controller`::
     ctrl.reset()
     u = ctrl.compute(t, x, target)   # u = [f, tau] (6,), N and N m, pursuer_body
 
-with ``x`` the measured relative state of :mod:`rvd.relative_dynamics` and
-``target`` a :class:`rvd.orbit.TargetState`. The same object runs in the
-in-process loop (:mod:`rvd.simulation`) and inside the ROS node.
+with ``x`` the measured relative state of :mod:`rvd.dynamics.relative` and
+``target`` a :class:`rvd.dynamics.orbit.TargetState`. The same object runs in the
+in-process loop (:mod:`rvd.sim.closed_loop`) and inside the ROS node.
 
-Variants (:class:`Variant`): ``full`` (switching h of :mod:`rvd.switching`), ``robust`` (h = 1),
+Variants (:class:`Variant`): ``full`` (switching h of :mod:`rvd.control.switching`), ``robust`` (h = 1),
 ``nn`` (h = 0), ``nominal`` (backstepping without network and robust term).
 K1, K2 are diagonal (the paper's are).
 
@@ -23,7 +23,7 @@ times (real-time mode, dropped messages) are integrated correctly.
 The kernel :func:`controller_step` takes a :class:`ControllerParams` bundle (built once) and a
 :class:`ControllerState` (updated in place) and does three named steps: :func:`adapt_23`,
 :func:`switching_h` (Definition 1) and (20) (:func:`nominal_20` + :func:`adaptive_20`), in scalar
-code without temporaries. :mod:`rvd.loop` calls the same kernel for a whole run.
+code without temporaries. :mod:`rvd.sim.compiled` calls the same kernel for a whole run.
 """
 from __future__ import annotations
 
@@ -33,12 +33,12 @@ from typing import NamedTuple, Protocol
 import numpy as np
 from numba import njit
 
-from .attitude import mrp_dcm_entries, mrp_G, mrp_G_dot
-from .config import VARIANTS, ScenarioConfig
-from .orbit import TargetState
-from .rbfnn import RBFNetwork, rbf_phi_into
-from .relative_dynamics import model_terms
-from .switching import h_region, h_tilde
+from rvd.control.rbfnn import RBFNetwork, rbf_phi_into
+from rvd.control.switching import h_region, h_tilde
+from rvd.dynamics.attitude import mrp_dcm_entries, mrp_G, mrp_G_dot
+from rvd.dynamics.orbit import TargetState
+from rvd.dynamics.relative import model_terms
+from rvd.params.scenario import VARIANTS, ScenarioConfig
 
 DIAG_FIELDS = (["h", "W_norm", "phi_max"] + [f"nn_out_{i}" for i in range(6)]
                + [f"robust_{i}" for i in range(6)] + [f"Theta_hat_{i}" for i in range(12)])

@@ -13,7 +13,6 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-
 # --- Kepler kernels (numba) -------------------------------------------------
 
 @njit(cache=True)
@@ -131,7 +130,7 @@ class KeplerOrbit:
 
     @classmethod
     def from_config(cls, oc) -> "KeplerOrbit":
-        """Build from :class:`rvd.config.OrbitConfig` (D1: perigee radius = R_E + altitude)."""
+        """Build from :class:`rvd.params.scenario.OrbitConfig` (D1: perigee radius = R_E + altitude)."""
         rp = oc.earth_radius_m + oc.perigee_altitude_m
         return cls(mu=oc.mu_m3ps2, a=rp / (1.0 - oc.eccentricity), e=oc.eccentricity,
                    nu0=oc.true_anomaly0_rad, raan=oc.raan_rad, inclination=oc.inclination_rad,

@@ -5,7 +5,7 @@ are told: the estimator's error model (``state_estimator: estimator.*``) and the
 (``plant_sim: command_lag_s``, ``timeout_policy``, ``watchdog_periods``). :class:`LoopConfig` holds
 them for the in-process loop, so that one parameter file means the same run to ``rvd-sim``,
 ``rvd-mc extract`` and ``demo.sh``. Every value is checked by the nodes' own rules
-(:mod:`rvd.system.params`).
+(:mod:`rvd.params.nodes`).
 """
 from __future__ import annotations
 
@@ -15,9 +15,9 @@ from typing import Any
 
 import yaml
 
-from .config import ConfigError, parameter_sections, unflatten
-from .estimation import EstimatorConfig
-from .system.params import ESTIMATOR_PARAMETERS, PLANT_PARAMETERS, checked_value, estimator_config
+from rvd.params.estimator import EstimatorConfig
+from rvd.params.nodes import ESTIMATOR_PARAMETERS, PLANT_PARAMETERS, checked_value, estimator_config
+from rvd.params.scenario import ConfigError, parameter_sections, unflatten
 
 #: The plant parameters that change the in-process loop (their defaults and checks: PLANT_PARAMETERS).
 PLANT_KEYS = ("command_lag_s", "timeout_policy", "watchdog_periods")
@@ -66,7 +66,7 @@ def _name(prefix: str, key: str) -> str:
 
 
 def _checked(table: dict, param: str, v, label: str):
-    """``v`` checked by the node table's own rule for ``param`` (rvd.system.params: one validator)."""
+    """``v`` checked by the node table's own rule for ``param`` (rvd.params.nodes: one validator)."""
     return checked_value(table[param], v, label)
 
 
@@ -126,7 +126,7 @@ def loop_from_parameter_file(doc: Any, path: str = "<yaml>") -> LoopConfig:
 
 def load_loop(path) -> LoopConfig:
     """The LoopConfig of a parameter file (None: the defaults, the truth loop)."""
-    from .config import read_parameter_file
+    from rvd.params.scenario import read_parameter_file
 
     if path is None:
         return LoopConfig()

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import struct
 
-from .wire import MAX_MESSAGE_BYTES
+from rvd.wire.names import MAX_MESSAGE_BYTES
 
 CDR_LE = b"\x00\x01\x00\x00"
 _BODY = 4                                  # offset of the body in the buffer

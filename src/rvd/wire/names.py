@@ -1,22 +1,12 @@
-"""The wire interface (docs/interfaces.md), without ROS: one definition for nodes, launcher and tools.
+"""The wire interface's names (docs/interfaces.md), without ROS: one definition for nodes, launcher and tools.
 
 Topic names, their message types, frame ids and QoS are defined here once; ``rvd_ros.interfaces``
 turns the QoS into rclpy profiles, the recorder, the readers of bags and the launcher import
 the names from here.
 
-Relative state x (12,) = [r, sigma, v, omega] <-> the fields of a ``/rvd/relative/*``
-nav_msgs/Odometry (frame ``target_lvlh``, child ``pursuer_body``):
-position = R^T r (tb components, R = mrp_to_dcm(sigma) maps tb -> pb), orientation =
-mrp_to_quat(sigma) [x, y, z, w], twist.linear = v and twist.angular = omega (pb components).
-Target ECI state <-> the fields of ``/rvd/target/odom`` (frame ``eci``, child ``target_lvlh``).
 Time on the wire is integer nanoseconds.
 """
 from __future__ import annotations
-
-import numpy as np
-
-from .attitude import dcm_to_mrp, mrp_to_dcm, mrp_to_quat, quat_to_mrp
-from .orbit import TargetState, lvlh_dcm, lvlh_rates_from_eci
 
 NS_PER_S = 1_000_000_000
 
@@ -78,44 +68,3 @@ def seconds_to_ns(t: float) -> int:
 def ns_to_seconds(ns: int) -> float:
     """Integer nanoseconds -> seconds (the t a controller is given)."""
     return int(ns) / NS_PER_S
-
-
-def relative_state_fields(x):
-    """x (12,) -> (position in tb (3,), quaternion [x, y, z, w] (4,), v in pb (3,), omega in pb (3,))."""
-    x = np.asarray(x, dtype=float)
-    sigma = np.ascontiguousarray(x[3:6])
-    return mrp_to_dcm(sigma).T @ x[0:3], mrp_to_quat(sigma), x[6:9], x[9:12]
-
-
-def relative_state_from_fields(position, orientation, linear, angular) -> np.ndarray:
-    """Inverse of :func:`relative_state_fields` (sigma with |sigma| <= 1)."""
-    q = np.array(orientation, dtype=float)
-    if not np.all(np.isfinite(q)) or q @ q <= 0.0:
-        raise ValueError(f"orientation {q.tolist()} is not a rotation")
-    sigma = quat_to_mrp(q)
-    x = np.empty(12)
-    x[0:3] = mrp_to_dcm(sigma) @ np.array(position, dtype=float)
-    x[3:6] = sigma
-    x[6:9] = linear
-    x[9:12] = angular
-    return x
-
-
-def target_fields(r_eci, v_eci):
-    """Target ECI state -> (position (3,), quaternion tb wrt eci (4,), twist.linear (3,), twist.angular (3,)).
-
-    Uses :func:`rvd.orbit.lvlh_rates_from_eci`, so the receiver rebuilds the same
-    TargetState as ``TargetState.from_eci``.
-    """
-    r_eci = np.asarray(r_eci, dtype=float)
-    v_eci = np.asarray(v_eci, dtype=float)
-    r_t, r_dot, nu_dot = lvlh_rates_from_eci(r_eci, v_eci)
-    q = mrp_to_quat(dcm_to_mrp(lvlh_dcm(r_eci, v_eci)))
-    return r_eci, q, (r_dot, r_t * nu_dot, 0.0), (0.0, 0.0, nu_dot)
-
-
-def target_from_fields(position, linear, angular, mu: float) -> TargetState:
-    """TargetState.from_lvlh_rates(|position|, linear.x, angular.z, mu)."""
-    r = np.array(position, dtype=float)
-    r_t = float(np.sqrt(r @ r))             # the expression of lvlh_rates_from_eci
-    return TargetState.from_lvlh_rates(r_t, float(linear[0]), float(angular[2]), mu)

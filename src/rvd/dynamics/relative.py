@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from .attitude import mrp_dcm_entries, mrp_G, mrp_to_dcm, skew
+from rvd.dynamics.attitude import mrp_dcm_entries, mrp_G, mrp_to_dcm, skew
 
 
 @njit(cache=True)

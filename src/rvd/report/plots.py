@@ -16,7 +16,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from .runseries import RunSeries  # noqa: E402
+from rvd.sim.series import RunSeries  # noqa: E402
 
 AXES = ("x", "y", "z")
 GROUPS = {  # name: (state slice or None for the wrench, label, unit)

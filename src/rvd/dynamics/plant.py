@@ -1,10 +1,10 @@
 """The plant: target orbit plus relative dynamics, fixed-step RK4 with a zero-order-hold input.
 
 The plant holds the *true* mass, inertia and disturbances. Its state is the
-relative state of :mod:`rvd.relative_dynamics`; the target follows the Kepler
-solution of :mod:`rvd.orbit` exactly (no integration error on the target).
+relative state of :mod:`rvd.dynamics.relative`; the target follows the Kepler
+solution of :mod:`rvd.dynamics.orbit` exactly (no integration error on the target).
 The RK4 kernel :func:`rk4_steps` works in place on preallocated buffers; the
-in-process loop (:mod:`rvd.loop`) and :class:`Plant` (the ROS node) call the same one.
+in-process loop (:mod:`rvd.sim.compiled`) and :class:`Plant` (the ROS node) call the same one.
 """
 from __future__ import annotations
 
@@ -13,9 +13,9 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from .attitude import mrp_to_short
-from .orbit import KeplerOrbit, TargetState, target_array_into, target_kinematics, target_params
-from .relative_dynamics import derivative_into, disturbance
+from rvd.dynamics.attitude import mrp_to_short
+from rvd.dynamics.orbit import KeplerOrbit, TargetState, target_array_into, target_kinematics, target_params
+from rvd.dynamics.relative import derivative_into, disturbance
 
 
 class PlantParams(NamedTuple):
@@ -30,7 +30,7 @@ class PlantParams(NamedTuple):
 
 
 def plant_params(cfg) -> PlantParams:
-    """The true model of :class:`rvd.config.ScenarioConfig` ``cfg``."""
+    """The true model of :class:`rvd.params.scenario.ScenarioConfig` ``cfg``."""
     orbit = KeplerOrbit.from_config(cfg.orbit)
     J = np.array(cfg.spacecraft.inertia_matrix(), dtype=float)
     amp = np.concatenate([cfg.disturbance.force_amplitude_N, cfg.disturbance.torque_amplitude_Nm]).astype(
@@ -124,7 +124,7 @@ class Plant:
     """True relative dynamics of the scenario, stepped one control period at a time."""
 
     def __init__(self, cfg):
-        """``cfg`` is a :class:`rvd.config.ScenarioConfig`."""
+        """``cfg`` is a :class:`rvd.params.scenario.ScenarioConfig`."""
         self.cfg = cfg
         self.orbit = KeplerOrbit.from_config(cfg.orbit)
         self.params = plant_params(cfg)

@@ -3,7 +3,7 @@
 One :class:`CommandArbiter` holds every rule that decides the wrench over [t_k, t_k+1): the
 stamp window, the command lag, duplicates and conflicts, stale, future and late stamps, the
 lockstep timeout policy and its interplay with the watchdog, and the actuators' limits.
-``plant_sim`` (over DDS) and :func:`rvd.estimation.run_closed_loop_estimated` (in process)
+``plant_sim`` (over DDS) and :func:`rvd.sim.estimator.run_closed_loop_estimated` (in process)
 both call it, so the two loops apply the same wrenches by construction.
 
 Stamps are integer nanoseconds; the command of step k is stamped t_k = k T. With a command lag
@@ -26,7 +26,7 @@ from enum import Enum, IntEnum
 
 import numpy as np
 
-from .safety import CommandWatchdog, saturate
+from rvd.sim.safety import CommandWatchdog, saturate
 
 
 class StepState(IntEnum):
@@ -75,7 +75,7 @@ class CommandArbiter:
         self._u_latest = np.zeros(6)                       # realtime: the newest command taken (held)
         self.counters = dict(accepted_commands=0, repeated_commands=0, timeouts=0, late_commands=0,
                              late_taken_commands=0, clipped_commands=0)
-        from .refusals import Refusals
+        from rvd.base.refusals import Refusals
         self.refusals = Refusals()
         self.last_reason = ""
 

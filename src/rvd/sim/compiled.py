@@ -1,16 +1,16 @@
 """One run of the closed loop as one compiled kernel: no Python per control step.
 
-:func:`run_compiled` is the in-process loop of :func:`rvd.simulation.run_closed_loop` and, given a
-:class:`rvd.nodeparams.LoopConfig` with estimator errors, of
-:func:`rvd.estimation.run_closed_loop_estimated`: the same results (tested to round-off against
+:func:`run_compiled` is the in-process loop of :func:`rvd.sim.closed_loop.run_closed_loop` and, given a
+:class:`rvd.params.loop.LoopConfig` with estimator errors, of
+:func:`rvd.sim.estimator.run_closed_loop_estimated`: the same results (tested to round-off against
 both and against the frozen reference of the original code). The kernel :func:`run_steps` calls
-the same njit functions as the objects the ROS nodes use: :func:`rvd.plant.rk4_steps`,
-:func:`rvd.backstepping.controller_step`, :func:`rvd.orbit.target_array_into`,
-:func:`rvd.safety.saturate_into`, :func:`rvd.safety.divergence_code` and
-:func:`rvd.estimation.corrupt_into` with the random numbers of
-:meth:`rvd.estimation.EstimatorModel.predraw`.
+the same njit functions as the objects the ROS nodes use: :func:`rvd.dynamics.plant.rk4_steps`,
+:func:`rvd.control.backstepping.controller_step`, :func:`rvd.dynamics.orbit.target_array_into`,
+:func:`rvd.sim.safety.saturate_into`, :func:`rvd.sim.safety.divergence_code` and
+:func:`rvd.sim.estimator.corrupt_into` with the random numbers of
+:meth:`rvd.sim.estimator.EstimatorModel.predraw`.
 
-The estimated loop follows the lockstep rules of :class:`rvd.arbiter.CommandArbiter` for this
+The estimated loop follows the lockstep rules of :class:`rvd.sim.arbiter.CommandArbiter` for this
 loop, where one sample is published per step and the estimator releases the sample of step j at
 step j + L (L = its delay in whole periods): the first D steps (the command lag) get the zero wrench
 (LAG_FILL); an answer stamped in [t_k - D, t_k] is applied (ANSWERED); otherwise the step times out:
@@ -26,12 +26,12 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from .arbiter import StepState
-from .backstepping import DIAG_FIELDS, BacksteppingController, controller_step
-from .estimation import EstimatorModel, corrupt_into
-from .orbit import KeplerOrbit, target_array_into, target_params
-from .plant import initial_state, plant_params, rk4_steps, rk4_work
-from .safety import divergence_code, divergence_limits, divergence_reason, lag_steps, saturate_into
+from rvd.control.backstepping import DIAG_FIELDS, BacksteppingController, controller_step
+from rvd.dynamics.orbit import KeplerOrbit, target_array_into, target_params
+from rvd.dynamics.plant import initial_state, plant_params, rk4_steps, rk4_work
+from rvd.sim.arbiter import StepState
+from rvd.sim.estimator import EstimatorModel, corrupt_into
+from rvd.sim.safety import divergence_code, divergence_limits, divergence_reason, lag_steps, saturate_into
 
 _ANSWERED, _HELD, _LAG_FILL, _WATCHDOG = (
     int(StepState.ANSWERED),
@@ -165,7 +165,7 @@ def finish_estimated(K, x, cp, cs, tp, lim, est, b, out, has_h, t_end):
 
 
 def estimator_arrays(loop, steps: int, period_s: float) -> EstimatorArrays:
-    """The kernel's estimator input for a :class:`rvd.nodeparams.LoopConfig` (None: the truth loop)."""
+    """The kernel's estimator input for a :class:`rvd.params.loop.LoopConfig` (None: the truth loop)."""
     if loop is None:
         z = np.zeros((1, 12))
         return EstimatorArrays(0, np.zeros(12), np.zeros(4), np.ones(1, dtype=np.bool_), z, 0, 0, True, 1, 1)
@@ -184,11 +184,11 @@ def run_compiled(cfg, loop=None, controller: BacksteppingController | None = Non
                  on_chunk=None, wall_limit_s: float | None = None):
     """One run of scenario ``cfg`` (with the estimator and lockstep settings ``loop``, or the truth loop).
 
-    Returns a :class:`rvd.simulation.RunSeries`; ``meta`` holds ``command_state`` and the estimator's
+    Returns a :class:`rvd.sim.closed_loop.RunSeries`; ``meta`` holds ``command_state`` and the estimator's
     ``dropped`` / ``passed`` counts. ``on_chunk(steps_done, K)`` is called between kernel chunks;
     ``wall_limit_s`` raises :class:`WallTimeExceeded` when a run computes for longer.
     """
-    from .simulation import RunSeries
+    from rvd.sim.closed_loop import RunSeries
 
     ctrl = controller if controller is not None else BacksteppingController(cfg)
     ctrl.reset()

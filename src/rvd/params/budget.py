@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from .config import ConfigError, ScenarioConfig
+from rvd.params.scenario import ConfigError, ScenarioConfig
 
 MAX_BYTES = 4 * 1024 ** 3            # [B] memory one run may take
 MAX_SECONDS = 3600.0                 # [s] compute time one in-process run may take

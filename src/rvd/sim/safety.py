@@ -10,22 +10,11 @@ whole control periods.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
 
-
-@dataclass
-class GuardConfig:
-    """Acceptance limits for a measured relative state (pb components, SI units)."""
-    max_age_s: float = 0.5               # older than this (against the node's clock) is stale
-    max_position_m: float = 1.0e4
-    max_velocity_mps: float = 100.0
-    max_rate_radps: float = 5.0
-    quaternion_norm_tol: float = 1.0e-3  # |q| must be 1 within this
-    expected_frame_id: str = "target_lvlh"
-    expected_child_frame_id: str = "pursuer_body"
+from rvd.params.guard import GuardConfig
 
 
 class StateGuard:
@@ -109,7 +98,7 @@ def lag_steps(lag_s: float, period_s: float) -> int:
     """A lag [s] in whole control periods, rounded up (integer nanoseconds, as the stamps are).
 
     A transport delay of 0.3 s at T = 0.1 s is 3 steps; 0.05 s is 1 step (a sample stamped t_k
-    is released with the first truth of stamp >= t_k + delay, see :class:`rvd.estimation.EstimatorModel`).
+    is released with the first truth of stamp >= t_k + delay, see :class:`rvd.sim.estimator.EstimatorModel`).
     """
     lag_ns = int(round(float(lag_s) * 1e9))
     period_ns = int(round(float(period_s) * 1e9))
@@ -181,14 +170,14 @@ def divergence_code(x, limits):
 
 
 def divergence_limits(cfg) -> np.ndarray:
-    """[max |r| m, max |v| m/s, max |omega| rad/s] of a :class:`rvd.config.DivergenceConfig`."""
+    """[max |r| m, max |v| m/s, max |omega| rad/s] of a :class:`rvd.params.scenario.DivergenceConfig`."""
     return np.array([cfg.max_position_m, cfg.max_velocity_mps, cfg.max_rate_radps], dtype=float)
 
 
 def divergence_reason(x, cfg) -> str | None:
     """Why the relative state x (12,) counts as diverged, or None: non-finite, or beyond ``cfg`` limits.
 
-    ``cfg`` is a :class:`rvd.config.DivergenceConfig`; the rule is :func:`divergence_code`.
+    ``cfg`` is a :class:`rvd.params.scenario.DivergenceConfig`; the rule is :func:`divergence_code`.
     """
     x = np.asarray(x, float)
     code = divergence_code(x, divergence_limits(cfg))
@@ -218,7 +207,7 @@ class EstimateAdmission:
     """
 
     def __init__(self, cfg: GuardConfig | None = None):
-        from .refusals import Refusals
+        from rvd.base.refusals import Refusals
         self.guard = StateGuard(cfg)
         self.refusals = Refusals()
         self.reset()

@@ -6,14 +6,14 @@ import time
 
 import numpy as np
 
-from .backstepping import DIAG_FIELDS, BacksteppingController, Controller, d_star
-from .config import ScenarioConfig
-from .loop import run_compiled
-from .orbit import KeplerOrbit, TargetState
-from .plant import Plant
-from .relative_dynamics import disturbance
-from .runseries import RunSeries
-from .safety import divergence_reason, saturate
+from rvd.control.backstepping import DIAG_FIELDS, BacksteppingController, Controller, d_star
+from rvd.dynamics.orbit import KeplerOrbit, TargetState
+from rvd.dynamics.plant import Plant
+from rvd.dynamics.relative import disturbance
+from rvd.params.scenario import ScenarioConfig
+from rvd.sim.compiled import run_compiled
+from rvd.sim.safety import divergence_reason, saturate
+from rvd.sim.series import RunSeries
 
 
 def approximation_error(run: RunSeries, cfg: ScenarioConfig) -> np.ndarray:
@@ -43,8 +43,8 @@ def run_closed_loop(cfg: ScenarioConfig, controller: Controller | None = None, l
     """Run the scenario of ``cfg`` for cfg.timing.duration_s; returns the sampled run.
 
     u is the applied wrench: the controller's, clipped to ``cfg.actuator`` limits. A state that
-    diverges (``rvd.safety.divergence_reason``) ends the run at that step (``RunSeries.diverged``).
-    The paper's controller runs as one compiled kernel (:func:`rvd.loop.run_compiled`); any other
+    diverges (``rvd.sim.safety.divergence_reason``) ends the run at that step (``RunSeries.diverged``).
+    The paper's controller runs as one compiled kernel (:func:`rvd.sim.compiled.run_compiled`); any other
     :class:`Controller` is stepped from Python with the same plant.
     """
     report = progress_printer(label, cfg) if progress else None

@@ -1,4 +1,4 @@
-"""visualization_msgs/msg/MarkerArray as plain CDR (XCDR1, little endian) from rvd.scene.Marker (ROS-free).
+"""visualization_msgs/msg/MarkerArray as plain CDR (XCDR1, little endian) from rvd.report.scene.Marker (ROS-free).
 
 The bytes are what rclpy's ``serialize_message`` gives for the same message (Jazzy's Marker:
 header, ns, id, type, action, pose, scale, color, lifetime, frame_locked, points, colors,
@@ -14,8 +14,8 @@ import struct
 
 import numpy as np
 
-from .cdr import CDR_LE
-from .wire import MAX_MESSAGE_BYTES, NS_PER_S
+from rvd.wire.cdr import CDR_LE
+from rvd.wire.names import MAX_MESSAGE_BYTES, NS_PER_S
 
 TYPE = "visualization_msgs/msg/MarkerArray"
 _BODY = 4
@@ -41,7 +41,7 @@ class _Writer:
 
 
 def encode_marker_array(stamp_ns: int, frame_id: str, markers) -> bytes:
-    """CDR bytes of a MarkerArray of ``markers`` (rvd.scene.Marker), stamped ``stamp_ns`` in ``frame_id``."""
+    """CDR bytes of a MarkerArray of ``markers`` (rvd.report.scene.Marker), stamped ``stamp_ns`` in ``frame_id``."""
     sec, nsec = divmod(int(stamp_ns), NS_PER_S)
     w = _Writer()
     w.pack(4, "I", len(markers))

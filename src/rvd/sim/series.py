@@ -14,7 +14,7 @@ class RunSeries:
     u (K, 6) wrench [f (N), tau (N m)] held over [t_k, t_k+1); h (K,) switching value (NaN where
     the controller has none); diag (K, len(diag_fields)) controller diagnostics by name
     (optional: the names travel with the data, e.g. the keys of ``/rvd/controller/status``).
-    ``diverged``: why the run was ended early (``rvd.safety.divergence_reason``), the last sample
+    ``diverged``: why the run was ended early (``rvd.sim.safety.divergence_reason``), the last sample
     being that state.
     """
     t: np.ndarray
@@ -33,6 +33,6 @@ class RunSeries:
         return float(self.t[-1]) if self.diverged else None
 
     def metrics(self) -> dict:
-        """:func:`rvd.metrics.compute_metrics` of this run (divergence included)."""
-        from .metrics import compute_metrics
+        """:func:`rvd.sim.metrics.compute_metrics` of this run (divergence included)."""
+        from rvd.sim.metrics import compute_metrics
         return compute_metrics(self.t, self.x, self.u, self.h, diverged_at_s=self.diverged_at_s)

@@ -8,44 +8,12 @@ vector drawn with the given standard deviation [rad] (plus the bias rotation).
 from __future__ import annotations
 
 from collections import deque
-from dataclasses import dataclass, field
 
 import numpy as np
 from numba import njit
 
-from .attitude import dcm_to_mrp_into, mrp_dcm_entries
-
-
-@dataclass
-class EstimatorConfig:
-    """Standard deviations and biases per axis [m, rad, m/s, rad/s]; delay [s]; dropout probability."""
-    position_noise_m: float = 0.0
-    attitude_noise_rad: float = 0.0
-    velocity_noise_mps: float = 0.0
-    rate_noise_radps: float = 0.0
-    position_bias_m: list = field(default_factory=lambda: [0.0, 0.0, 0.0])
-    attitude_bias_rad: list = field(default_factory=lambda: [0.0, 0.0, 0.0])
-    velocity_bias_mps: list = field(default_factory=lambda: [0.0, 0.0, 0.0])
-    rate_bias_radps: list = field(default_factory=lambda: [0.0, 0.0, 0.0])
-    delay_s: float = 0.0
-    dropout_probability: float = 0.0
-    seed: int = 1
-
-    def active(self) -> bool:
-        return any([self.position_noise_m, self.attitude_noise_rad, self.velocity_noise_mps, self.rate_noise_radps,
-                    any(self.position_bias_m), any(self.attitude_bias_rad), any(self.velocity_bias_mps),
-                    any(self.rate_bias_radps), self.delay_s, self.dropout_probability])
-
-
-    def error_arrays(self):
-        """(bias (12,) in state order [r, attitude rotation vector, v, omega], sd (4,) in the same order)."""
-        bias = np.concatenate(
-            [self.position_bias_m, self.attitude_bias_rad, self.velocity_bias_mps, self.rate_bias_radps]
-        ).astype(float)
-        return bias, np.array(
-            [self.position_noise_m, self.attitude_noise_rad, self.velocity_noise_mps, self.rate_noise_radps],
-            dtype=float,
-        )
+from rvd.dynamics.attitude import dcm_to_mrp_into, mrp_dcm_entries
+from rvd.params.estimator import EstimatorConfig
 
 
 @njit(cache=True)
@@ -155,7 +123,7 @@ def run_closed_loop_estimated(scenario, est_cfg: EstimatorConfig | None = None, 
     """The in-process loop with the estimator model between plant and controller (lockstep rule).
 
     What the ROS nodes do in ``lockstep`` mode, step for step (docs/interfaces.md), through the
-    same :class:`rvd.arbiter.CommandArbiter` as ``plant_sim``:
+    same :class:`rvd.sim.arbiter.CommandArbiter` as ``plant_sim``:
 
     * the truth x_k (stamp t_k) goes through :class:`EstimatorModel` (push at t_k, pop at t_k:
       the delay is counted on the stamps and released samples keep their stamps);
@@ -164,17 +132,17 @@ def run_closed_loop_estimated(scenario, est_cfg: EstimatorConfig | None = None, 
     * the first D = ceil(lag / T) steps run with the zero wrench (``lag_s`` defaults to the
       estimator delay); a step without an acceptable answer (a dropped sample) is the lockstep
       timeout: ``timeout_policy`` for N - 1 steps in a row, then zero (the watchdog);
-    * a state that diverges (``rvd.safety.divergence_reason``) ends the run at that step.
+    * a state that diverges (``rvd.sim.safety.divergence_reason``) ends the run at that step.
 
-    Returns an :class:`rvd.runseries.RunSeries` (h from the controller's diagnostics) whose
-    ``meta`` holds ``command_state`` (per step, :class:`rvd.arbiter.StepState`), ``dropped``,
+    Returns an :class:`rvd.sim.series.RunSeries` (h from the controller's diagnostics) whose
+    ``meta`` holds ``command_state`` (per step, :class:`rvd.sim.arbiter.StepState`), ``dropped``,
     ``passed`` and the arbiter's counters. With ``est_cfg`` inactive this is ``run_closed_loop``.
     """
-    from .arbiter import CommandArbiter, StepState, Verdict
-    from .backstepping import make_controller
-    from .plant import Plant
-    from .safety import divergence_reason, lag_steps, saturate
-    from .runseries import RunSeries
+    from rvd.control.backstepping import make_controller
+    from rvd.dynamics.plant import Plant
+    from rvd.sim.arbiter import CommandArbiter, StepState, Verdict
+    from rvd.sim.safety import divergence_reason, lag_steps, saturate
+    from rvd.sim.series import RunSeries
 
     est = EstimatorModel(est_cfg or EstimatorConfig())
     cfg = scenario
