@@ -2,10 +2,6 @@
 
 from __future__ import annotations
 
-import base64
-import datetime as _dt
-import html
-import io
 import json
 from pathlib import Path
 
@@ -18,7 +14,9 @@ import numpy as np  # noqa: E402
 from rvd import __version__  # noqa: E402
 from rvd.campaign import stats  # noqa: E402
 from rvd.campaign.store import CampaignStore  # noqa: E402
-from rvd.cli.report import _CSS, _table  # noqa: E402  (the style of rvd-report)
+from rvd.report import html as page_html  # noqa: E402  (the style of every rvd report)
+from rvd.report.html import esc  # noqa: E402
+from rvd.base.yamlio import dumps  # noqa: E402
 
 KEY_METRICS = (
     "final_position_error_m",
@@ -43,18 +41,15 @@ UNITS = {
 def summarize(store: CampaignStore) -> tuple[dict, dict]:
     """(summary, table) of a campaign directory; writes summary.json."""
     camp, _, _ = store.load()
-    table = stats.read_table(store.path / "runs.parquet")
+    table = stats.readpage_html.table(store.path / "runs.parquet")
     params = [c for c in camp.param_columns() if c in table]
     summ = stats.summary(table, params, store.wall_s(), store.path)
     (store.path / "summary.json").write_text(json.dumps(summ, indent=2) + "\n")
     return summ, table
 
 
-def _png(fig) -> str:
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=100)
-    plt.close(fig)
-    return base64.b64encode(buf.getvalue()).decode("ascii")
+def _png(fig) -> bytes:
+    return page_html.figure_png(fig)
 
 
 def fig_envelopes(store: CampaignStore) -> str | None:
@@ -133,19 +128,16 @@ def _fmt(v) -> str:
 def render(store: CampaignStore, summ: dict, table: dict) -> str:
     camp, runs, doc = store.load()
     params = [c for c in camp.param_columns() if c in table]
-    esc = html.escape
     lo, hi = summ["success_ci95"]
     prov = doc.get("provenance", {})
     parts = [
-        "<!DOCTYPE html>",
-        '<html lang="en"><head><meta charset="utf-8">',
-        f"<title>rvd campaign: {esc(camp.name)}</title><style>{_CSS}</style></head><body>",
         f"<h1>Dispersion campaign: {esc(camp.name)}</h1>",
-        f"<p>Generated {esc(_dt.datetime.now().astimezone().isoformat(timespec='seconds'))} by rvd-mc "
-        f"{esc(__version__)} from <code>{esc(str(store.path))}</code>: {summ['runs']} of {runs} runs, seed "
-        f"{camp.seed}, git {esc(str(prov.get('git_commit', '?'))[:12])}.</p>",
+        page_html.generated_line(
+            "rvd-mc", __version__,
+            f"from <code>{esc(str(store.path))}</code>: {summ['runs']} of {runs} runs, seed {camp.seed}, "
+            f"git {esc(str(prov.get('git_commit', '?'))[:12])}."),
         "<h2>Outcome</h2>",
-        _table(
+        page_html.table(
             ["runs", "succeeded", "success rate", "95 % interval (Clopper-Pearson)", "wall time [s]"],
             [
                 [
@@ -157,10 +149,10 @@ def render(store: CampaignStore, summ: dict, table: dict) -> str:
                 ]
             ],
         ),
-        _table(list(summ["status_counts"]), [[str(v) for v in summ["status_counts"].values()]]),
+        page_html.table(list(summ["status_counts"]), [[str(v) for v in summ["status_counts"].values()]]),
         "<p>Criteria: " + esc("; ".join(c.describe() for c in camp.criteria)) + "; no divergence.</p>",
         "<h2>Metrics (over the runs where defined)</h2>",
-        _table(
+        page_html.table(
             ["metric", "p50", "p90", "p99", "max", "runs"],
             [
                 [c] + [_fmt(v[k]) for k in ("p50", "p90", "p99", "max", "n")]
@@ -170,11 +162,11 @@ def render(store: CampaignStore, summ: dict, table: dict) -> str:
     ]
     env = fig_envelopes(store)
     if env:
-        parts.append(f'<figure><img alt="envelopes" src="data:image/png;base64,{env}"></figure>')
-    parts.append(f'<figure><img alt="cdfs" src="data:image/png;base64,{fig_cdfs(table)}"></figure>')
+        parts.append(page_html.figure(env, "envelopes"))
+    parts.append(page_html.figure(fig_cdfs(table), "cdfs"))
     parts.append("<h2>What drives the outcome (Spearman rank correlation)</h2>")
     parts.append(
-        _table(
+        page_html.table(
             ["parameter", "rho with success", "p", "rho with final |r|", "p"],
             [
                 [
@@ -190,10 +182,10 @@ def render(store: CampaignStore, summ: dict, table: dict) -> str:
     )
     out = fig_outcome(table, params)
     if out:
-        parts.append(f'<figure><img alt="outcome" src="data:image/png;base64,{out}"></figure>')
+        parts.append(page_html.figure(out, "outcome"))
     parts.append("<h2>Worst runs</h2>")
     parts.append(
-        _table(
+        page_html.table(
             ["run", "status", "reason", "final |r| [m]", "final |sigma|", "re-run"],
             [
                 [
@@ -209,11 +201,8 @@ def render(store: CampaignStore, summ: dict, table: dict) -> str:
         )
     )
     parts.append("<h2>Campaign file (as run)</h2>")
-    import yaml
-
-    parts.append(f"<pre>{esc(yaml.safe_dump(doc, sort_keys=False))}</pre>")
-    parts.append("</body></html>")
-    return "\n".join(parts) + "\n"
+    parts.append(f"<pre>{esc(dumps(doc))}</pre>")
+    return page_html.page(f"rvd campaign: {camp.name}", parts)
 
 
 def write_report(store: CampaignStore, out_dir: Path | None = None) -> tuple[dict, Path]:

@@ -18,9 +18,6 @@ value that is not a number) are skipped and counted on stderr and in the report'
 from __future__ import annotations
 
 import argparse
-import base64
-import datetime as _dt
-import html
 import json
 import sys
 from pathlib import Path
@@ -32,6 +29,8 @@ from rvd.cli.bag import open_checked, print_skipped
 from rvd.cli.helptext import plain
 from rvd.params.scenario import ConfigError, ScenarioConfig
 from rvd.recording.runs import bag_name, load_run
+from rvd.report import html as page_html
+from rvd.report.html import esc
 from rvd.sim.metrics import METRIC_KEYS, compute_metrics, format_table, format_value
 from rvd.wire.names import STATE_TOPICS
 
@@ -75,32 +74,6 @@ def scenario_summary(cfg: ScenarioConfig) -> list[tuple[str, str]]:
     ]
 
 
-_CSS = """
-body { font-family: system-ui, sans-serif; margin: 2em auto; max-width: 1100px; padding: 0 1em; color: #222; }
-table { border-collapse: collapse; margin: 0.5em 0 1.5em; font-size: 0.9em; }
-.wide { overflow-x: auto; max-width: 100%; }
-table.bags { table-layout: fixed; width: 100%; }
-table.bags td { overflow-wrap: anywhere; text-align: left; font-size: 0.85em; }
-table.bags col.long { width: 22%; }
-th, td { border: 1px solid #ccc; padding: 0.25em 0.6em; text-align: right; vertical-align: top; }
-th:first-child, td:first-child { text-align: left; }
-thead th { background: #f0f0f0; }
-pre { background: #f7f7f7; padding: 0.6em; overflow-x: auto; font-size: 0.85em; }
-figure { margin: 1em 0; } figure img { max-width: 100%; border: 1px solid #ddd; }
-figcaption { font-size: 0.85em; color: #555; }
-"""
-
-
-def _table(header: list[str], rows: list[list[str]], cls: str = "", cols: str = "") -> str:
-    """A table; ``cls`` its class; ``cols`` a <colgroup> body. Tables other than ``bags`` scroll in their box."""
-    head = "".join(f"<th>{html.escape(h)}</th>" for h in header)
-    body = "".join("<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in row) + "</tr>"
-                   for row in rows)
-    table = (f'<table{f" class={cls!r}" if cls else ""}>{f"<colgroup>{cols}</colgroup>" if cols else ""}'
-             f"<thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>")
-    return table if cls == "bags" else f'<div class="wide">{table}</div>'
-
-
 _BAG_COLUMNS = ["label", "bag", "path", "state from", "t [s]", "steps", "wrench", "skipped messages",
                 "bag problems", "software", "command line"]
 _LONG = {"path", "software", "command line"}
@@ -110,13 +83,9 @@ def render_html(labels: list[str], metrics: dict[str, dict], infos: list[dict],
                 cfgs: list[ScenarioConfig], figures: list[Path]) -> str:
     """The self-contained report page (long cells wrap: the page is never wider than the window)."""
     from rvd.report.plots import caption
-    esc = html.escape
     parts = [
-        "<!DOCTYPE html>", '<html lang="en"><head><meta charset="utf-8">',
-        f"<title>rvd report: {esc(', '.join(labels))}</title><style>{_CSS}</style></head><body>",
         "<h1>Rendezvous and docking: recorded run report</h1>",
-        f"<p>Generated {esc(_dt.datetime.now().astimezone().isoformat(timespec='seconds'))} "
-        f"by rvd-report {esc(__version__)} from {len(labels)} bag(s).</p>",
+        page_html.generated_line("rvd-report", __version__, f"from {len(labels)} bag(s)."),
         "<h2>Bags</h2>",
     ]
     bag_rows = []
@@ -133,17 +102,17 @@ def render_html(labels: list[str], metrics: dict[str, dict], infos: list[dict],
             " ".join(str(v) for v in cmd.values()) or "-",
         ])
     cols = "".join('<col class="long">' if c in _LONG else "<col>" for c in _BAG_COLUMNS)
-    parts.append(_table(_BAG_COLUMNS, bag_rows, cls="bags", cols=cols))
+    parts.append(page_html.table(_BAG_COLUMNS, bag_rows, cls="bags", cols=cols))
     parts.append("<h2>Metrics</h2>")
     rows = []
     for k in METRIC_KEYS:
         name = k + (" (nn/blend/robust)" if k == "h_fraction" else "")
         rows.append([name] + [format_value(metrics[lb][k]) for lb in labels])
-    parts.append(_table(["metric"] + labels, rows))
+    parts.append(page_html.table(["metric"] + labels, rows))
     parts.append("<h2>Scenario</h2>")
     summaries = [scenario_summary(c) for c in cfgs]
     rows = [[name] + [s[j][1] for s in summaries] for j, (name, _) in enumerate(summaries[0])]
-    parts.append(_table(["parameter"] + labels, rows))
+    parts.append(page_html.table(["parameter"] + labels, rows))
     for label, info in zip(labels, infos):
         parts.append(f"<details><summary>full scenario of {esc(label)} (YAML)</summary>"
                      f"<pre>{esc(info['scenario_yaml'])}</pre></details>")
@@ -152,12 +121,9 @@ def render_html(labels: list[str], metrics: dict[str, dict], infos: list[dict],
         parts.append("<p>Files named <code>_0</code>, <code>_1</code>, ... belong to the bags in the order given "
                      f"({esc(', '.join(f'{i}: {lb}' for i, lb in enumerate(labels)))}); Figs. 7-10 overlay them.</p>")
     for path in figures:
-        data = base64.b64encode(Path(path).read_bytes()).decode("ascii")
         text = caption(path, labels)
-        parts.append(f'<figure><img alt="{esc(text)}" src="data:image/png;base64,{data}">'
-                     f"<figcaption>{esc(text)} <code>{esc(path.name)}</code></figcaption></figure>")
-    parts.append("</body></html>")
-    return "\n".join(parts) + "\n"
+        parts.append(page_html.figure(Path(path), text, f"{esc(text)} <code>{esc(path.name)}</code>"))
+    return page_html.page(f"rvd report: {', '.join(labels)}", parts)
 
 
 def main(argv=None) -> int:

@@ -7,59 +7,18 @@ run is then the lockstep loop with those errors, as over DDS (``rvd-mc extract``
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
 from rvd.base import exitcodes
 from rvd.cli.helptext import plain
-from rvd.params import budget
+from rvd.base.output import write_json
+from rvd.params.arguments import add_scenario_args, scenario_from_args
 from rvd.params.loop import load_loop
-from rvd.params.nodes import load_scenario_checked
-from rvd.params.scenario import GAIN_PRESETS, VARIANTS, ConfigError
+from rvd.params.scenario import GAIN_PRESETS, ConfigError
 from rvd.sim.closed_loop import approximation_error, progress_printer, run_closed_loop
 from rvd.sim.compiled import run_compiled
 from rvd.sim.metrics import format_table
-
-
-def scenario_from_args(args, variants=VARIANTS):
-    """The scenario of --config with the --gains/--controller/--duration overrides applied.
-
-    ``variants``: the --controller values that name a variant of the scenario (others, such as
-    the launcher's ``pd``, leave the scenario's variant as it is).
-    """
-    over = {"controller": {}, "timing": {}}
-    if args.gains:
-        over["controller"]["gains"] = args.gains
-    if args.controller in variants:
-        over["controller"]["variant"] = args.controller
-    if args.duration is not None:
-        over["timing"]["duration_s"] = args.duration
-    cfg = load_scenario_checked(args.config, **over)
-    budget.check(cfg, force=getattr(args, "force", False))
-    return cfg
-
-
-def add_scenario_args(p: argparse.ArgumentParser, controllers=VARIANTS, controller_help="controller variant") -> None:
-    """The options ``rvd-sim`` and ``demo.sh`` share (``controllers``: the --controller choices)."""
-    p.add_argument("--gains", choices=sorted(GAIN_PRESETS), help="gain preset, eq. (29) or (30)")
-    p.add_argument("--controller", choices=controllers, help=controller_help)
-    p.add_argument("--duration", type=float, help="simulated time [s] (a whole number of control periods)")
-    p.add_argument("--config", type=Path, help="scenario YAML (ROS parameter-file shape)")
-    p.add_argument("--json", type=Path, help="write the metrics JSON here")
-    p.add_argument("--force", action="store_true",
-                   help="run a scenario estimated to compute for more than an hour")
-
-
-def write_json(path: Path, data, what: str = "metrics") -> bool:
-    """Write JSON (parents created); False with a message on the console when the disk refuses."""
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(data, indent=2) + "\n")
-        return True
-    except OSError as exc:
-        print(f"cannot write the {what} to {path}: {exc.strerror or exc}", file=sys.stderr)
-        return False
 
 
 def main(argv=None) -> int:

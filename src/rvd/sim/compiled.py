@@ -32,6 +32,7 @@ from rvd.dynamics.plant import initial_state, plant_params, rk4_steps, rk4_work
 from rvd.sim.arbiter import StepState
 from rvd.sim.estimator import EstimatorModel, corrupt_into
 from rvd.sim.safety import divergence_code, divergence_limits, divergence_reason, lag_steps, saturate_into
+from rvd.sim.series import RunSeries
 
 _ANSWERED, _HELD, _LAG_FILL, _WATCHDOG = (
     int(StepState.ANSWERED),
@@ -184,12 +185,10 @@ def run_compiled(cfg, loop=None, controller: BacksteppingController | None = Non
                  on_chunk=None, wall_limit_s: float | None = None):
     """One run of scenario ``cfg`` (with the estimator and lockstep settings ``loop``, or the truth loop).
 
-    Returns a :class:`rvd.sim.closed_loop.RunSeries`; ``meta`` holds ``command_state`` and the estimator's
+    Returns a :class:`rvd.sim.series.RunSeries`; ``meta`` holds ``command_state`` and the estimator's
     ``dropped`` / ``passed`` counts. ``on_chunk(steps_done, K)`` is called between kernel chunks;
     ``wall_limit_s`` raises :class:`WallTimeExceeded` when a run computes for longer.
     """
-    from rvd.sim.closed_loop import RunSeries
-
     ctrl = controller if controller is not None else BacksteppingController(cfg)
     ctrl.reset()
     T, K = cfg.timing.control_period_s, cfg.timing.steps

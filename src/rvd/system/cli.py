@@ -31,7 +31,7 @@ CONTROLLER_CHOICES = VARIANTS + tuple(c for c in CONTROLLERS if c != "adaptive")
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from rvd.cli.sim import add_scenario_args
+    from rvd.params.arguments import add_scenario_args
 
     p = argparse.ArgumentParser(prog="demo.sh", description="Run plant, estimator and controller as ROS 2 "
                                 "processes over DDS and print the metrics table of rvd-sim.")
@@ -110,7 +110,7 @@ def parse_assignments(items) -> dict:
 
 def description_from_args(args) -> RunDescription:
     """The run the command line asks for; ConfigError / ValueError naming the bad option."""
-    from rvd.cli.sim import scenario_from_args
+    from rvd.params.arguments import scenario_from_args
 
     controller = args.controller if args.controller in CONTROLLERS else "adaptive"
     cfg = scenario_from_args(args)                   # reads and checks every section of --config
@@ -200,7 +200,7 @@ def _main(argv) -> int:
     print(format_table({outcome.label: outcome.metrics}))
     for line in summary_lines(outcome):
         log(f"[rvd] {line}")
-    from rvd.cli.sim import write_json
+    from rvd.base.output import write_json
     write_json(outcome.out_dir / "metrics.json", outcome.metrics)
     finalized = (outcome.out_dir / "metadata.yaml").exists()
     if outcome.bag and finalized:
