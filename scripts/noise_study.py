@@ -4,7 +4,7 @@
     .venv/bin/python scripts/noise_study.py [--markdown] [--gains 29] [--controller full] [--seeds 2]
 
 Runs the in-process loop with the estimator error model between plant and controller
-(:func:`rvd.sim.estimator.run_closed_loop_estimated`: exactly what the ROS nodes do in lockstep mode,
+(:func:`rvd.sim.closed_loop.run_closed_loop_estimated`: exactly what the ROS nodes do in lockstep mode,
 the state_estimator's ``estimator.*`` parameters) over the paper scenario (200 s), one error
 source at a time, then combined "sensor grades". Criteria per run (worst over the seeds):
 
@@ -25,7 +25,7 @@ import numpy as np
 
 from rvd.params.estimator import EstimatorConfig
 from rvd.params.scenario import ScenarioConfig
-from rvd.sim.estimator import run_closed_loop_estimated
+from rvd.sim.closed_loop import run_closed_loop_estimated
 
 SWEEPS = {
     'position_noise_m': [0.01, 0.1, 1.0, 3.0, 10.0],

@@ -18,7 +18,8 @@ from rvd.control.rbfnn import RBFNetwork
 from rvd.dynamics.attitude import dcm_to_mrp
 from rvd.dynamics.orbit import KeplerOrbit
 from rvd.sim.arbiter import CommandArbiter, StepState, Verdict
-from rvd.sim.safety import divergence_reason, lag_steps, saturate
+from rvd.sim.safety import divergence_reason, saturate
+from rvd.sim.stepping import lag_steps
 
 
 @njit(cache=True)

@@ -351,3 +351,31 @@ def assert_nodes_reject(workspace, tmp_path, cases):
     for (node, _, field), (code, out, err) in zip(cases, results):
         assert code == 2, f"{node}: exit {code}\n{out}\n{err}"
         assert f"invalid parameter: {field}:" in err, f"{node} should name {field}:\n{err}"
+
+
+# --- message objects of an independent reader (rosbags, mcap_ros2, rclpy) -> the loop's numbers ------
+
+def _xyz(v) -> list[float]:
+    return [float(v.x), float(v.y), float(v.z)]
+
+
+def odometry_to_state(msg) -> np.ndarray:
+    """x = [r, sigma, v, omega] (12,) of a relative Odometry object (any reader's, by field names)."""
+    from rvd.wire.fields import relative_state_from_fields
+    pose, twist = msg.pose.pose, msg.twist.twist
+    o = pose.orientation
+    return relative_state_from_fields(_xyz(pose.position), [float(o.x), float(o.y), float(o.z), float(o.w)],
+                                      _xyz(twist.linear), _xyz(twist.angular))
+
+
+def odometry_to_target(msg, mu: float):
+    """The TargetState of a ``/rvd/target/odom`` Odometry object."""
+    from rvd.wire.fields import target_from_fields
+    tw = msg.twist.twist
+    return target_from_fields(_xyz(msg.pose.pose.position), _xyz(tw.linear), _xyz(tw.angular), float(mu))
+
+
+def wrench_to_array(msg) -> np.ndarray:
+    """u = [force, torque] (6,) of a WrenchStamped (or Wrench) object."""
+    w = msg.wrench if hasattr(msg, "wrench") else msg
+    return np.array(_xyz(w.force) + _xyz(w.torque))

@@ -26,7 +26,7 @@ from rvd.params.loop import LoopConfig
 from rvd.params.scenario import GAIN_PRESETS, VARIANTS, ScenarioConfig
 from rvd.sim.closed_loop import run_closed_loop
 from rvd.sim.compiled import run_compiled
-from rvd.sim.estimator import run_closed_loop_estimated
+from rvd.sim.closed_loop import run_closed_loop_estimated
 from rvd.sim.safety import saturate
 
 TOL = 1e-12

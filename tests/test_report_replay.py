@@ -33,7 +33,11 @@ from rvd.dynamics.attitude import mrp_to_short
 from rvd.dynamics.orbit import KeplerOrbit, TargetState, lvlh_rates_from_eci
 from rvd.params.scenario import load_scenario
 from rvd.recording import BagWriter, check_bag
-from rvd.recording.runs import load_run, odometry_to_state, odometry_to_target, seconds_to_ns, state_to_odometry
+from ros_harness import odometry_to_state, odometry_to_target
+
+from rvd.recording.runs import load_run
+from rvd.wire.fields import relative_state_fields
+from rvd.wire.names import seconds_to_ns
 from rvd.sim.closed_loop import run_closed_loop
 from rvd.sim.metrics import METRIC_KEYS, compute_metrics, format_table, format_value
 from rvd.wire.names import CLOCK_TOPIC as TOPIC_CLOCK
@@ -89,13 +93,13 @@ def relative_odom(t_ns: int, x) -> Odometry:
     msg = Odometry()
     _stamp(msg, t_ns)
     msg.header.frame_id, msg.child_frame_id = "target_lvlh", "pursuer_body"
-    f = state_to_odometry(x)
+    position, orientation, linear, angular = relative_state_fields(x)
     p, q = msg.pose.pose.position, msg.pose.pose.orientation
-    p.x, p.y, p.z = map(float, f.position)
-    q.x, q.y, q.z, q.w = map(float, f.orientation)
+    p.x, p.y, p.z = map(float, position)
+    q.x, q.y, q.z, q.w = map(float, orientation)
     lin, ang = msg.twist.twist.linear, msg.twist.twist.angular
-    lin.x, lin.y, lin.z = map(float, f.linear)
-    ang.x, ang.y, ang.z = map(float, f.angular)
+    lin.x, lin.y, lin.z = map(float, linear)
+    ang.x, ang.y, ang.z = map(float, angular)
     return msg
 
 
@@ -453,9 +457,10 @@ def poison(writer, run, seed: int = 11) -> dict[str, dict[str, int]]:
     odd.pose.pose.orientation.y = odd.pose.pose.orientation.z = 0.0              # not a rotation
     writer.write(TOPIC_TRUTH, serialize_message(odd), late)
     writer.write(TOPIC_WRENCH, b"\x00\x01", late + 1)                          # 2 bytes
-    return {TOPIC_WRENCH: {"undecodable": 2}, TOPIC_ESTIMATE: {"undecodable": 1},
-            TOPIC_TARGET: {"undecodable": 1}, TOPIC_STATUS: {"non_numeric": 1},
-            TOPIC_TRUTH: {"invalid_value": 1}}
+    # the reasons of the nodes' own decoders (rvd.wire.codec), for the same bytes
+    return {TOPIC_WRENCH: {"malformed": 2}, TOPIC_ESTIMATE: {"malformed": 1},
+            TOPIC_TARGET: {"malformed": 1}, TOPIC_STATUS: {"bad_value": 1},
+            TOPIC_TRUTH: {"not_a_rotation": 1}}
 
 
 @pytest.fixture(scope="module")
@@ -484,7 +489,7 @@ def test_load_run_skips_and_counts_poison(poisoned):
     assert info["skipped_total"] == sum(sum(expected[t].values()) for t in state_topics)
     assert info["problems"] == []
     _, _, info = load_run(bag, state="estimate")
-    assert info["skipped"][TOPIC_ESTIMATE] == {"undecodable": 1}
+    assert info["skipped"][TOPIC_ESTIMATE] == {"malformed": 1}
 
 
 def test_report_and_replay_skip_and_count_poison(poisoned, tmp_path, capsys):
@@ -499,7 +504,7 @@ def test_report_and_replay_skip_and_count_poison(poisoned, tmp_path, capsys):
         assert any(topic in line and reason in line for line in err.splitlines()), (topic, err)
     metrics = json.loads((tmp_path / "poisoned" / "metrics.json").read_text())
     _same_metrics(metrics, json.loads((tmp_path / "clean" / "metrics.json").read_text()))
-    assert "non_numeric" in (tmp_path / "poisoned" / "report.html").read_text()
+    assert "bad_value" in (tmp_path / "poisoned" / "report.html").read_text()
     out = tmp_path / "replay.json"
     assert replay_main([str(bag), "--rerun-controller", "--json", str(out), "--tolerance", "1e-9"]) == 0
     err = capsys.readouterr().err

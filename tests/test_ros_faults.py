@@ -17,7 +17,7 @@ What is validated and why:
 * 20 % estimator dropout with best-effort QoS on the estimate topic (realtime): the loop
   converges, about a fifth of the steps go without a fresh command, the topic really is best effort;
 * lockstep with estimator noise, biases and a 0.3 s transport delay equals, to 1e-9, the
-  in-process loop :func:`rvd.sim.estimator.run_closed_loop_estimated` (same seeded errors, the
+  in-process loop :func:`rvd.sim.closed_loop.run_closed_loop_estimated` (same seeded errors, the
   plant taking the wrench of t_k - 0.3 s): the estimator model, the delay rule and the
   command_lag_s rule of the plant are the documented ones;
 * lockstep watchdog coherent with the timeout policy: a responder that stops answering for 8
@@ -57,7 +57,7 @@ from ros_harness import (
 from rvd.params.estimator import EstimatorConfig
 from rvd.params.scenario import ScenarioConfig
 from rvd.sim.arbiter import StepState
-from rvd.sim.estimator import run_closed_loop_estimated
+from rvd.sim.closed_loop import run_closed_loop_estimated
 from rvd.system.launcher import load_results, stop_processes
 
 pytestmark = pytest.mark.ros

@@ -51,14 +51,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-from ros_harness import PY, ROOT, Listener, cli_env, fresh_domain, node_command, run_system, start_node, write_params
+from ros_harness import (PY, ROOT, Listener, cli_env, fresh_domain, node_command, odometry_to_state, run_system,
+                         start_node, wrench_to_array, write_params)
 from rosbags.highlevel import AnyReader
 
 from rvd.params.scenario import ScenarioConfig
 from rvd.recording import message_schema
 from rvd.recording.reading import is_finalized
 from rvd.recording.repair import recover_records
-from rvd.recording.runs import odometry_to_state, scenario_from_yaml, wrench_to_array
+from rvd.recording.runs import scenario_from_yaml
 from rvd.sim.closed_loop import run_closed_loop
 from rvd.system.launcher import RunError, load_results, stop_processes
 from rvd.wire.names import CLOCK_TOPIC as CLOCK

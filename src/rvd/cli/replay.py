@@ -6,13 +6,14 @@
 
 Either way the bag is checked first (``rvd-bag check``): a damaged bag stops with one line and
 exit code 1 unless ``--allow-damaged`` is given (then a warning, and what is skipped is
-counted). Recorded messages that cannot be used (undecodable, no stamp, non-finite values) are
-skipped and counted.
+counted). Recorded messages that cannot be used are skipped and counted, with the reason the
+node's own decoder gives (rvd.wire.codec).
 
 ``--rerun-controller`` (offline, no ROS): the recorded ``/rvd/relative/estimate`` messages, in the
 order they were received and admitted by the live controller's rules, each with the
-``/rvd/target/odom`` of its stamp, go through a fresh controller (``make_controller(cfg,
-variant)``, ``compute(t, x, target)`` with t = stamp seconds); its wrench is compared with the
+``/rvd/target/odom`` of its own stamp (the controller's pairing), go through a fresh controller
+(``make_controller(cfg, variant)``, ``compute(t, x, target)`` with t = stamp seconds); its wrench
+is compared with the
 recorded ``/rvd/wrench_cmd`` of the same stamp. Prints the largest absolute
 difference per axis and the number of steps compared; ``--tolerance`` makes the exit code 1 when
 the largest difference exceeds it. The scenario is the bag's ``scenario`` record unless
@@ -43,9 +44,11 @@ from rvd.params.guard import GuardConfig
 from rvd.params.nodes import load_scenario_checked
 from rvd.params.scenario import VARIANTS, ConfigError
 from rvd.recording.losses import Losses
-from rvd.recording.runs import WRENCH_AXES, bag_scenario, first_by_stamp, read_stamped
+from rvd.recording.runs import WRENCH_AXES, bag_scenario, read_stamped
+from rvd.sim.pairing import Pairing
 from rvd.sim.safety import EstimateAdmission
-from rvd.wire.fields import target_from_fields
+from rvd.wire.codec import decode_odometry
+from rvd.wire.fields import relative_state_from_fields, target_from_fields
 from rvd.wire.names import ESTIMATE_TOPIC, TARGET_TOPIC, WRENCH_TOPIC, ns_to_seconds
 
 PACKAGE = "rvd_ros"
@@ -55,11 +58,10 @@ REPO_ROOT = Path(__file__).resolve().parents[3]  # src/rvd/cli/replay.py -> the 
 
 # --------------------------------------------------------------------------- controller re-run
 
-def _odometry_fields(msg) -> tuple:
-    """The 13 numbers of an Odometry: position, quaternion [x, y, z, w], twist linear, twist angular."""
-    p, q = msg.pose.pose.position, msg.pose.pose.orientation
-    lin, ang = msg.twist.twist.linear, msg.twist.twist.angular
-    return tuple(float(a) for a in (p.x, p.y, p.z, q.x, q.y, q.z, q.w, lin.x, lin.y, lin.z, ang.x, ang.y, ang.z))
+def _raw_odometry(data):
+    """(stamp, (frame, child, 13 numbers)) of an Odometry: the controller node's own decoder."""
+    stamp, frame, child, fields = decode_odometry(data)
+    return stamp, (frame, child, fields)
 
 
 def bag_guard_config(metadata) -> GuardConfig:
@@ -90,47 +92,51 @@ def rerun_controller(bag, cfg, variant: str | None = None, guard: GuardConfig | 
     controller's own rules (:class:`rvd.sim.safety.EstimateAdmission`: the guard with the run's
     ``guard.*``, against the recorder's simulated reception time; repeats, conflicts and older
     stamps refused), so a bag with poison in it replays as the run did. Each admitted estimate is
-    paired with the first target received of the same stamp (else the last earlier one; estimates
-    before any target are skipped) and its wrench compared with the recorded wrenches of that
-    stamp (the closest one, where another publisher's wrench of that stamp was recorded too).
+    answered with the target of its own stamp (:class:`rvd.sim.pairing.Pairing`, the controller
+    node's rule) and its wrench compared with the recorded wrenches of that stamp (the closest
+    one, where another publisher's wrench of that stamp was recorded too).
     Returns the per-axis maximum absolute difference, the steps compared, the other cases
     counted, and the skipped messages per topic and reason. ``bag``: a path or an open BagReader.
     """
     from rvd.control.backstepping import make_controller
 
     losses = Losses()
-    msgs = read_stamped(bag, (ESTIMATE_TOPIC, TARGET_TOPIC, WRENCH_TOPIC), losses)
-    targets = first_by_stamp(msgs[TARGET_TOPIC])
+    # the controller's decoder for estimates (the guard judges frames and numbers), the codec for the rest
+    msgs = read_stamped(bag, (ESTIMATE_TOPIC, TARGET_TOPIC, WRENCH_TOPIC), losses,
+                        decoders={ESTIMATE_TOPIC: _raw_odometry})
     wrenches: dict[int, list] = {}
     for w in msgs[WRENCH_TOPIC]:
         wrenches.setdefault(w.stamp_ns, []).append(w.value)
-    target_stamps = np.array(list(targets), dtype=np.int64)
-    target_msgs = list(targets.values())
     mu = cfg.orbit.mu_m3ps2
     ctrl = make_controller(cfg, variant)
     ctrl.reset()
     admission = EstimateAdmission(guard)
+    pairing = Pairing()
     max_diff = np.zeros(6)
     worst_t = None
-    steps = unanswered = skipped = target_held = repeats = 0
-    estimates = sorted(msgs[ESTIMATE_TOPIC], key=lambda s: s.log_time_ns)
-    for est in estimates:
-        fields = _odometry_fields(est.msg)
-        verdict = admission.admit(est.stamp_ns, est.msg.header.frame_id, est.msg.child_frame_id, fields,
-                                  est.log_time_ns)
-        if verdict == "repeat":
-            repeats += 1
-        if verdict != "new":
+    steps = unanswered = repeats = 0
+    # estimates and targets in the order the recorder received them (as the controller did)
+    arrivals = sorted([(s.order, ESTIMATE_TOPIC, s) for s in msgs[ESTIMATE_TOPIC]]
+                      + [(s.order, TARGET_TOPIC, s) for s in msgs[TARGET_TOPIC]], key=lambda a: a[0])
+    for _, topic, s in arrivals:
+        if topic == TARGET_TOPIC:
+            v = s.value
+            _, pair = pairing.target(s.stamp_ns, tuple(v), target_from_fields(v[0:3], v[7:10], v[10:13], mu))
+        else:
+            frame, child, fields = s.value
+            verdict = admission.admit(s.stamp_ns, frame, child, fields, s.log_time_ns)
+            if verdict == "repeat":
+                repeats += 1
+            if verdict != "new":
+                continue
+            x = relative_state_from_fields(fields[0:3], fields[3:7], fields[7:10], fields[10:13])
+            verdict, pair = pairing.estimate(s.stamp_ns, tuple(fields), (fields, x))
+        if pair is None:
             continue
-        stamp = est.stamp_ns
-        i = int(np.searchsorted(target_stamps, stamp, side="right")) - 1
-        if i < 0:
-            skipped += 1
-            continue
-        if target_stamps[i] != stamp:
-            target_held += 1
-        u = ctrl.compute(ns_to_seconds(stamp), est.value, target_from_fields(*target_msgs[i].value, mu))
+        stamp, (fields, x), target = pair
+        pairing.answered(stamp)
         admission.answered(stamp, fields)
+        u = ctrl.compute(ns_to_seconds(stamp), x, target)
         recorded = wrenches.get(stamp)
         if not recorded:
             unanswered += 1
@@ -147,12 +153,11 @@ def rerun_controller(bag, cfg, variant: str | None = None, guard: GuardConfig | 
         "bag": str(getattr(bag, "path", bag)),
         "controller": ctrl.variant,
         "steps": steps,
-        "estimates": len(estimates),
+        "estimates": len(msgs[ESTIMATE_TOPIC]),
         "estimates_repeated": repeats,
         "estimates_refused": refused,
         "estimates_without_wrench": unanswered,
-        "estimates_without_target": skipped,
-        "targets_held": target_held,
+        "estimates_without_target": pairing.unanswered_no_target + pairing.waiting,
         "max_abs_diff": {a: float(d) for a, d in zip(WRENCH_AXES, max_diff)},
         "max": float(max_diff.max()) if steps else math.nan,
         "worst_t_s": worst_t,
@@ -167,8 +172,7 @@ def _print_result(res: dict, tolerance: float | None) -> None:
     print(f"controller: {res['controller']} (fresh, offline)")
     print(f"steps compared: {res['steps']} of {res['estimates']} estimates "
           f"({res['estimates_without_wrench']} without a recorded wrench, "
-          f"{res['estimates_without_target']} before the first target, "
-          f"{res['targets_held']} with an earlier target)")
+          f"{res['estimates_without_target']} without the target of their stamp)")
     print("axis  max |u_replay - u_recorded|")
     for axis, unit in zip(WRENCH_AXES, ("N",) * 3 + ("N m",) * 3):
         print(f"{axis:<5} {res['max_abs_diff'][axis]:.3e} {unit}")

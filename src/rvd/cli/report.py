@@ -12,8 +12,9 @@ what it shows).
 
 Each bag is checked first (rvd-bag check): a damaged bag stops the report with one line
 and exit code 1, unless --allow-damaged is given (then a warning, and what was skipped is
-counted). Messages that cannot be used (undecodable, no stamp, non-finite values, a status
-value that is not a number) are skipped and counted on stderr and in the report's bag table.
+counted). Messages that cannot be used are skipped, with the reason the node's own decoder gives
+(rvd.wire.codec; a status value that is not a number is ``bad_value``), and counted on stderr
+and in the report's bag table.
 """
 from __future__ import annotations
 

@@ -3,16 +3,15 @@ from __future__ import annotations
 
 from collections import Counter
 
-#: Reasons a recorded message is skipped by the readers (docs/recordings.md lists them).
+from rvd.wire import codec
+
+#: Reasons a recorded message is skipped by the readers (docs/recordings.md lists them): what the
+#: storage could not vouch for, then the codec's own refusals (the nodes' reasons, one set).
 REASONS = {
     "chunk_crc_mismatch": "in a chunk whose CRC does not match (values unverified)",
     "chunk_damaged": "in a chunk that does not decompress or parse",
     "unknown_channel": "on a channel no record defines",
-    "undecodable": "CDR that does not decode as the topic's type",
-    "no_stamp": "no header stamp, or an invalid one",
-    "invalid_value": "a non-finite or impossible value",
-    "wrong_frame": "frame ids other than the interface's (the nodes refuse it)",
-    "non_numeric": "a status value that should be a number is not",
+    **codec.REASONS,
 }
 
 

@@ -1,141 +1,49 @@
 """Rebuild a sampled run (:class:`rvd.sim.series.RunSeries`) and its scenario from a recorded bag.
 
-ROS-free: messages are decoded from their CDR bytes with ``mcap_ros2`` using the ``ros2msg``
-schemas stored in the bag itself. The helpers that turn a message into controller inputs work
-on any object with the ROS field names (a decoded message, an rclpy message, a rosbags one).
-No controller code is imported: the diagnostic field names travel with the data (the numeric
-keys of ``/rvd/controller/status``).
+ROS-free. The recorded CDR bytes of each loop message are decoded with the nodes' own codec
+(:mod:`rvd.wire.codec`): the same decoders, the same checks and the same refusal reasons
+(:data:`rvd.wire.codec.REASONS`) as the node that took the message live. No controller code is
+imported: the diagnostic field names travel with the data (the numeric keys of
+``/rvd/controller/status``).
 
-Wire conventions (:mod:`rvd.wire`, docs/interfaces.md):
+Wire conventions: docs/interfaces.md (``/rvd/relative/*`` in ``target_lvlh`` / ``pursuer_body``,
+``/rvd/target/odom`` in ``eci`` / ``target_lvlh``, ``/rvd/wrench_cmd`` stamped with the estimate it
+answers, statuses as key/values). header.stamp is simulated time t_k = k T. Sampling of
+:func:`load_run`: t = the stamps of the state topic; u[k] (held over [t_k, t_k+1)) is the wrench
+stamped t_k, or when none is, the last earlier one (zero before the first); h and the diagnostics
+likewise, NaN before the first.
 
-* ``/rvd/relative/truth``, ``/rvd/relative/estimate`` (nav_msgs/msg/Odometry, frame
-  ``target_lvlh``, child ``pursuer_body``): pose.position = relative position in target_lvlh
-  components; pose.orientation = quaternion [x, y, z, w] of pursuer_body relative to
-  target_lvlh, sigma = quat_to_mrp(q), R = mrp_to_dcm(sigma) maps target_lvlh components to
-  pursuer_body ones, so the paper's r = R @ position; twist.linear = v, twist.angular = omega
-  (pursuer_body). The state is x = [r, sigma, v, omega].
-* ``/rvd/target/odom`` (frame ``eci``, child ``target_lvlh``): pose.position = target ECI
-  position [m], twist.linear.x = r_dot, twist.angular.z = nu_dot.
-* ``/rvd/wrench_cmd`` (geometry_msgs/msg/WrenchStamped): stamp = the stamp of the estimate it
-  answers; u = [force, torque].
-* ``/rvd/controller/status`` (diagnostic_msgs/msg/DiagnosticArray): key/values, ``h`` among
-  them and, when the controller publishes them, its diagnostics.
-
-header.stamp is simulated time t_k = k T. Sampling of :func:`load_run`: t = the stamps of the
-state topic; u[k] (held over [t_k, t_k+1)) is the wrench stamped t_k, or when none is, the last
-earlier one (zero before the first); h and the diagnostics likewise, NaN before the first.
-
-Hostile data: a message that does not decode, has no valid stamp, carries a non-finite or
-impossible value, or a status whose numeric values are not numbers (``h: 'oops'``) is skipped
-and counted per topic and reason (:class:`rvd.recording.losses.Losses`, in ``info['skipped']``),
-as are the messages the reader could not trust (:mod:`rvd.recording.reading`).
+Hostile data: a message the codec refuses, or a status whose numeric values are not numbers
+(``h: 'oops'``, ``bad_value``) is skipped and counted per topic and reason
+(:class:`rvd.recording.losses.Losses`, in ``info['skipped']``), as are the messages the reader
+could not trust (:mod:`rvd.recording.reading`).
 """
 from __future__ import annotations
 
 import math
 import os
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from mcap.records import Schema
-from mcap_ros2.decoder import DecoderFactory
 
 from rvd.base.yamlio import YamlError, loads
-from rvd.dynamics.orbit import TargetState
 from rvd.params.scenario import ConfigError, ScenarioConfig, scenario_section
 from rvd.recording.bag_writer import ROSBAG2_RECORD
-from rvd.recording.chunks import why
 from rvd.recording.losses import Losses
 from rvd.recording.reading import BagReader
-from rvd.recording.schemas import message_schema
 from rvd.sim.series import RunSeries
-from rvd.wire.fields import relative_state_fields, relative_state_from_fields, target_from_fields
-from rvd.wire.names import (
-    BODY_FRAME,
-    ECI_FRAME,
-    ESTIMATE_TOPIC,
-    LVLH_FRAME,
-    NS_PER_S,
-    STATE_TOPICS,
-    STATUS_TOPIC,
-    TARGET_TOPIC,
-    TRUTH_TOPIC,
-    WRENCH_TOPIC,
-    ns_to_seconds,
-    seconds_to_ns,
-)
+from rvd.wire.codec import (WireError, check_target, decode_applicable_wrench, decode_diagnostic_values,
+                            decode_relative_state)
+from rvd.wire.names import ESTIMATE_TOPIC, STATE_TOPICS, STATUS_TOPIC, TARGET_TOPIC, TRUTH_TOPIC, WRENCH_TOPIC
+from rvd.wire.names import ns_to_seconds
 
 SCENARIO_RECORD = "scenario"
 SCENARIO_KEY = "yaml"
 WRENCH_AXES = ("fx", "fy", "fz", "tx", "ty", "tz")
 Bag = str | os.PathLike[str] | BagReader
-
-
-# --------------------------------------------------------------------------- message helpers
-
-def stamp_to_ns(stamp: Any) -> int:
-    """builtin_interfaces/Time (``sec``, ``nanosec``) -> integer nanoseconds."""
-    return int(stamp.sec) * NS_PER_S + int(stamp.nanosec)
-
-
-def ns_to_stamp(t_ns: int) -> tuple[int, int]:
-    """Integer nanoseconds -> (sec, nanosec) of a builtin_interfaces/Time."""
-    return divmod(int(t_ns), NS_PER_S)
-
-
-def _xyz(v: Any) -> list[float]:
-    return [float(v.x), float(v.y), float(v.z)]
-
-
-def odometry_to_state(msg: Any) -> np.ndarray:
-    """x = [r, sigma, v, omega] (12,) of a relative Odometry (truth or estimate), pursuer_body.
-
-    ``msg`` is anything with nav_msgs/msg/Odometry's field names.
-    """
-    pose, twist = msg.pose.pose, msg.twist.twist
-    o = pose.orientation
-    return relative_state_from_fields(_xyz(pose.position), [float(o.x), float(o.y), float(o.z), float(o.w)],
-                                      _xyz(twist.linear), _xyz(twist.angular))
-
-
-@dataclass(frozen=True)
-class RelativeOdometry:
-    """The Odometry fields of a relative state (what a publisher puts on the wire)."""
-
-    position: np.ndarray  # (3,) relative position, target_lvlh components [m]
-    orientation: np.ndarray  # (4,) quaternion [x, y, z, w] of pursuer_body relative to target_lvlh
-    linear: np.ndarray  # (3,) v, pursuer_body [m/s]
-    angular: np.ndarray  # (3,) omega, pursuer_body [rad/s]
-
-
-def state_to_odometry(x) -> RelativeOdometry:
-    """Inverse of :func:`odometry_to_state`: the pose/twist fields that encode state x (12,)."""
-    p, q, v, w = relative_state_fields(x)
-    return RelativeOdometry(position=p, orientation=q, linear=np.array(v), angular=np.array(w))
-
-
-def odometry_to_target(msg: Any, mu: float) -> TargetState:
-    """The controller's :class:`TargetState` from a ``/rvd/target/odom`` Odometry."""
-    tw = msg.twist.twist
-    return target_from_fields(_xyz(msg.pose.pose.position), _xyz(tw.linear), _xyz(tw.angular), float(mu))
-
-
-def wrench_to_array(msg: Any) -> np.ndarray:
-    """u = [force, torque] (6,) of a WrenchStamped (or a Wrench)."""
-    w = msg.wrench if hasattr(msg, "wrench") else msg
-    return np.array(_xyz(w.force) + _xyz(w.torque))
-
-
-def diagnostic_values(msg: Any) -> dict[str, str]:
-    """All key/values of a DiagnosticArray (every status; a later status wins a repeated key)."""
-    out: dict[str, str] = {}
-    for status in getattr(msg, "status", []):
-        for kv in getattr(status, "values", []):
-            out[str(kv.key)] = str(kv.value)
-    return out
 
 
 def _to_float(text: str) -> float:
@@ -149,140 +57,54 @@ def _to_float(text: str) -> float:
 
 @dataclass(frozen=True)
 class Stamped:
-    """One decoded message: header stamp [ns], log (receive) time [ns], the message, its value.
-
-    ``value`` is what the loop uses of it, checked: the state x (12,) of a relative Odometry,
-    the (position, linear, angular) fields of a target Odometry, u (6,) of a wrench, the
-    key/values of a status; None for other topics.
-    """
+    """One decoded message: header stamp [ns], log (receive) time [ns] and what the codec made of it
+    (the state x (12,) of a relative Odometry, the 13 fields of a target Odometry, u (6,) of a
+    wrench, the key/values of a status)."""
 
     stamp_ns: int
     log_time_ns: int
-    msg: Any
     value: Any = None
+    order: int = 0          # its place among the messages read (the order they were recorded)
 
 
-class Refused(ValueError):
-    """A decoded message that cannot be used; ``reason`` is a :data:`rvd.recording.losses.REASONS` key."""
-
-    def __init__(self, reason: str, text: str):
-        super().__init__(text)
-        self.reason = reason
-
-
-def _finite(values, what: str) -> np.ndarray:
-    array = np.asarray(values, dtype=float)
-    if not np.all(np.isfinite(array)):
-        raise Refused("invalid_value", f"non-finite {what}")
-    return array
-
-
-def _frames(msg: Any, frame: str, child: str) -> None:
-    """The nodes refuse other frame ids (rvd.wire.codec): so do the readers of their bags."""
-    got = (str(msg.header.frame_id), str(getattr(msg, "child_frame_id", child)))
-    if got != (frame, child):
-        raise Refused("wrong_frame", f"frames {got[0]!r} / {got[1]!r}, expected {frame!r} / {child!r}")
-
-
-def _relative_value(msg: Any) -> np.ndarray:
-    _frames(msg, LVLH_FRAME, BODY_FRAME)
-    try:
-        x = odometry_to_state(msg)
-    except ValueError as exc:
-        raise Refused("invalid_value", str(exc)) from None
-    return _finite(x, "relative state")
-
-
-def _target_value(msg: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    _frames(msg, ECI_FRAME, LVLH_FRAME)
-    tw = msg.twist.twist
-    position = _finite(_xyz(msg.pose.pose.position), "target position")
-    if not position @ position > 0.0:
-        raise Refused("invalid_value", "target position at the origin")
-    return position, _finite(_xyz(tw.linear), "target twist"), _finite(_xyz(tw.angular), "target twist")
-
-
-def _wrench_value(msg: Any) -> np.ndarray:
-    if str(msg.header.frame_id) != BODY_FRAME:
-        raise Refused("wrong_frame", f"frame {msg.header.frame_id!r}, expected {BODY_FRAME!r}")
-    return _finite(wrench_to_array(msg), "wrench")
-
-
-#: The checked value of each loop topic's messages (topics not listed carry no value).
-VALUES = {
-    TRUTH_TOPIC: _relative_value,
-    ESTIMATE_TOPIC: _relative_value,
-    TARGET_TOPIC: _target_value,
-    WRENCH_TOPIC: _wrench_value,
-    STATUS_TOPIC: diagnostic_values,
+#: The codec of each loop topic, as its node decodes it (``(stamp, value)``; WireError to refuse).
+DECODERS: dict[str, Callable[[bytes], tuple[int, Any]]] = {
+    TRUTH_TOPIC: decode_relative_state,
+    ESTIMATE_TOPIC: decode_relative_state,
+    TARGET_TOPIC: check_target,
+    WRENCH_TOPIC: decode_applicable_wrench,
+    STATUS_TOPIC: decode_diagnostic_values,
 }
-
-
-def _header_stamp_ns(msg: Any) -> int:
-    stamp = getattr(getattr(msg, "header", None), "stamp", None)
-    if stamp is None:
-        raise Refused("no_stamp", "no header stamp")
-    sec, nanosec = int(stamp.sec), int(stamp.nanosec)
-    if sec < 0 or not 0 <= nanosec < NS_PER_S:
-        raise Refused("no_stamp", f"invalid stamp {sec} s {nanosec} ns")
-    return sec * NS_PER_S + nanosec
-
-
-class _Decoders:
-    """CDR decoders by type name, from the bag's own schemas (the installed ones as fallback)."""
-
-    def __init__(self, schemas: Mapping[str, Schema]):
-        self._schemas = dict(schemas)
-        self._decoders: dict[str, Any] = {}
-
-    def _decoder(self, type_name: str) -> Any:
-        schema = self._schemas.get(type_name)
-        if schema is None:
-            ms = message_schema(type_name)
-            schema = Schema(id=1, name=ms.name, encoding=ms.encoding, data=ms.text.encode())
-        decoder = DecoderFactory().decoder_for("cdr", Schema(
-            id=1, name=schema.name, encoding=schema.encoding, data=schema.data))
-        if decoder is None:
-            raise ValueError(f"cannot decode {type_name!r} (schema encoding {schema.encoding!r})")
-        return decoder
-
-    def __call__(self, type_name: str, data: bytes) -> Any:
-        """The decoded message; Refused('undecodable') for bytes or a schema that do not decode."""
-        try:
-            decoder = self._decoders.get(type_name)
-            if decoder is None:
-                decoder = self._decoders[type_name] = self._decoder(type_name)
-            return decoder(data)
-        except Exception as exc:  # noqa: BLE001 - third-party decoding of hostile bytes: refuse any failure
-            raise Refused("undecodable", f"{len(data)} bytes as {type_name}: {why(exc)}") from None
 
 
 def _reader(bag: Bag) -> BagReader:
     return bag if isinstance(bag, BagReader) else BagReader(bag)
 
 
-def read_stamped(bag: Bag, topics: Iterable[str], losses: Losses | None = None) -> dict[str, list[Stamped]]:
-    """Decoded messages of ``topics`` (those with a header) in receive order, by topic.
+def read_stamped(bag: Bag, topics: Iterable[str], losses: Losses | None = None,
+                 decoders: Mapping[str, Callable[[bytes], tuple[int, Any]]] | None = None
+                 ) -> dict[str, list[Stamped]]:
+    """The messages of ``topics`` in receive order, by topic, decoded from their recorded bytes.
 
-    Messages of other topics are not decoded. A topic missing from the bag gives an empty list.
-    A message that does not decode, has no valid stamp or whose value is refused (:data:`VALUES`)
-    is skipped and counted in ``losses``, as is what the reader skipped.
+    ``decoders``: the codec per topic (default :data:`DECODERS`, what the nodes apply). A topic
+    missing from the bag gives an empty list. A message the codec refuses is skipped and counted
+    in ``losses`` with the codec's reason, as is what the reader skipped.
     """
     reader = _reader(bag)
+    table = {**DECODERS, **(decoders or {})}
     wanted = set(topics)
-    decode = _Decoders(reader.schemas())
+    unknown = wanted - set(table)
+    if unknown:
+        raise ValueError(f"no decoder for {sorted(unknown)}")
     losses = Losses() if losses is None else losses
     out: dict[str, list[Stamped]] = {t: [] for t in wanted}
-    for m in reader.messages(wanted, losses):
+    for order, m in enumerate(reader.messages(wanted, losses)):
         try:
-            msg = decode(m.type_name, m.data)
-            stamp = _header_stamp_ns(msg)
-            check = VALUES.get(m.topic)
-            value = check(msg) if check is not None else None
-        except Refused as exc:
+            stamp, value = table[m.topic](m.data)
+        except WireError as exc:
             losses.add(m.topic, exc.reason, 1, str(exc))
             continue
-        out[m.topic].append(Stamped(stamp, m.log_time_ns, msg, value))
+        out[m.topic].append(Stamped(stamp, m.log_time_ns, value, order))
     return out
 
 
@@ -324,13 +146,13 @@ def numeric_fields(statuses: Iterable[Mapping[str, str]]) -> list[str]:
 
 def numeric_statuses(statuses: list[Stamped], losses: Losses) -> tuple[list[Stamped], list[str]]:
     """The statuses whose numeric keys (:func:`numeric_fields`) all hold numbers, and those keys;
-    the others are counted in ``losses`` as ``non_numeric``."""
+    the others are counted in ``losses`` as ``bad_value`` (the plant's reason for such a status)."""
     fields = numeric_fields(s.value for s in statuses)
     kept = []
     for s in statuses:
         bad = [k for k in fields if k in s.value and not _is_number(s.value[k])]
         if bad:
-            losses.add(STATUS_TOPIC, "non_numeric", 1, f"{bad[0]}: {s.value[bad[0]]!r}")
+            losses.add(STATUS_TOPIC, "bad_value", 1, f"{bad[0]}: {s.value[bad[0]]!r}")
         else:
             kept.append(s)
     return kept, fields
@@ -485,9 +307,6 @@ def load_run(bag: Bag, *, state: str = "truth", label: str | None = None,
 
 
 __all__ = [
-    "Bag", "RelativeOdometry", "Refused", "SCENARIO_RECORD", "Stamped", "VALUES", "WRENCH_AXES",
-    "bag_name", "bag_scenario", "by_stamp", "diagnostic_values", "load_run", "ns_to_seconds",
-    "ns_to_stamp", "numeric_fields", "numeric_statuses", "odometry_to_state", "odometry_to_target",
-    "read_stamped", "scenario_from_yaml", "seconds_to_ns", "stamp_to_ns", "state_to_odometry",
-    "wrench_to_array",
+    "Bag", "DECODERS", "SCENARIO_RECORD", "Stamped", "WRENCH_AXES", "bag_name", "bag_scenario", "by_stamp",
+    "first_by_stamp", "load_run", "numeric_fields", "numeric_statuses", "read_stamped", "scenario_from_yaml",
 ]

@@ -3,8 +3,9 @@
 One :class:`CommandArbiter` holds every rule that decides the wrench over [t_k, t_k+1): the
 stamp window, the command lag, duplicates and conflicts, stale, future and late stamps, the
 lockstep timeout policy and its interplay with the watchdog, and the actuators' limits.
-``plant_sim`` (over DDS) and :func:`rvd.sim.estimator.run_closed_loop_estimated` (in process)
-both call it, so the two loops apply the same wrenches by construction.
+``plant_sim`` (over DDS) and :func:`rvd.sim.closed_loop.run_closed_loop_estimated` (in process)
+both call it; its verdicts and its watchdog are the functions of :mod:`rvd.sim.stepping`, which
+the compiled kernel calls too, so every loop applies the same wrenches by construction.
 
 Stamps are integer nanoseconds; the command of step k is stamped t_k = k T. With a command lag
 of D steps (the estimator's transport delay), a command stamped t_i with k − D ≤ i ≤ k may
@@ -26,7 +27,8 @@ from enum import Enum, IntEnum
 
 import numpy as np
 
-from rvd.sim.safety import CommandWatchdog, saturate
+from rvd.sim.safety import saturate
+from rvd.sim.stepping import ACCEPT, REASONS, REPEAT, CommandWatchdog, check_lag, command_verdict, in_window
 
 
 class StepState(IntEnum):
@@ -59,8 +61,7 @@ class CommandArbiter:
             raise ValueError(f"mode must be lockstep or realtime, not {mode!r}")
         if timeout_policy not in ("hold_last", "zero"):
             raise ValueError(f"timeout_policy must be hold_last or zero, not {timeout_policy!r}")
-        if not 0 <= lag_steps < steps:
-            raise ValueError(f"a command lag of {lag_steps} steps needs more than {lag_steps} steps")
+        check_lag(lag_steps, steps)
         self.K, self.T_ns, self.mode, self.lag, self.policy = (
             steps, int(period_ns), mode, int(lag_steps), timeout_policy)
         self.watchdog = CommandWatchdog(watchdog_periods)
@@ -81,18 +82,21 @@ class CommandArbiter:
 
     # --- commands ------------------------------------------------------------------------
     def offer(self, k: int, stamp_ns: int, u) -> Verdict:
-        """A command stamped ``stamp_ns`` arrives while step ``k`` is open (lockstep: awaited)."""
-        reason = self._refusal(k, int(stamp_ns), u)
-        if reason == "repeat":
+        """A command stamped ``stamp_ns`` arrives while step ``k`` is open (lockstep: awaited).
+
+        The verdict is :func:`rvd.sim.stepping.command_verdict`'s (the compiled loop's too)."""
+        u = np.array(u, dtype=float)
+        code, i = command_verdict(int(k), int(stamp_ns), u, self.T_ns, self.lag, self.mode == "lockstep",
+                                  self.state[k] == StepState.NONE, self._taken, self._taken_u, self._latest)
+        if code == REPEAT:
             self.counters["repeated_commands"] += 1
             return Verdict.REPEAT
-        if reason is not None:
-            self.last_reason = reason
-            self.refusals.count(reason)
+        if code != ACCEPT:
+            self.last_reason = REASONS[code]
+            self.refusals.count(self.last_reason)
             return Verdict.REFUSED
         self.counters["accepted_commands"] += 1
-        i = int(stamp_ns) // self.T_ns
-        u = np.array(u, dtype=float)
+        i = int(i)
         self._taken[i] = True
         self._taken_u[i] = u
         self._latest = i
@@ -110,26 +114,10 @@ class CommandArbiter:
         self._apply(k, u)
         return Verdict.APPLY
 
-    def _refusal(self, k: int, stamp_ns: int, u) -> str | None:
-        if not np.isfinite(np.asarray(u, float)).all():
-            return "non_finite"
-        i, rem = divmod(stamp_ns, self.T_ns)
-        if rem or i < 0:
-            return "off_grid"
-        if i > k:
-            return "future"
-        if self._taken[i]:
-            return "repeat" if np.array_equal(self._taken_u[i], np.asarray(u, float)) else "conflict"
-        if i <= self._latest:
-            return "stale"
-        if self.mode == "lockstep" and not (i >= k - self.lag and self.state[k] == StepState.NONE):
-            return "stale"
-        return None
-
     def is_own(self, k: int, stamp_ns: int) -> bool:
         """True when a command of this stamp would be step k's own (for cycle-time statistics)."""
         i, rem = divmod(int(stamp_ns), self.T_ns)
-        return rem == 0 and k - self.lag <= i <= k
+        return rem == 0 and bool(in_window(i, int(k), self.lag))
 
     # --- ends of steps without an own command -------------------------------------------
     def lag_fill(self, k: int) -> np.ndarray:

@@ -2,7 +2,7 @@
 
 :func:`run_compiled` is the in-process loop of :func:`rvd.sim.closed_loop.run_closed_loop` and, given a
 :class:`rvd.params.loop.LoopConfig` with estimator errors, of
-:func:`rvd.sim.estimator.run_closed_loop_estimated`: the same results (tested to round-off against
+:func:`rvd.sim.closed_loop.run_closed_loop_estimated`: the same results (tested to round-off against
 both and against the frozen reference of the original code). The kernel :func:`run_steps` calls
 the same njit functions as the objects the ROS nodes use: :func:`rvd.dynamics.plant.rk4_steps`,
 :func:`rvd.control.backstepping.controller_step`, :func:`rvd.dynamics.orbit.target_array_into`,
@@ -31,8 +31,9 @@ from rvd.dynamics.orbit import KeplerOrbit, target_array_into, target_params
 from rvd.dynamics.plant import initial_state, plant_params, rk4_steps, rk4_work
 from rvd.sim.arbiter import StepState
 from rvd.sim.estimator import EstimatorModel, corrupt_into
-from rvd.sim.safety import divergence_code, divergence_limits, divergence_reason, lag_steps, saturate_into
+from rvd.sim.safety import divergence_code, divergence_limits, divergence_reason, saturate_into
 from rvd.sim.series import RunSeries
+from rvd.sim.stepping import ACCEPT, STALE, check_lag, command_verdict, lag_steps, watchdog_step
 
 _ANSWERED, _HELD, _LAG_FILL, _WATCHDOG = (
     int(StepState.ANSWERED),
@@ -40,6 +41,7 @@ _ANSWERED, _HELD, _LAG_FILL, _WATCHDOG = (
     int(StepState.LAG_FILL),
     int(StepState.WATCHDOG),
 )
+_ACCEPT, _STALE = ACCEPT, STALE
 CHUNK_STEPS = 250  # control steps per kernel call (progress and wall-time checks between calls)
 
 
@@ -71,7 +73,9 @@ class LoopBuffers(NamedTuple):
     mask: np.ndarray  # (6,) bool
     C: np.ndarray  # (3, 3) scratch of the estimator
     f: np.ndarray  # (1,) [t of the last controller call (NaN: none)]
-    i: np.ndarray  # (3,) [watchdog streak, samples dropped, samples released]
+    i: np.ndarray  # (4,) [watchdog streak, samples dropped, samples released, newest stamp index taken]
+    taken: np.ndarray  # (K + 1,) bool: stamps whose command was taken (estimated loop)
+    taken_u: np.ndarray  # (K + 1, 6) ... and that command
 
 
 class LoopOutputs(NamedTuple):
@@ -127,23 +131,32 @@ def run_steps(k0, k1, K, n_sub, x, pp, cp, cs, tp, lim, div_lim, est, b, out, ha
                 corrupt_into(x, est.bias, est.sd, est.z[k], b.ys[k], b.C)
             else:
                 b.i[1] += 1
-            answered = _answer(k - est.release, K, cp, cs, lim, est, b, out, has_h)
-            if k < est.lag:
+            j = k - est.release
+            answered = _answer(j, K, cp, cs, lim, est, b, out, has_h)
+            if k < est.lag:  # no answer can exist yet: the zero wrench
                 out.state[k] = _LAG_FILL
                 b.ua[:] = 0.0
-            elif answered and k - est.release >= k - est.lag:  # a stamp in the window [t_k - D, t_k]
-                out.state[k] = _ANSWERED
-                b.i[0] = 0
-                b.ua[:] = b.u
-            else:  # lockstep timeout
-                b.i[0] += 1
-                if b.i[0] >= est.watchdog:
-                    out.state[k] = _WATCHDOG
-                    b.ua[:] = 0.0
-                else:
-                    out.state[k] = _HELD
-                    if not est.hold_last:
-                        b.ua[:] = 0.0  # hold_last: the previous wrench stays
+            else:  # the step rules of rvd.sim.stepping, as CommandArbiter applies them
+                code = _STALE
+                if answered:
+                    code, i = command_verdict(k, j * est.period_ns, b.u, est.period_ns, est.lag, True, True,
+                                              b.taken, b.taken_u, b.i[3])
+                if code == _ACCEPT:
+                    b.taken[i] = True
+                    b.taken_u[i, :] = b.u
+                    b.i[3] = i
+                    b.i[0], zero = watchdog_step(b.i[0], True, est.watchdog)
+                    out.state[k] = _ANSWERED
+                    b.ua[:] = b.u
+                else:  # lockstep timeout: the policy, then the watchdog's zero wrench
+                    b.i[0], zero = watchdog_step(b.i[0], False, est.watchdog)
+                    if zero:
+                        out.state[k] = _WATCHDOG
+                        b.ua[:] = 0.0
+                    else:
+                        out.state[k] = _HELD
+                        if not est.hold_last:
+                            b.ua[:] = 0.0  # hold_last: the previous wrench stays
         out.diag[k, :] = cs.diag
         out.u[k, :] = b.ua
         rk4_steps(x, t_plant, b.ua, n_sub, pp, b.work, b.kin)
@@ -173,9 +186,8 @@ def estimator_arrays(loop, steps: int, period_s: float) -> EstimatorArrays:
     ec = loop.estimator
     kept, z = EstimatorModel(ec).predraw(steps + 1)
     bias, sd = ec.error_arrays()
-    lag = lag_steps(ec.delay_s if loop.command_lag_s is None else loop.command_lag_s, period_s)
-    if not 0 <= lag < steps:
-        raise ValueError(f"a command lag of {lag} steps needs more than {lag} steps")
+    lag_s = ec.delay_s if loop.command_lag_s is None else loop.command_lag_s
+    lag = check_lag(lag_steps(lag_s, period_s), steps, lag_s)
     return EstimatorArrays(1, bias, sd, kept, z, lag_steps(ec.delay_s, period_s), lag,
                            loop.timeout_policy == "hold_last", int(loop.watchdog_periods),
                            int(round(period_s * 1e9)))
@@ -199,7 +211,8 @@ def run_compiled(cfg, loop=None, controller: BacksteppingController | None = Non
     m = est.kept.shape[0] if est.mode else 1
     b = LoopBuffers(rk4_work(), np.empty((3, 4)), np.empty(6), np.empty((m, 6)), np.zeros((m, 12)),
                     np.zeros(6), np.zeros(6), np.zeros(6, dtype=np.bool_), np.empty((3, 3)),
-                    np.array([np.nan]), np.zeros(3, dtype=np.int64))
+                    np.array([np.nan]), np.array([0, 0, 0, -1], dtype=np.int64), np.zeros(m, dtype=np.bool_),
+                    np.zeros((m, 6)))
     n_sub = int(round(T / pp.h))
     out = LoopOutputs(np.empty(K + 1), np.empty((K + 1, 12)), np.empty((K, 6)), np.full(K, np.nan),
                       np.zeros((K, len(DIAG_FIELDS))), np.zeros(K, dtype=np.int8))

@@ -20,7 +20,8 @@ from rvd.base.refusals import Refusals
 from rvd.dynamics.plant import Plant
 from rvd.params.scenario import ConfigError, ScenarioConfig
 from rvd.sim.arbiter import CommandArbiter
-from rvd.sim.safety import divergence_reason, lag_steps
+from rvd.sim.safety import divergence_reason
+from rvd.sim.stepping import check_lag, lag_steps
 from rvd.wire.names import seconds_to_ns
 
 
@@ -37,10 +38,10 @@ class PlantRun:
         self.T = cfg.timing.control_period_s
         self.T_ns = seconds_to_ns(self.T)
         self.K = K = cfg.timing.steps
-        lag = lag_steps(command_lag_s, self.T)           # D: wrenches stamped t_k - D T .. t_k serve step k
-        if lag >= K:
-            raise ConfigError(f"command_lag_s: {command_lag_s} s is {lag} control periods, "
-                              f"not fewer than the {K} steps of the run")
+        try:                                             # D: wrenches stamped t_k - D T .. t_k serve step k
+            lag = check_lag(lag_steps(command_lag_s, self.T), K, command_lag_s)
+        except ValueError as exc:
+            raise ConfigError(str(exc)) from None
         self.arbiter = CommandArbiter(K, self.T_ns, mode=mode, lag_steps=lag, timeout_policy=timeout_policy,
                                       watchdog_periods=watchdog_periods, limits=cfg.actuator.limits())
         self.plant = Plant(cfg)

@@ -3,9 +3,8 @@
 :class:`StateGuard` decides whether a measured relative state may be used: it must be finite,
 in the expected frames, fresh and within physical range. :func:`saturate` clips a wrench to
 the per-axis actuator limits of ``scenario.actuator``. Both are ROS-free; the controller node and
-the in-process loop use them. :class:`CommandWatchdog` is the plant's rule for missing commands
-(zero wrench after N periods without one) and :func:`lag_steps` turns a transport delay into
-whole control periods.
+the in-process loop use them. The step rules (the stamp window, the watchdog, the command lag)
+are :mod:`rvd.sim.stepping`'s.
 """
 from __future__ import annotations
 
@@ -92,62 +91,6 @@ def saturate(u: np.ndarray, limits: np.ndarray):
     out, mask = np.empty(u.shape), np.empty(u.shape, dtype=np.bool_)
     saturate_into(u, np.asarray(limits, float), out, mask)
     return out, mask
-
-
-def lag_steps(lag_s: float, period_s: float) -> int:
-    """A lag [s] in whole control periods, rounded up (integer nanoseconds, as the stamps are).
-
-    A transport delay of 0.3 s at T = 0.1 s is 3 steps; 0.05 s is 1 step (a sample stamped t_k
-    is released with the first truth of stamp >= t_k + delay, see :class:`rvd.sim.estimator.EstimatorModel`).
-    """
-    lag_ns = int(round(float(lag_s) * 1e9))
-    period_ns = int(round(float(period_s) * 1e9))
-    if lag_ns < 0 or period_ns <= 0:
-        raise ValueError(f"need lag >= 0 and period > 0, got {lag_s}, {period_s}")
-    return -(-lag_ns // period_ns)
-
-
-class CommandWatchdog:
-    """No fresh valid command for N control periods -> the zero wrench, until commands return.
-
-    The plant calls :meth:`command` for every fresh valid command (a new stamp, finite, right
-    frame) and :meth:`end_step` once at the end of each control step; ``end_step`` returns True
-    when the zero wrench must be applied over that step: the N-th consecutive step without a
-    fresh command and every following one. The first fresh command releases it at once.
-    """
-
-    def __init__(self, periods: int):
-        if int(periods) != periods or periods < 1:
-            raise ValueError(f"watchdog periods must be an integer >= 1, got {periods!r}")
-        self.periods = int(periods)
-        self.streak = 0          # consecutive steps ended without a fresh command
-        self.active = False      # zero wrench being applied
-        self.trips = 0           # times it engaged
-        self.zero_steps = 0      # steps over which it applied the zero wrench
-        self.releases = 0        # times commands came back while it was engaged
-        self._fresh = False
-
-    def command(self) -> None:
-        """A fresh valid command arrived: normal operation (releases the watchdog)."""
-        self._fresh = True
-        self.streak = 0
-        if self.active:
-            self.active = False
-            self.releases += 1
-
-    def end_step(self) -> bool:
-        """End of a control step; True: apply the zero wrench over it."""
-        if self._fresh:
-            self._fresh = False
-            return False
-        self.streak += 1
-        if self.streak >= self.periods:
-            if not self.active:
-                self.active = True
-                self.trips += 1
-            self.zero_steps += 1
-            return True
-        return False
 
 
 DIVERGED_NON_FINITE, DIVERGED_POSITION, DIVERGED_VELOCITY, DIVERGED_RATE = 1, 2, 3, 4

@@ -1,9 +1,11 @@
 """The loop's messages as bytes: rvd's numbers <-> CDR of the wire interface (docs/interfaces.md).
 
 One codec path per message type, ROS-free: :mod:`rvd.wire.cdr` for the bytes, :mod:`rvd.wire` for
-the numbers <-> fields and the frame ids. Decoders refuse with :class:`rvd.wire.cdr.WireError`
-(``reason``: ``malformed``, ``oversized``, ``unsupported_encoding``, ``wrong_frame``,
-``non_finite``, ``not_a_rotation``) and never raise anything else.
+the numbers <-> fields and the frame ids. Decoders refuse with :class:`rvd.wire.cdr.WireError`,
+whose ``reason`` is one of :data:`REASONS`, and never raise anything else. The nodes decode what
+they take from DDS with these functions and the readers of bags decode the recorded bytes with
+the very same ones (:mod:`rvd.recording.runs`), so a message refused live is refused offline,
+for the same reason.
 """
 from __future__ import annotations
 
@@ -26,6 +28,20 @@ from rvd.wire.cdr import (  # noqa: F401
 )
 from rvd.wire.fields import relative_state_fields, relative_state_from_fields, target_fields, target_from_fields
 from rvd.wire.names import BODY_FRAME, ECI_FRAME, LVLH_FRAME
+
+
+#: Every reason a message is refused, on the wire and in a bag (one set; the nodes count them as
+#: ``refused_<...>_<reason>``, the readers of bags as skipped messages).
+REASONS = {
+    "malformed": "bytes that are not a CDR message of the topic's type (truncated, random)",
+    "oversized": "more bytes than the type's limit (rvd.wire.names.MAX_MESSAGE_BYTES)",
+    "unsupported_encoding": "an encapsulation other than plain CDR (e.g. XCDR2)",
+    "wrong_frame": "frame ids other than the interface's",
+    "non_finite": "a number that is not finite",
+    "not_a_rotation": "a zero quaternion",
+    "not_an_orbit": "a target at the origin or not moving forward on its orbit",
+    "bad_value": "a status value that must be a number and is not",
+}
 
 
 def _frames(kind: str, frame: str, child: str | None, want_frame: str, want_child: str | None) -> None:
@@ -89,14 +105,24 @@ def decode_relative_state(data):
     return stamp, relative_state_from_fields(v[0:3], v[3:7], v[7:10], v[10:13])
 
 
-def decode_target(data, mu: float) -> tuple[int, TargetState]:
-    """(stamp [ns], TargetState) of a ``/rvd/target/odom`` Odometry; WireError otherwise."""
+def check_target(data):
+    """(stamp [ns], 13 floats) of a usable ``/rvd/target/odom`` Odometry: frames, finite, an orbit.
+
+    The floats are those of :func:`check_relative_state`; the target is position (0:3), twist
+    linear (7:10) and angular (10:13) (:func:`rvd.wire.fields.target_from_fields`).
+    """
     stamp, frame, child, v = decode_odometry(data)
     _frames("target", frame, child, ECI_FRAME, LVLH_FRAME)
     _finite("target", v)
     r = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
     if not (r > 0.0 and v[12] > 0.0):
         raise WireError("not_an_orbit", f"target: |r| = {r:g} m, nu_dot = {v[12]:g} rad/s")
+    return stamp, v
+
+
+def decode_target(data, mu: float) -> tuple[int, TargetState]:
+    """(stamp [ns], TargetState) of a ``/rvd/target/odom`` Odometry; WireError otherwise."""
+    stamp, v = check_target(data)
     tgt = target_from_fields(v[0:3], v[7:10], v[10:13], mu)
     if not np.isfinite(tgt.as_array()).all():
         raise WireError("not_an_orbit", "target: the orbit it implies is not finite")
@@ -104,7 +130,24 @@ def decode_target(data, mu: float) -> tuple[int, TargetState]:
 
 
 def decode_wrench_command(data) -> tuple[int, np.ndarray]:
-    """(stamp [ns], u (6,)) of a ``/rvd/wrench_cmd`` WrenchStamped (finiteness is the plant's to judge)."""
+    """(stamp [ns], u (6,)) of a ``/rvd/wrench_cmd`` WrenchStamped (finiteness is the plant's to judge:
+    :func:`rvd.sim.stepping.command_verdict`)."""
     stamp, frame, u = decode_wrench(data)
     _frames("wrench", frame, None, BODY_FRAME, None)
     return stamp, np.array(u)
+
+
+def decode_applicable_wrench(data) -> tuple[int, np.ndarray]:
+    """:func:`decode_wrench_command`, and refused as ``non_finite`` unless every axis is finite (what a
+    reader of a bag may take as an applied wrench)."""
+    stamp, u = decode_wrench_command(data)
+    _finite("wrench", u)
+    return stamp, u
+
+
+def number(values: dict, key: str, default: str = "nan") -> float:
+    """A status value as a number; WireError ``bad_value`` when it is text that is not one."""
+    try:
+        return float(values.get(key, default))
+    except (TypeError, ValueError):
+        raise WireError("bad_value", f"status {key}: {values.get(key)!r} is not a number") from None

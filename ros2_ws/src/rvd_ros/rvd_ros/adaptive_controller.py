@@ -30,7 +30,6 @@ from __future__ import annotations
 import copy
 import sys
 import time
-from collections import OrderedDict
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -43,6 +42,7 @@ from rvd.control.backstepping import DIAG_FIELDS, make_controller
 from rvd.dynamics.orbit import KeplerOrbit, TargetState
 from rvd.params.nodes import CONTROLLER_PARAMETERS, guard_config
 from rvd.params.scenario import ConfigError
+from rvd.sim.pairing import Pairing
 from rvd.sim.safety import EstimateAdmission, StateGuard, saturate, stamp_age_reason
 from rvd.wire.codec import WireError, WrenchEncoder, decode_odometry, decode_target
 from rvd.wire.fields import relative_state_fields, relative_state_from_fields
@@ -55,8 +55,6 @@ from .params import read_parameters
 from .runtime import callback_errors, guarded, log, run, taken
 from .status import set_stamp
 
-TARGET_BUFFER = 256  # target odometries kept for matching stamps (delayed estimates too)
-PENDING_ESTIMATES = 16  # accepted estimates waiting for the target of their stamp
 STEP_KEYS = tuple(DIAG_FIELDS) + ('compute_time_s',)
 ESTIMATE_REASONS = StateGuard.REASONS + (
     'malformed',
@@ -115,10 +113,7 @@ class AdaptiveController(LifecycleNode):
         self._warm_up()
         self._publish_status = p['publish_status']
         self._state = 'unconfigured'
-        self._targets: OrderedDict[int, tuple] = OrderedDict()  # stamp -> (fields, TargetState)
-        self._pending: OrderedDict[int, tuple] = (
-            OrderedDict()
-        )  # stamp -> (fields, x) waiting for its target
+        self.pairing = Pairing()  # each estimate with the target of its stamp (rvd.sim.pairing)
         self._inactive_latest = None  # raw estimate received while inactive
         self._active = False
         self._subs = []
@@ -127,11 +122,10 @@ class AdaptiveController(LifecycleNode):
         self.decode_refusals = Refusals()
         self.target_refusals = Refusals()
         self._log_limit = Refusals()
-        self.answered = self.repeated = self.missed = self.unanswered_no_target = 0
+        self.answered = self.repeated = self.missed = 0
         # every estimate taken is one of: inactive, refused, repeated, waiting repeat, new; every
         # target one of: refused, repeated, new (taken_* = their sum, docs/interfaces.md)
         self.inactive_estimates = self.waiting_repeats = self.new_estimates = 0
-        self.new_targets = self.repeated_targets = 0
         self.saturated_steps = self.non_finite_outputs = 0
         self._t_counters = 0.0
         self._counters_mark = None
@@ -184,7 +178,7 @@ class AdaptiveController(LifecycleNode):
         self.ctrl.reset()
         self.admission.reset()
         self._last_wrench = b''
-        self._pending.clear()
+        self.pairing.forget_pending()
 
     # --- lifecycle --------------------------------------------------------------------
     @property
@@ -270,7 +264,7 @@ class AdaptiveController(LifecycleNode):
                 self.destroy_lifecycle_publisher(pub)
         self._pub_wrench = self._pub_status = None
         self._inactive_latest = None
-        self._targets.clear()
+        self.pairing.reset()
 
     def _on_enable(self, request, response):
         """~/enable: true = configure (if unconfigured) and activate; false = deactivate."""
@@ -291,7 +285,7 @@ class AdaptiveController(LifecycleNode):
     def _on_reset(self, request, response):
         """~/reset: a new run of the plant follows: the adaptive law starts afresh."""
         self._forget_run()
-        self._targets.clear()
+        self.pairing.reset()
         self.get_logger().info('reset: adaptive state cleared, ready for a new run')
         response.success, response.message = True, 'reset'
         return response
@@ -309,27 +303,11 @@ class AdaptiveController(LifecycleNode):
                 'future', f'target stamped {ns_to_seconds(stamp)} s, ahead of the clock'
             )
             return
-        known = self._targets.get(stamp)
-        if known is not None:
-            if known.as_array().tolist() != tgt.as_array().tolist():
-                self._refuse_target(
-                    'conflict', f'a second, different target for t = {ns_to_seconds(stamp)} s'
-                )
-            else:
-                self.repeated_targets += 1  # the same again (a repeated step)
-            return
-        if self._targets and stamp < next(reversed(self._targets)):
-            self._refuse_target(
-                'backwards', f'target stamp {ns_to_seconds(stamp)} s is before the newest one'
-            )
-            return
-        self._targets[stamp] = tgt
-        self.new_targets += 1
-        while len(self._targets) > TARGET_BUFFER:
-            self._targets.popitem(last=False)
-        pending = self._pending.pop(stamp, None)
-        if pending is not None and self._active:
-            self._answer(stamp, pending[0], pending[1], tgt)
+        verdict, pair = self.pairing.target(stamp, tuple(tgt.as_array()), tgt)
+        if verdict in ('conflict', 'backwards'):
+            self._refuse_target(verdict, f'target stamped {ns_to_seconds(stamp)} s: {verdict}')
+        elif pair is not None and self._active:
+            self._answer(*pair)
 
     def _refuse_target(self, reason: str, text: str) -> None:
         if self.target_refusals.count(reason, text):
@@ -363,27 +341,21 @@ class AdaptiveController(LifecycleNode):
                 }.get(verdict, ''),
             )
             return
-        known = self._pending.get(stamp)
-        if known is not None:
-            if tuple(v) != known[0]:
-                self.admission.refusals.count('conflict')
-                self._refused(
-                    'conflict',
-                    f'a second, different estimate for t = {ns_to_seconds(stamp)} s: refused',
-                )
-            else:
-                self.waiting_repeats += 1  # the same estimate again, still waiting for its target
+        x = relative_state_from_fields(v[0:3], v[3:7], v[7:10], v[10:13])
+        verdict, pair = self.pairing.estimate(stamp, tuple(v), (v, x))
+        if verdict == 'conflict':
+            self.admission.refusals.count('conflict')
+            self._refused(
+                'conflict',
+                f'a second, different estimate for t = {ns_to_seconds(stamp)} s: refused',
+            )
+            return
+        if verdict == 'waiting_repeat':
+            self.waiting_repeats += 1  # the same estimate again, still waiting for its target
             return
         self.new_estimates += 1
-        x = relative_state_from_fields(v[0:3], v[3:7], v[7:10], v[10:13])
-        tgt = self._targets.get(stamp)
-        if tgt is not None:
-            self._answer(stamp, v, x, tgt)
-            return
-        self._pending[stamp] = (tuple(v), x)
-        while len(self._pending) > PENDING_ESTIMATES:
-            self._pending.popitem(last=False)
-            self.unanswered_no_target += 1
+        if pair is not None:
+            self._answer(*pair)
 
     def _refused(self, reason: str, text: str) -> None:
         """Log at a limited rate (one line per reason every 5 s); the counters status says it."""
@@ -391,12 +363,9 @@ class AdaptiveController(LifecycleNode):
             self.get_logger().warning(text)
         self._publish_counters()
 
-    def _answer(self, stamp: int, fields, x: np.ndarray, tgt: TargetState) -> None:
-        for old in [
-            s for s in self._pending if s < stamp
-        ]:  # older ones can no longer be answered in order
-            del self._pending[old]
-            self.unanswered_no_target += 1
+    def _answer(self, stamp: int, estimate, tgt: TargetState) -> None:
+        fields, x = estimate
+        self.pairing.answered(stamp)  # older waiting ones can no longer be answered in order
         t0 = time.perf_counter()
         u_raw = self.ctrl.compute(ns_to_seconds(stamp), x, tgt)
         dt = time.perf_counter() - t0
@@ -454,12 +423,12 @@ class AdaptiveController(LifecycleNode):
             'waiting_repeats': self.waiting_repeats,
             'inactive_estimates': self.inactive_estimates,
             'taken_target': taken_counts.get('taken_target', 0),
-            'new_targets': self.new_targets,
-            'repeated_targets': self.repeated_targets,
+            'new_targets': self.pairing.new_targets,
+            'repeated_targets': self.pairing.repeated_targets,
             **refused,
             'refused_total': sum(refused.values()),
             'missed_estimates': self.missed,
-            'unanswered_no_target': self.unanswered_no_target,
+            'unanswered_no_target': self.pairing.unanswered_no_target,
             **target,
             'rejected_targets': sum(target.values()),
             'saturated_steps': self.saturated_steps,
@@ -475,7 +444,7 @@ class AdaptiveController(LifecycleNode):
         return (
             self.admission.refusals.total + self.decode_refusals.total,
             self.target_refusals.total,
-            self.unanswered_no_target,
+            self.pairing.unanswered_no_target,
             self.missed,
             self.non_finite_outputs,
             self.saturated_steps,

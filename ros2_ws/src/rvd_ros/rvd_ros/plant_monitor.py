@@ -4,7 +4,7 @@
 consecutive ticks of the step timer against the nominal period T / speed_factor (period jitter),
 the timer slots missed because a tick came a whole period or more late (overruns: the
 simulation then falls behind the wall clock, ``behind_s``), and the time spent inside a tick.
-The command watchdog itself is ROS-free (:class:`rvd.sim.safety.CommandWatchdog`).
+The command watchdog itself is ROS-free (:class:`rvd.sim.stepping.CommandWatchdog`).
 """
 
 from __future__ import annotations
