@@ -253,7 +253,11 @@ def test_node_message_path_matches_the_law():
 
 
 @pytest.mark.ros
-def test_running_node_answers_with_the_estimate_stamp_and_holds_on_nan():
+def test_running_node_follows_the_rules_of_the_interface_page():
+    """The PD node over DDS, written only against docs/interfaces.md: it answers with the estimate's
+    stamp and the target of that stamp, also when the target arrives second (an earlier target of
+    another orbit position must not be used); it refuses an estimate with a NaN, with other frames,
+    and a target with other frames; hostile bytes never stop it."""
     rclpy = pytest.importorskip("rclpy")
     from geometry_msgs.msg import WrenchStamped
     from nav_msgs.msg import Odometry
@@ -313,6 +317,9 @@ def test_running_node_answers_with_the_estimate_stamp_and_holds_on_nan():
         else:
             pytest.fail("pd_controller never answered with the target's terms")
 
+        def target_with(stamp_ns, p):
+            return _odometry(stamp_ns, "eci", "target_lvlh", *target_fields(p))
+
         u_prev = None
         for k in range(4):
             stamp_ns = 10 ** 9 * 7 + 100_000_000 * k           # 7.0 s, 7.1 s, ...
@@ -325,16 +332,40 @@ def test_running_node_answers_with_the_estimate_stamp_and_holds_on_nan():
             while time.monotonic() < t_end:
                 executor.spin_once(timeout_sec=0.01)
             m = answer(stamp_ns, est)
+            if k == 2:                                          # a NaN: refused, not answered
+                assert m is None, "an estimate with a NaN was answered"
+                plant.step(u_prev, T)
+                continue
             assert m is not None, f"no wrench for stamp {stamp_ns} ns"
             u = as_array(m)
             assert m.header.frame_id == "pursuer_body" and np.all(np.isfinite(u))
-            if k == 2:
-                assert np.array_equal(u, u_prev)                # held
-            else:
-                assert np.allclose(u, pd_wrench(*estimate_fields(plant.x), target_rates(plant), params),
-                                   rtol=1e-9, atol=1e-9)
+            assert np.allclose(u, pd_wrench(*estimate_fields(plant.x), target_rates(plant), params),
+                               rtol=1e-9, atol=1e-9)
             u_prev = u
             plant.step(u, T)
+        # the target arrives second: the estimate waits for it, and is answered with that target's terms,
+        # not with the latest earlier one (that of 7.3 s, here a quarter orbit away)
+        stamp_ns = 10 ** 9 * 7 + 100_000_000 * 5
+        late = Plant(ScenarioConfig().with_overrides(orbit={"true_anomaly0_rad": 1.5}))
+        est = _odometry(stamp_ns, "target_lvlh", "pursuer_body", *estimate_fields(plant.x))
+        assert answer(stamp_ns, est) is None, "answered before the target of its stamp arrived"
+        pub_tgt.publish(target_with(stamp_ns, late))
+        t_end = time.monotonic() + 5.0
+        key = divmod(stamp_ns, 10 ** 9)
+        while key not in got and time.monotonic() < t_end:
+            executor.spin_once(timeout_sec=0.02)
+        assert key in got, "the waiting estimate was not answered when its target arrived"
+        want = pd_wrench(*estimate_fields(plant.x), target_rates(late), params)
+        assert np.allclose(as_array(got[key]), want, rtol=1e-9, atol=1e-9)
+        # other frames: an estimate in "map" is refused; a target in "map" is not used (the estimate waits)
+        stamp_ns += 100_000_000
+        pub_tgt.publish(target_with(stamp_ns, plant))
+        assert answer(stamp_ns, _odometry(stamp_ns, "map", "base_link", *estimate_fields(plant.x))) is None
+        stamp_ns += 100_000_000
+        wrong = target_with(stamp_ns, plant)
+        wrong.header.frame_id = "map"
+        pub_tgt.publish(wrong)
+        assert answer(stamp_ns, _odometry(stamp_ns, "target_lvlh", "pursuer_body", *estimate_fields(plant.x))) is None
         # hostile bytes on both inputs: refused, and the node still answers
         for junk in (b"\x00\x01\x00\x00" + b"\xff" * 9, b"12345678", bytes(range(256)) * 40):
             pub_est.publish(junk)

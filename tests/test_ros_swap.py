@@ -7,8 +7,8 @@ What is validated and why:
   third-party ``rvd_example_pd`` controller as a separate process; lockstep completes without a
   timeout and the pursuer converges by the criteria of the PD's offline tuning
   (tests/test_example_pd.py: final |r| < 0.5 m, |sigma| < 0.05), and ends where the offline
-  closed loop of the same law ends, to 1e-5 relative (the PD leaves out its ~1e-3 N orbital terms
-  when an estimate arrives before the target odometry of its stamp);
+  closed loop of the same law ends, to 1e-9 relative (each estimate answered with the target of
+  its own stamp, docs/interfaces.md rule 2);
 * ``--controller external``: the launcher starts everything but a controller, waits, and a
   controller started by hand afterwards (the PD executable) closes the loop;
 * handover between two managed controllers without stopping the plant (realtime): a second
@@ -60,8 +60,8 @@ def test_pd_controller_swapped_in_with_one_option(workspace, tmp_path):
     assert ok, f"PD over DDS: |r| = {rn:.3f} m, |sigma| = {sn:.4f} at t = {duration} s"
     _, x_off, u_off = closed_loop(shipped_params(), duration=duration)
     dev = np.abs(r["x"] - x_off).max() / np.abs(x_off).max()
-    # the PD answers without its orbital terms (~1e-3 N) when an estimate's target has not arrived yet
-    assert dev < 1e-5, f"PD over DDS differs from the offline loop by {dev:.1e} (relative)"
+    # every estimate is answered with the target of its own stamp (the page's rule 2): the offline loop's
+    assert dev < 1e-9, f"PD over DDS differs from the offline loop by {dev:.1e} (relative)"
     assert np.all(np.linalg.norm(r["u"][:, 0:3], axis=1) <= shipped_params().max_force_N + 1e-9)
     if record:
         topics = bag_messages(out.bag)

@@ -6,14 +6,15 @@ stamp of the estimate it answers: the plant runs in lockstep and waits for exact
 stamp. QoS reliable, keep_last 10, volatile on all three topics. The law is
 :mod:`rvd_example_pd.pd_law`; its parameters are ROS parameters (``config/pd.yaml``).
 
-Target odometry: the one with the estimate's stamp if it has arrived, else the latest one
-(the two topics are not ordered with respect to each other). Before any target odometry
-the orbital terms are left out (they are of the order of 1e-3 N here).
-
-Never publishes a non-finite wrench: if an estimate or the result is not finite, the last
-good wrench is held (zero before the first), so the lockstep plant is never left waiting.
-Messages are taken as bytes and deserialized here: bytes that are no message of the type
-(truncated, random, oversized) are refused and counted, never allowed to stop the node.
+It follows the rules of docs/interfaces.md, "Writing a third-party controller", and nothing
+else of rvd: each estimate is answered with the target odometry of **its own stamp**; an
+estimate whose target has not arrived waits for it (the two topics are not ordered with respect
+to each other; at most 16 wait). Messages are taken as bytes and deserialized here; bytes that
+are no message of the type (truncated, random, oversized), other frame ids (estimate
+``target_lvlh`` / ``pursuer_body``, target ``eci`` / ``target_lvlh``) and non-finite numbers are
+refused and counted, never allowed to stop the node. A repeated estimate gets the same wrench
+(the law has no state). It never publishes a non-finite wrench: a result that is not finite is
+refused (counted in ``held``), the step is left to the plant's timeout rule.
 """
 
 from __future__ import annotations
@@ -41,13 +42,16 @@ ESTIMATE_TOPIC = '/rvd/relative/estimate'
 TARGET_TOPIC = '/rvd/target/odom'
 WRENCH_TOPIC = '/rvd/wrench_cmd'
 BODY_FRAME = 'pursuer_body'
+LVLH_FRAME = 'target_lvlh'
+ECI_FRAME = 'eci'
 QOS = QoSProfile(
     reliability=ReliabilityPolicy.RELIABLE,
     history=HistoryPolicy.KEEP_LAST,
     depth=10,
     durability=DurabilityPolicy.VOLATILE,
 )
-_TARGET_BUFFER = 32  # target odometries kept for matching stamps
+_TARGET_BUFFER = 256  # target odometries kept for matching stamps
+_PENDING = 16  # estimates waiting for the target of their stamp
 _MAX_BYTES = 4096  # an Odometry is about 0.7 kB
 
 
@@ -98,12 +102,11 @@ class PDControllerNode(Node):
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
         self._targets: OrderedDict = OrderedDict()  # stamp -> TargetRates
-        self._latest_target: TargetRates | None = None
-        self._last_good = np.zeros(6)
-        self._warned_no_target = False
+        self._pending: OrderedDict = OrderedDict()  # stamp -> estimate waiting for its target
         self.answered = 0
         self.held = 0
         self.refused = 0
+        self.unanswered_no_target = 0
         self._pub = self.create_publisher(WrenchStamped, WRENCH_TOPIC, QOS)
         self.create_subscription(Odometry, TARGET_TOPIC, self._raw(self._on_target), QOS, raw=True)
         self.create_subscription(
@@ -171,32 +174,60 @@ class PDControllerNode(Node):
 
         return on_bytes
 
+    def _refuse(self, what: str) -> None:
+        self.refused += 1
+        self.get_logger().warning(
+            f'{what} refused ({self.refused} so far)', throttle_duration_sec=5.0
+        )
+
     def _on_target(self, msg: Odometry) -> None:
+        if (msg.header.frame_id, msg.child_frame_id) != (ECI_FRAME, LVLH_FRAME):
+            self._refuse(f'target in frames {msg.header.frame_id!r} / {msg.child_frame_id!r}')
+            return
         tgt = target_from_msg(msg)
         if not (np.isfinite([tgt.r_t, tgt.r_dot, tgt.nu_dot]).all() and tgt.r_t > 0.0):
-            self.get_logger().warning(
-                'ignoring non-finite target odometry', throttle_duration_sec=5.0
-            )
+            self._refuse('non-finite target odometry')
             return
-        self._latest_target = tgt
-        self._targets[_stamp_key(msg.header.stamp)] = tgt
+        key = _stamp_key(msg.header.stamp)
+        self._targets[key] = tgt
         while len(self._targets) > _TARGET_BUFFER:
             self._targets.popitem(last=False)
+        waiting = self._pending.pop(key, None)
+        if waiting is not None:
+            self._answer(waiting, tgt)
 
     def _on_estimate(self, msg: Odometry) -> None:
-        target = self._targets.get(_stamp_key(msg.header.stamp), self._latest_target)
-        if target is None and not self._warned_no_target:
-            self._warned_no_target = True
-            self.get_logger().warning(
-                f'no {TARGET_TOPIC} yet: answering without the orbital terms'
-            )
+        if (msg.header.frame_id, msg.child_frame_id) != (LVLH_FRAME, BODY_FRAME):
+            self._refuse(f'estimate in frames {msg.header.frame_id!r} / {msg.child_frame_id!r}')
+            return
+        p, q = msg.pose.pose.position, msg.pose.pose.orientation
+        v, w = msg.twist.twist.linear, msg.twist.twist.angular
+        numbers = (p.x, p.y, p.z, q.x, q.y, q.z, q.w, v.x, v.y, v.z, w.x, w.y, w.z)
+        if not np.isfinite(numbers).all():
+            self._refuse('non-finite estimate')
+            return
+        key = _stamp_key(msg.header.stamp)
+        target = self._targets.get(key)
+        if target is not None:
+            self._answer(msg, target)
+            return
+        self._pending[key] = msg  # answered when the target of its stamp arrives
+        while len(self._pending) > _PENDING:
+            self._pending.popitem(last=False)
+            self.unanswered_no_target += 1
+
+    def _answer(self, msg: Odometry, target: TargetRates) -> None:
+        for old in [k for k in self._pending if k < _stamp_key(msg.header.stamp)]:
+            del self._pending[old]  # older ones can no longer be answered in order
+            self.unanswered_no_target += 1
         try:
             u = wrench_from_estimate(msg, target, self.params)
-            self._last_good = u
         except (ValueError, FloatingPointError, np.linalg.LinAlgError) as exc:
-            u = self._last_good
             self.held += 1
-            self.get_logger().warning(f'holding the last wrench: {exc}', throttle_duration_sec=5.0)
+            self.get_logger().warning(
+                f'no wrench for this estimate: {exc}', throttle_duration_sec=5.0
+            )
+            return
         self._pub.publish(wrench_msg(msg.header.stamp, u))
         self.answered += 1
 
