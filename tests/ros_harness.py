@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from rvd.params.nodes import params_file_text
+from rvd.params.nodes import params_file_text, process_sim_time
 from rvd.system import domain as domains
 from rvd.system import launcher
 from rvd.system.description import PD_NODE, PD_PACKAGE, RunDescription
@@ -59,8 +59,8 @@ def cli_env(**extra) -> dict:
 def node_command(ws, node: str, params: Path, args=(), extra=()) -> list[str]:
     """The command line ``ros2 run`` would run for one executable of the workspace."""
     package = PD_PACKAGE if node == PD_NODE else "rvd_ros"
-    sim = node not in ("plant_sim", "compose", "bag_player")
-    return launcher.command(ws, package, node, params, extra=extra, args=args, sim_time=sim)
+    return launcher.command(ws, package, node, params, extra=extra, args=args,
+                            sim_time=process_sim_time(node, tuple(args)))
 
 
 def start_node(ws, node, params, env, log_dir, log_name=None, args=(), extra=()) -> subprocess.Popen:

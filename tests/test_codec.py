@@ -34,7 +34,7 @@ from rclpy.serialization import deserialize_message, serialize_message
 from rosgraph_msgs.msg import Clock
 
 from rvd.dynamics.orbit import KeplerOrbit, TargetState, lvlh_dcm
-from rvd.params.nodes import COMMON_PARAMETERS, NODE_PARAMETERS, SHIPPED_HEADER, WALL_TIME_NODES, params_file_text
+from rvd.params.nodes import COMMON_PARAMETERS, NODE_PARAMETERS, SHIPPED_HEADER, params_file_text, runs_on_sim_time
 from rvd.params.scenario import ScenarioConfig, load_scenario
 from rvd.wire import cdr, codec
 from rvd.wire.fields import relative_state_fields, relative_state_from_fields
@@ -311,4 +311,4 @@ def test_shipped_parameter_file_is_the_dataclass_defaults():
         params = flat(doc[node]["ros__parameters"])
         expected = {k: p.default for k, p in {**COMMON_PARAMETERS, **spec}.items()}
         assert {k: v for k, v in params.items() if k != "use_sim_time"} == expected
-        assert params.get("use_sim_time", False) == (node not in WALL_TIME_NODES)
+        assert params.get("use_sim_time", False) == runs_on_sim_time(node)

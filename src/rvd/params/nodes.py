@@ -169,8 +169,35 @@ ROLE_TOPICS = {
 DEFAULT_ROLE_NODES = {"plant": ["plant_sim"], "estimator": ["state_estimator"],
                       "controller": ["adaptive_controller"], "recorder": ["bag_recorder"],
                       "scene": ["scene_publisher"]}
-#: Nodes that run on wall time (no ``use_sim_time``: a time source would add a /clock reader per process).
-WALL_TIME_NODES = ("plant_sim", "scene_publisher", "live_view")
+#: The clock each node runs on: ``sim`` (the plant's /clock, ``use_sim_time: true``) or ``wall``. One
+#: table, read by the run's parameter file (:func:`params_file_text`), the run description's processes
+#: (the launcher, the launch file, compose: :func:`process_sim_time`) and the tests. The plant is the
+#: clock; the scene and the live view take their times from the stamps they show (a time source would
+#: add a /clock reader to their process); the player republishes a bag on the wall clock.
+NODE_CLOCKS = {
+    "plant_sim": "wall",
+    "state_estimator": "sim",
+    "adaptive_controller": "sim",
+    "bag_recorder": "sim",
+    "scene_publisher": "wall",
+    "live_view": "wall",
+    "bag_player": "wall",
+    "pd_controller": "sim",
+}
+
+
+def runs_on_sim_time(node: str) -> bool:
+    """True for a node of :data:`NODE_CLOCKS` on simulated time (an unknown node: a third-party
+    controller, on simulated time as docs/interfaces.md asks)."""
+    return NODE_CLOCKS.get(node, "sim") == "sim"
+
+
+def process_sim_time(executable: str, nodes: tuple = ()) -> bool:
+    """Whether a process's command line sets ``use_sim_time:=true``: a one-node executable by its
+    node's clock; ``compose`` never (each node it holds reads its own section of the parameter file)."""
+    if executable == "compose":
+        return False
+    return runs_on_sim_time(nodes[0] if nodes else executable)
 GUARD_POLICIES = ("stop", "flag", "off")
 
 COMMON_PARAMETERS = {
@@ -451,7 +478,7 @@ def params_file_text(cfg: ScenarioConfig | None = None, node_values: dict[str, d
         vals = {name: p.default for name, p in spec.items()}
         vals.update(shared)
         vals.update(node_values.get(node, {}))
-        if node not in WALL_TIME_NODES:
+        if runs_on_sim_time(node):
             vals = {"use_sim_time": True, **vals}
         sections[node] = {"ros__parameters": nest(vals)}
     for node, vals in node_values.items():          # nodes of other packages (e.g. a PD controller)

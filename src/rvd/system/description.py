@@ -14,7 +14,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from rvd.params.guard import GuardConfig
-from rvd.params.nodes import DEFAULT_ROLE_NODES, RECORDED_TOPICS, params_file_text
+from rvd.params.nodes import DEFAULT_ROLE_NODES, RECORDED_TOPICS, params_file_text, process_sim_time
 from rvd.params.scenario import ConfigError, ScenarioConfig
 from rvd.wire.names import STATUS_TOPIC
 
@@ -41,7 +41,11 @@ class ProcessSpec:
     nodes: tuple                 # the ROS nodes it runs (compose: several)
     args: tuple = ()             # executable arguments before --ros-args
     own_params_file: bool = False   # reads the package's own parameter file (the example PD), not the run's
-    sim_time: bool = False
+
+    @property
+    def sim_time(self) -> bool:
+        """``-p use_sim_time:=true`` on its command line (rvd.params.nodes.NODE_CLOCKS, one table)."""
+        return process_sim_time(self.executable, self.nodes)
 
 
 @dataclass
@@ -95,14 +99,14 @@ class RunDescription:
         """The processes in start order: a standalone recorder first, the plant last (it starts the run)."""
         out = []
         if self.record and not self.composed:
-            out.append(ProcessSpec(RECORDER, PACKAGE, RECORDER, (RECORDER,), sim_time=True))
+            out.append(ProcessSpec(RECORDER, PACKAGE, RECORDER, (RECORDER,)))
         if self.view and self.view_placement == "standalone":
             out.append(ProcessSpec(VIEW, PACKAGE, VIEW, (VIEW,)))
-        out.append(ProcessSpec("state_estimator", PACKAGE, "state_estimator", ("state_estimator",), sim_time=True))
+        out.append(ProcessSpec("state_estimator", PACKAGE, "state_estimator", ("state_estimator",)))
         if self.controller == "adaptive":
-            out.append(ProcessSpec(VARIANT_NODE, PACKAGE, VARIANT_NODE, (VARIANT_NODE,), sim_time=True))
+            out.append(ProcessSpec(VARIANT_NODE, PACKAGE, VARIANT_NODE, (VARIANT_NODE,)))
         elif self.controller == "pd":
-            out.append(ProcessSpec(PD_NODE, PD_PACKAGE, PD_NODE, (PD_NODE,), own_params_file=True, sim_time=True))
+            out.append(ProcessSpec(PD_NODE, PD_PACKAGE, PD_NODE, (PD_NODE,), own_params_file=True))
         nodes = self.plant_process_nodes()
         if len(nodes) > 1:
             out.append(ProcessSpec("plant_sim", PACKAGE, COMPOSE, nodes, args=nodes))

@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from rvd.base import exitcodes
+from rvd.params.nodes import process_sim_time
 from rvd.system import domain as domains
 from rvd.system.description import PACKAGE, PD_PACKAGE, RECORDER, RunDescription
 from rvd.system.run_progress import RunProgress
@@ -237,8 +238,9 @@ def start_process(cmd: list[str], env: dict, log_path: Path) -> subprocess.Popen
 
 def start_node(ws: Workspace, node: str, params_file: Path, env: dict, log_dir: Path, extra=(),
                log_name: str | None = None, args=(), package: str = PACKAGE) -> subprocess.Popen:
-    """Start one executable of a package (``node``) with the run's parameter file."""
-    sim = node not in ("plant_sim", "compose", "bag_player")
+    """Start one executable of a package (``node``) with the run's parameter file (its clock:
+    :data:`rvd.params.nodes.NODE_CLOCKS`)."""
+    sim = process_sim_time(node, tuple(args))
     return start_process(command(ws, package, node, params_file, extra, args, sim_time=sim), env,
                          log_dir / f"{log_name or node}.log")
 
