@@ -39,8 +39,8 @@ import time
 from pathlib import Path
 
 import numpy as np
-import yaml
 
+from rvd.base.yamlio import load
 from rvd.params.nodes import params_file_text
 from rvd.params.scenario import ScenarioConfig
 from rvd.system import domain as domains
@@ -120,7 +120,7 @@ def throughput(ws, domain: domains.Lease, rates: list[int], level_s: float) -> d
             stop_processes(procs)
         if codes['bag_recorder'] != 0:
             raise SystemExit(f'bench_recorder_dds: the recorder exited with {codes}:\n{log.read_text()[-2000:]}')
-        info = yaml.safe_load((tmp / 'bench' / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
+        info = load(tmp / 'bench' / 'metadata.yaml')['rosbag2_bagfile_information']
         counts = {t['topic_metadata']['name']: t['message_count'] for t in info['topics_with_message_count']}
     best = 0.0
     for lv in levels:

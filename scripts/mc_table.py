@@ -17,8 +17,8 @@ import subprocess
 import sys
 from pathlib import Path
 
-import yaml
 
+from rvd.base.yamlio import dumps
 from rvd.base.yamlio import load as load_yaml
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -49,7 +49,7 @@ def main() -> int:
             }
             d["name"] = f"paper_{variant}_{gains}"
             f = a.out / f"{variant}_{gains}.yaml"
-            f.write_text(yaml.safe_dump(d, sort_keys=False))
+            f.write_text(dumps(d))
             cmd = [
                 str(Path(sys.executable).parent / "rvd-mc"),
                 "run",

@@ -1,4 +1,4 @@
-"""Reading YAML the way ROS parameter files are read: one loader for every YAML the project takes.
+"""YAML in and out, one home: the loader of every YAML the project takes, the writers of all it writes.
 
 PyYAML resolves scalars by YAML 1.1 rules, under which ``1.0e9``, ``2e2`` and ``1e-3`` are
 strings (YAML 1.1 wants a dot and a signed exponent: ``1.0e+9``). rcl's parameter-file
@@ -115,3 +115,44 @@ class _NoAliasDumper(yaml.SafeDumper):
 def dumps(data: Any) -> str:
     """YAML text of plain data, block style, keys in their order, no aliases (what rcl reads)."""
     return yaml.dump(data, Dumper=_NoAliasDumper, sort_keys=False, default_flow_style=False)
+
+
+# --- rosbag2's metadata (yaml-cpp's layout), read fast ----------------------------------------
+
+class _YamlCppDumper(_NoAliasDumper):
+    """Indents a sequence under its key (``key:\n  - item``), as yaml-cpp (rosbag2's emitter) does."""
+
+    def increase_indent(self, flow: bool = False, indentless: bool = False) -> None:
+        super().increase_indent(flow, False)
+
+
+def dumps_yaml_cpp(data: Any) -> str:
+    """Block-style YAML of plain data in yaml-cpp's layout, no line folding, without a trailing
+    newline (``YAML::Dump``: what rosbag2 writes in ``metadata.yaml`` and its MCAP record)."""
+    text = yaml.dump(data, Dumper=_YamlCppDumper, sort_keys=False, default_flow_style=False,
+                     allow_unicode=True, width=1 << 30)
+    return text.removesuffix("\n...\n").rstrip("\n")
+
+
+_FAST_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+_FAST_ERRORS = (yaml.YAMLError, RecursionError, UnicodeDecodeError, ValueError)
+
+
+def loads_fast(text: str, name: str = "<yaml>") -> Any:
+    """A large machine-written document (a bag's metadata: no YAML-1.2-only scalars) parsed by
+    libyaml; what libyaml refuses goes to :func:`loads`, which names the fault (YamlError)."""
+    try:
+        return yaml.load(text, Loader=_FAST_LOADER)
+    except _FAST_ERRORS:
+        return loads(text, name)
+
+
+def load_fast(path: Path) -> Any:
+    """:func:`loads_fast` of a file; an unusual file goes to :func:`load` (YamlError)."""
+    try:
+        raw = path.read_bytes() if path.is_file() and path.stat().st_size <= MAX_BYTES else None
+        if raw is not None and b"\x00" not in raw:
+            return yaml.load(raw.decode("utf-8"), Loader=_FAST_LOADER)
+    except (OSError, *_FAST_ERRORS):
+        pass
+    return load(path)

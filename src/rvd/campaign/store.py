@@ -25,10 +25,10 @@ import time
 from pathlib import Path
 
 import numpy as np
-import yaml
+
 
 from rvd import __version__
-from rvd.base.yamlio import YamlError
+from rvd.base.yamlio import YamlError, dumps
 from rvd.base.yamlio import load as load_yaml
 from rvd.campaign.runner import RunResult, samples_per_run
 from rvd.campaign.spec import Campaign, metric_columns, parse_campaign
@@ -76,7 +76,7 @@ class CampaignStore:
                               "give a new --out for a new one)")
         self.path.mkdir(parents=True, exist_ok=True)
         doc = {"campaign": camp.raw, "runs": runs, "provenance": provenance(argv)}
-        (self.path / "campaign.yaml").write_text(yaml.safe_dump(doc, sort_keys=False))
+        (self.path / "campaign.yaml").write_text(dumps(doc))
         (self.path / "runs.jsonl").write_text("")
         T = camp.scenario["timing"]["control_period_s"]
         m = samples_per_run(camp)

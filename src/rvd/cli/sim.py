@@ -38,7 +38,11 @@ def main(argv=None) -> int:
         if loop.active():
             print("rvd-sim: estimator errors / command lag from the file's node sections: lockstep loop",
                   file=sys.stderr)
-            run = run_compiled(cfg, loop, label=label, on_chunk=progress_printer(label, cfg))
+            report = progress_printer(label, cfg)
+            try:
+                run = run_compiled(cfg, loop, label=label, on_chunk=report)
+            finally:
+                report.close()
         else:
             run = run_closed_loop(cfg, label=label, progress=True)
     except KeyboardInterrupt:

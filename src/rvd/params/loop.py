@@ -13,10 +13,11 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
-import yaml
+
 
 from rvd.params.estimator import EstimatorConfig
 from rvd.params.nodes import ESTIMATOR_PARAMETERS, PLANT_PARAMETERS, checked_value, estimator_config
+from rvd.base.yamlio import dumps
 from rvd.params.scenario import ConfigError, parameter_sections, unflatten
 
 #: The plant parameters that change the in-process loop (their defaults and checks: PLANT_PARAMETERS).
@@ -58,7 +59,7 @@ class LoopConfig:
         }
 
     def to_yaml(self) -> str:
-        return yaml.safe_dump(self.node_sections(), sort_keys=False)
+        return dumps(self.node_sections())
 
 
 def _name(prefix: str, key: str) -> str:

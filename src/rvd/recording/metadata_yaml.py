@@ -1,7 +1,8 @@
 """``metadata.yaml`` of a rosbag2 directory: written with PyYAML in rosbag2's layout, read without trust.
 
 Writing: block style, keys in the order given (rosbag2's, see ``bag_writer``), sequences
-indented under their key as yaml-cpp (rosbag2's emitter) writes them, no line folding.
+indented under their key as yaml-cpp (rosbag2's emitter) writes them, no line folding
+(:func:`rvd.base.yamlio.dumps_yaml_cpp`).
 
 Reading: :func:`read_bag_info` never raises for what the file holds; a missing, unreadable,
 non-YAML or wrongly shaped file gives :class:`~rvd.recording.problems.Problem` entries naming
@@ -15,49 +16,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import yaml
-
-from rvd.base.yamlio import MAX_BYTES, YamlError, load, loads
+from rvd.base.yamlio import YamlError, dumps_yaml_cpp, load_fast, loads_fast
 from rvd.recording.problems import Problem
 
 METADATA_FILE = "metadata.yaml"
 ROOT_KEY = "rosbag2_bagfile_information"
-_FAST_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
-_YAML_ERRORS = (yaml.YAMLError, RecursionError, UnicodeDecodeError, ValueError)
-
-
-def read_yaml_text(text: str, name: str) -> Any:
-    """A YAML document parsed by libyaml (rosbag2's YAML has no YAML-1.2-only scalars); what
-    libyaml refuses goes to :func:`rvd.base.yamlio.loads`, which names the fault (YamlError)."""
-    try:
-        return yaml.load(text, Loader=_FAST_LOADER)
-    except _YAML_ERRORS:
-        return loads(text, name)
-
-
-def read_yaml_file(path: Path) -> Any:
-    """:func:`read_yaml_text` of a file; an unusual file goes to :func:`rvd.base.yamlio.load` (YamlError)."""
-    try:
-        raw = path.read_bytes() if path.is_file() and path.stat().st_size <= MAX_BYTES else None
-        if raw is not None and b"\x00" not in raw:
-            return yaml.load(raw.decode("utf-8"), Loader=_FAST_LOADER)
-    except (OSError, *_YAML_ERRORS):
-        pass
-    return load(path)
-
-
-class _Dumper(yaml.SafeDumper):
-    """SafeDumper that indents a sequence under its key (``key:\\n  - item``), as yaml-cpp does."""
-
-    def increase_indent(self, flow: bool = False, indentless: bool = False) -> None:
-        super().increase_indent(flow, False)
-
-
-def dump_yaml(value: Any) -> str:
-    """Block-style YAML of plain data, without a trailing newline (yaml-cpp's ``YAML::Dump``)."""
-    text = yaml.dump(value, Dumper=_Dumper, sort_keys=False, default_flow_style=False,
-                     allow_unicode=True, width=1 << 30)
-    return text.removesuffix("\n...\n").rstrip("\n")
+read_yaml_text = loads_fast          # (the YAML of a bag: one reader, rvd.base.yamlio)
+read_yaml_file = load_fast
+dump_yaml = dumps_yaml_cpp
 
 
 def metadata_yaml_text(metadata: Mapping[str, Any]) -> str:

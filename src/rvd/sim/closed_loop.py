@@ -9,11 +9,9 @@ controller, stepped from Python through :class:`rvd.sim.arbiter.CommandArbiter` 
 """
 from __future__ import annotations
 
-import sys
-import time
-
 import numpy as np
 
+from rvd.base.progress import Progress
 from rvd.control.backstepping import DIAG_FIELDS, BacksteppingController, Controller, d_star, make_controller
 from rvd.dynamics.orbit import KeplerOrbit, TargetState
 from rvd.dynamics.plant import Plant
@@ -60,6 +58,14 @@ def run_closed_loop(cfg: ScenarioConfig, controller: Controller | None = None, l
     :class:`Controller` is stepped from Python with the same plant.
     """
     report = progress_printer(label, cfg) if progress else None
+    try:
+        return _run_truth_loop(cfg, controller, label, report)
+    finally:
+        if report is not None:
+            report.close()
+
+
+def _run_truth_loop(cfg: ScenarioConfig, controller, label: str, report) -> RunSeries:
     if controller is None or isinstance(controller, BacksteppingController):
         return run_compiled(cfg, None, controller, label, on_chunk=report)
     plant = Plant(cfg)
@@ -177,15 +183,15 @@ def run_closed_loop_estimated(scenario, est_cfg: EstimatorConfig | None = None, 
 
 
 def progress_printer(label: str, cfg: ScenarioConfig):
-    """A callback (steps done, K) printing a line per 10 % once a run has computed for over 1 s."""
-    wall0 = time.perf_counter()
-    state = {"next": 0.1}
+    """A callback (steps done, K) showing a run's progress in simulated seconds on the one progress
+    display (:class:`rvd.base.progress.Progress`: a bar on a terminal, a line every 2 s otherwise);
+    it closes the display at the last step."""
     T = cfg.timing.control_period_s
+    bar = Progress(cfg.timing.duration_s, f"rvd-sim {label or 'run'}", "s simulated", fmt=lambda v: f"{v:.1f}")
 
     def report(k: int, K: int) -> None:
-        if k / K >= state["next"]:
-            if time.perf_counter() - wall0 > 1.0:
-                print(f"[rvd-sim] {label or 'run'}: t = {k * T:.1f} / {K * T:.1f} s", file=sys.stderr)
-            while k / K >= state["next"]:
-                state["next"] += 0.1
+        bar.set(k * T)
+        if k >= K:
+            bar.close()
+    report.close = bar.close
     return report
