@@ -231,7 +231,7 @@ def test_diverging_raising_and_overlong_runs_are_recorded_and_the_campaign_compl
     assert len(st) == 16
     for status, reason, limit, lag in st.values():
         if lag == 50.0:  # 500 steps of lag in a 100-step run: the run raises
-            assert status == "error" and "command lag" in reason
+            assert status == "error" and "command_lag_s" in reason and "500 control periods" in reason
         elif limit == 20.0:  # the initial |r| (24.5 m) is beyond the limit
             assert status == "diverged" and "|r|" in reason
         else:

@@ -133,7 +133,7 @@ DEMO_CASES = [
     (["--duration", "0.01"], "shorter than one control period"),
     (["--estimator", "bogus=1"], "'bogus=1': expected NAME=VALUE"),
     (["--estimator", "position_noise_m=abc"], "estimator.position_noise_m"),
-    (["--estimator", "position_bias_m=[1,2]"], "list of 3 finite numbers"),
+    (["--estimator", "position_bias_m=[1,2]"], "estimator.position_bias_m: expected 3 values, got 2"),
     (["--estimator", "delay_s=-1"], "estimator.delay_s"),
     (["--watchdog-periods", "0"], "watchdog_periods"),
     (["--speed-factor", "0"], "--speed-factor must be > 0"),

@@ -41,7 +41,7 @@ UNITS = {
 def summarize(store: CampaignStore) -> tuple[dict, dict]:
     """(summary, table) of a campaign directory; writes summary.json."""
     camp, _, _ = store.load()
-    table = stats.readpage_html.table(store.path / "runs.parquet")
+    table = stats.read_table(store.path / "runs.parquet")
     params = [c for c in camp.param_columns() if c in table]
     summ = stats.summary(table, params, store.wall_s(), store.path)
     (store.path / "summary.json").write_text(json.dumps(summ, indent=2) + "\n")

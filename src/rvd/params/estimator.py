@@ -5,27 +5,28 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from rvd.params.rules import PROBABILITY, Integer, number, numbers
+
 
 @dataclass
 class EstimatorConfig:
     """Standard deviations and biases per axis [m, rad, m/s, rad/s]; delay [s]; dropout probability."""
-    position_noise_m: float = 0.0
-    attitude_noise_rad: float = 0.0
-    velocity_noise_mps: float = 0.0
-    rate_noise_radps: float = 0.0
-    position_bias_m: list = field(default_factory=lambda: [0.0, 0.0, 0.0])
-    attitude_bias_rad: list = field(default_factory=lambda: [0.0, 0.0, 0.0])
-    velocity_bias_mps: list = field(default_factory=lambda: [0.0, 0.0, 0.0])
-    rate_bias_radps: list = field(default_factory=lambda: [0.0, 0.0, 0.0])
-    delay_s: float = 0.0
-    dropout_probability: float = 0.0
-    seed: int = 1
+    position_noise_m: float = number(0.0, nonneg=True)
+    attitude_noise_rad: float = number(0.0, nonneg=True)
+    velocity_noise_mps: float = number(0.0, nonneg=True)
+    rate_noise_radps: float = number(0.0, nonneg=True)
+    position_bias_m: list = numbers([0.0, 0.0, 0.0], 3)
+    attitude_bias_rad: list = numbers([0.0, 0.0, 0.0], 3)
+    velocity_bias_mps: list = numbers([0.0, 0.0, 0.0], 3)
+    rate_bias_radps: list = numbers([0.0, 0.0, 0.0], 3)
+    delay_s: float = number(0.0, nonneg=True)
+    dropout_probability: float = field(default=0.0, metadata={"rule": PROBABILITY})
+    seed: int = field(default=1, metadata={"rule": Integer(lo=0)})
 
     def active(self) -> bool:
         return any([self.position_noise_m, self.attitude_noise_rad, self.velocity_noise_mps, self.rate_noise_radps,
                     any(self.position_bias_m), any(self.attitude_bias_rad), any(self.velocity_bias_mps),
                     any(self.rate_bias_radps), self.delay_s, self.dropout_probability])
-
 
     def error_arrays(self):
         """(bias (12,) in state order [r, attitude rotation vector, v, omega], sd (4,) in the same order)."""

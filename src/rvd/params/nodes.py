@@ -11,14 +11,14 @@ anything starts, so a typo is one clear line, never a silent default.
 from __future__ import annotations
 
 import difflib
-import math
-import re
 from dataclasses import MISSING, dataclass, fields
-from typing import Any, Callable
+from typing import Any
 
 from rvd.base.yamlio import dumps
 from rvd.params.estimator import EstimatorConfig
 from rvd.params.guard import GuardConfig
+from rvd.params.rules import (NON_NEGATIVE, POSITIVE, Boolean, Choice, Integer, Number, Numbers, Regex, Rule,
+                              Text, Texts, rule_of)
 from rvd.params.scenario import (
     ROS_PARAMETERS,
     ConfigError,
@@ -48,111 +48,27 @@ from rvd.wire.names import (
 
 @dataclass(frozen=True)
 class NodeParameter:
-    """One node parameter: default, a check returning an error text (or None), a description."""
+    """One node parameter: default, its rule (:mod:`rvd.params.rules`, the one validator), a description."""
     default: Any
-    check: Callable[[Any], str | None]
+    rule: Rule
     description: str
 
 
-# --- checks ---------------------------------------------------------------------------------
-
-def _number(v) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-
-
-def _choice(*options):
-    return lambda v: None if v in options else f"must be one of {', '.join(options)}, got {v!r}"
+def field_parameter(f, prefix: str, description: str) -> NodeParameter:
+    """A node parameter from a field of a config dataclass: its default and its rule (one source)."""
+    default = f.default_factory() if f.default_factory is not MISSING else f.default
+    hint = {"float": float, "int": int, "str": str, "list": list, "bool": bool}.get(f.type, f.type)
+    return NodeParameter(default, rule_of(f, hint), description)
 
 
-def _positive(v):
-    return None if _number(v) and v > 0 else f"must be a number > 0, got {v!r}"
-
-
-def _non_negative(v):
-    return None if _number(v) and v >= 0 else f"must be a number >= 0, got {v!r}"
-
-
-def _string(v):
-    return None if isinstance(v, str) else f"must be a string, got {v!r}"
-
-
-def _boolean(v):
-    return None if isinstance(v, bool) else f"must be true or false, got {v!r}"
-
-
-def _count(v):
-    return None if isinstance(v, int) and not isinstance(v, bool) and v >= 0 else f"must be an integer >= 0, got {v!r}"
-
-
-def _positive_int(v):
-    return None if isinstance(v, int) and not isinstance(v, bool) and v >= 1 else f"must be an integer >= 1, got {v!r}"
-
-
-def _string_list(v):
-    if not isinstance(v, (list, tuple)) or not all(isinstance(s, str) for s in v):
-        return f"must be a list of strings, got {v!r}"
-    return None
-
-
-def _node_names(v):
-    err = _string_list(v)
-    if err:
-        return err
-    bad = [s for s in v if not re.fullmatch(r"/?[A-Za-z_][A-Za-z0-9_/]*", s)]
-    return f"not ROS node names: {bad}" if bad else None
-
-
-def _regex(v):
-    if not isinstance(v, str):
-        return f"must be a string (a regular expression), got {v!r}"
-    try:
-        re.compile(v)
-    except re.error as exc:
-        return f"not a valid regular expression ({exc}): {v!r}"
-    return None
-
-
-def _probability(v):
-    return None if _number(v) and 0.0 <= v < 1.0 else f"must be a probability in [0, 1), got {v!r}"
-
-
-def _port(v):
-    ok = isinstance(v, int) and not isinstance(v, bool) and 0 <= v <= 65535
-    return None if ok else f"must be a TCP port 0..65535 (0: any free one), got {v!r}"
-
-
-def _address(v):
-    if not isinstance(v, str) or not re.fullmatch(r"[A-Za-z0-9.:_-]+", v):
-        return f"must be an IP address or host name, got {v!r}"
-    return None
-
-
-def _known_topics(v):
-    err = _string_list(v)
-    if err:
-        return err
-    bad = [t for t in v if t not in TOPIC_TYPES]
-    return f"not topics of rvd.wire: {bad} (known: {', '.join(TOPIC_TYPES)})" if bad else None
-
-
-def _half_angle(v):
-    return None if _number(v) and 0 < v < 90 else f"must be a number in (0, 90) [deg], got {v!r}"
-
-
-def _axis(v):
-    err = _vector3(v)
-    return err or (None if any(a != 0 for a in v) else "must not be the zero vector")
-
-
-def _positive3(v):
-    err = _vector3(v)
-    return err or (None if all(a > 0 for a in v) else f"must be 3 numbers > 0, got {v!r}")
-
-
-def _vector3(v):
-    if not isinstance(v, (list, tuple)) or len(v) != 3 or not all(_number(a) for a in v):
-        return f"must be a list of 3 finite numbers, got {v!r}"
-    return None
+_NODE_NAMES = Texts(pattern=r"/?[A-Za-z_][A-Za-z0-9_/]*", what="ROS node names")
+_KNOWN_TOPICS = Texts(known=tuple(TOPIC_TYPES), what="topics of rvd.wire")
+_ADDRESS = Text(pattern=r"[A-Za-z0-9.:_-]+", what="an IP address or host name")
+_PORT = Integer(lo=0, hi=65535)
+_POSITIVE3 = Numbers(lengths=(3,), item=POSITIVE)
+_AXIS = Numbers(lengths=(3,), nonzero=True)
+_HALF_ANGLE = Number(lo=0.0, hi=90.0, lo_open=True, hi_open=True)
+_COUNT, _POSITIVE_INT = Integer(lo=0), Integer(lo=1)
 
 
 # --- the tables -----------------------------------------------------------------------------
@@ -202,21 +118,18 @@ GUARD_POLICIES = ("stop", "flag", "off")
 
 COMMON_PARAMETERS = {
     "graph_guard.policy": NodeParameter(
-        "stop", _choice(*GUARD_POLICIES),
+        "stop", Choice(GUARD_POLICIES),
         "what a publisher outside the run's description on a loop topic causes: stop (the plant applies "
         "the zero wrench and ends the run, exit 5), flag (the run goes on, marked intruded, exit 5), "
         "off (not watched)"),
-    "graph_guard.period_s": NodeParameter(0.25, _positive, "wall time [s] between looks at the ROS graph"),
+    "graph_guard.period_s": NodeParameter(0.25, POSITIVE, "wall time [s] between looks at the ROS graph"),
     **{f"graph_guard.{role}": NodeParameter(
-        list(names), _node_names,
+        list(names), _NODE_NAMES,
         f"nodes that may publish {', '.join(ROLE_TOPICS[role])}"
         + (" (empty: the one that answers the plant's start-up handshake)" if role == "controller" else ""))
        for role, names in DEFAULT_ROLE_NODES.items()},
 }
 
-_ESTIMATOR_CHECKS = {"dropout_probability": _probability, "seed": _count,
-                     **{n: _vector3 for n in ("position_bias_m", "attitude_bias_rad", "velocity_bias_mps",
-                                              "rate_bias_radps")}}
 _ESTIMATOR_DOC = {
     "position_noise_m": "standard deviation of the position noise per axis [m] (pursuer_body)",
     "attitude_noise_rad": "standard deviation of the attitude noise per axis [rad] (a small rotation)",
@@ -257,103 +170,101 @@ def guard_config(values: dict) -> GuardConfig:
 
 
 PLANT_PARAMETERS = {
-    "mode": NodeParameter("lockstep", _choice("lockstep", "realtime"),
+    "mode": NodeParameter("lockstep", Choice(("lockstep", "realtime")),
                           "lockstep: wait for the wrench of each step; realtime: wall-clock timer"),
-    "lockstep_timeout_s": NodeParameter(1.0, _positive,
+    "lockstep_timeout_s": NodeParameter(1.0, POSITIVE,
                                         "lockstep: wall time [s] to wait for the wrench of a step"),
-    "retransmit_period_s": NodeParameter(0.25, _non_negative,
+    "retransmit_period_s": NodeParameter(0.25, NON_NEGATIVE,
                                          "lockstep: publish the step again when its wrench is this late [s] "
                                          "(a lost message costs a retry, not a timeout; 0: never)"),
-    "timeout_policy": NodeParameter("hold_last", _choice("hold_last", "zero"),
+    "timeout_policy": NodeParameter("hold_last", Choice(("hold_last", "zero")),
                                     "lockstep: wrench applied after a timeout (last applied one, or zero)"),
-    "speed_factor": NodeParameter(1.0, _positive, "realtime: simulated seconds per wall-clock second"),
-    "startup_timeout_s": NodeParameter(60.0, _positive,
+    "speed_factor": NodeParameter(1.0, POSITIVE, "realtime: simulated seconds per wall-clock second"),
+    "startup_timeout_s": NodeParameter(60.0, POSITIVE,
                                        "wall time [s] to wait for the other nodes and the first wrench"),
-    "results_path": NodeParameter("", _string, ".npz written at the end of the run (empty: none)"),
-    "results_fallback_dir": NodeParameter("", _string, "where the results go when results_path cannot be "
+    "results_path": NodeParameter("", Text(), ".npz written at the end of the run (empty: none)"),
+    "results_fallback_dir": NodeParameter("", Text(), "where the results go when results_path cannot be "
                                                        "written (full disk); empty: the system's temporary "
                                                        "directory"),
-    "wait_for_subscribers": NodeParameter(0, _count,
+    "wait_for_subscribers": NodeParameter(0, _COUNT,
                                           "extra subscribers (recorders, the scene publisher) each of /clock, "
                                           "target and truth must be "
                                           "matched with, beyond the loop's own, before step 0 is published"),
-    "watchdog_periods": NodeParameter(5, _positive_int,
+    "watchdog_periods": NodeParameter(5, _POSITIVE_INT,
                                       "zero wrench from the N-th consecutive control step without a fresh valid "
                                       "command on, until commands return (flagged on /rvd/plant/status)"),
-    "command_lag_s": NodeParameter(0.0, _non_negative,
+    "command_lag_s": NodeParameter(0.0, NON_NEGATIVE,
                                    "accept for step k the newest not-yet-applied wrench stamped in "
                                    "[t_k - lag, t_k] (lag rounded up to whole periods; = the estimator delay)"),
-    "status_period_s": NodeParameter(0.5, _positive, "wall time [s] between /rvd/plant/status messages"),
+    "status_period_s": NodeParameter(0.5, POSITIVE, "wall time [s] between /rvd/plant/status messages"),
 }
 ESTIMATOR_PARAMETERS = {
-    **{f"estimator.{f.name}": NodeParameter(f.default_factory() if f.default_factory is not MISSING else f.default,
-                                            _ESTIMATOR_CHECKS.get(f.name, _non_negative), _ESTIMATOR_DOC[f.name])
+    **{f"estimator.{f.name}": field_parameter(f, "estimator", _ESTIMATOR_DOC[f.name])
        for f in fields(EstimatorConfig)},
-    "status_period_s": NodeParameter(0.5, _positive, "wall time [s] between /rvd/estimator/status messages"),
+    "status_period_s": NodeParameter(0.5, POSITIVE, "wall time [s] between /rvd/estimator/status messages"),
 }
 CONTROLLER_PARAMETERS = {
-    "publish_status": NodeParameter(True, _boolean, "publish /rvd/controller/status after each wrench"),
-    "auto_activate": NodeParameter(True, _boolean, "lifecycle: configure and activate at start-up (false: stay "
+    "publish_status": NodeParameter(True, Boolean(), "publish /rvd/controller/status after each wrench"),
+    "auto_activate": NodeParameter(True, Boolean(), "lifecycle: configure and activate at start-up (false: stay "
                                                    "unconfigured until told by change_state or ~/enable)"),
-    **{f"guard.{f.name}": NodeParameter(f.default, _string if isinstance(f.default, str) else _positive,
-                                        _GUARD_DOC[f.name]) for f in fields(GuardConfig)},
+    **{f"guard.{f.name}": field_parameter(f, "guard", _GUARD_DOC[f.name]) for f in fields(GuardConfig)},
 }
 #: The loop topics: what bag_recorder records by default (docs/interfaces.md).
 RECORDED_TOPICS = list(LOOP_TOPICS)
 RECORDER_PARAMETERS = {
-    "topics": NodeParameter(list(RECORDED_TOPICS), _string_list,
+    "topics": NodeParameter(list(RECORDED_TOPICS), Texts(),
                             "topics to record; each must have a publisher before last_topics are subscribed"),
-    "topic_regex": NodeParameter("^/rvd/", _regex,
+    "topic_regex": NodeParameter("^/rvd/", Regex(),
                                  "also record every topic whose name matches this (re.search; empty: none)"),
-    "output_dir": NodeParameter("runs", _string, "directory of the bags (relative: to the working directory)"),
-    "bag_name": NodeParameter("", _string, "bag directory <output_dir>/<bag_name>, file <bag_name>_0.mcap "
+    "output_dir": NodeParameter("runs", Text(), "directory of the bags (relative: to the working directory)"),
+    "bag_name": NodeParameter("", Text(), "bag directory <output_dir>/<bag_name>, file <bag_name>_0.mcap "
                                            "(empty: rvd_<UTC start time>)"),
-    "compression": NodeParameter("zstd", _choice("zstd", "lz4", "none"), "MCAP chunk compression"),
-    "max_chunk_interval_s": NodeParameter(1.0, _positive, "wall time [s] after which the open chunk is written "
+    "compression": NodeParameter("zstd", Choice(("zstd", "lz4", "none")), "MCAP chunk compression"),
+    "max_chunk_interval_s": NodeParameter(1.0, POSITIVE, "wall time [s] after which the open chunk is written "
                                                           "out: the most a SIGKILL loses"),
-    "queue_depth": NodeParameter(1000, _positive_int, "history depth (keep_last) of every subscription"),
-    "discovery_period_s": NodeParameter(0.1, _positive, "wall time [s] between looks at the graph for new topics"),
-    "batch_period_s": NodeParameter(0.005, _positive, "wall time [s] between takes of what the subscriptions hold "
+    "queue_depth": NodeParameter(1000, _POSITIVE_INT, "history depth (keep_last) of every subscription"),
+    "discovery_period_s": NodeParameter(0.1, POSITIVE, "wall time [s] between looks at the graph for new topics"),
+    "batch_period_s": NodeParameter(0.005, POSITIVE, "wall time [s] between takes of what the subscriptions hold "
                                                       "(at most queue_depth messages per topic meanwhile)"),
-    "last_topics": NodeParameter([TRUTH_TOPIC], _string_list,
+    "last_topics": NodeParameter([TRUTH_TOPIC], Texts(),
                                  "subscribed only once every other topic of `topics` is subscribed and matched "
                                  "with all its publishers (so a plant waiting for the recorder on them starts "
                                  "with the recorder listening everywhere)"),
-    "last_topics_timeout_s": NodeParameter(0.0, _non_negative,
+    "last_topics_timeout_s": NodeParameter(0.0, NON_NEGATIVE,
                                            "subscribe last_topics anyway after this wall time [s] (0: wait as long "
                                            "as it takes: the bag then holds every message from step 0)"),
-    "launch_command": NodeParameter("", _string, "command line of the launcher, recorded in the bag"),
-    "status_period_s": NodeParameter(1.0, _positive, "wall time [s] between /rvd/recorder/status messages"),
-    "nice": NodeParameter(0, _count, "nice increment of the thread that writes the bag (DDS reception keeps its "
+    "launch_command": NodeParameter("", Text(), "command line of the launcher, recorded in the bag"),
+    "status_period_s": NodeParameter(1.0, POSITIVE, "wall time [s] between /rvd/recorder/status messages"),
+    "nice": NodeParameter(0, _COUNT, "nice increment of the thread that writes the bag (DDS reception keeps its "
                                      "priority): > 0 lets the loop nodes go first when CPUs are short, at the risk "
                                      "of losing messages when the recorder then falls queue_depth behind"),
 }
 _SCENE = SceneConfig()
 SCENE_PARAMETERS = {
-    "period_s": NodeParameter(0.5, _positive, "simulated time [s] between two scenes (the first at t = 0)"),
-    "take_period_s": NodeParameter(0.05, _positive, "wall time [s] between takes of the truth and wrench messages"),
-    "trail_points": NodeParameter(_SCENE.trail_points, _positive_int, "positions kept in the pursuer's trail "
+    "period_s": NodeParameter(0.5, POSITIVE, "simulated time [s] between two scenes (the first at t = 0)"),
+    "take_period_s": NodeParameter(0.05, POSITIVE, "wall time [s] between takes of the truth and wrench messages"),
+    "trail_points": NodeParameter(_SCENE.trail_points, _POSITIVE_INT, "positions kept in the pursuer's trail "
                                                                       "(one per scene)"),
-    "target_size_m": NodeParameter(list(_SCENE.target_size_m), _positive3, "the target's box [m] (target_lvlh)"),
-    "pursuer_size_m": NodeParameter(list(_SCENE.pursuer_size_m), _positive3, "the pursuer's box [m] "
+    "target_size_m": NodeParameter(list(_SCENE.target_size_m), _POSITIVE3, "the target's box [m] (target_lvlh)"),
+    "pursuer_size_m": NodeParameter(list(_SCENE.pursuer_size_m), _POSITIVE3, "the pursuer's box [m] "
                                                                              "(pursuer_body)"),
-    "docking_axis": NodeParameter(list(_SCENE.docking_axis), _axis, "docking axis in target_lvlh (a display "
+    "docking_axis": NodeParameter(list(_SCENE.docking_axis), _AXIS, "docking axis in target_lvlh (a display "
                                                                     "convention: the goal is r = 0, sigma = 0)"),
-    "cone_half_angle_deg": NodeParameter(_SCENE.cone_half_angle_deg, _half_angle,
+    "cone_half_angle_deg": NodeParameter(_SCENE.cone_half_angle_deg, _HALF_ANGLE,
                                          "half-angle of the approach cone around the docking axis [deg]"),
-    "cone_length_m": NodeParameter(_SCENE.cone_length_m, _positive, "length of the axis and the cone [m]"),
-    "force_scale_m_per_N": NodeParameter(_SCENE.force_scale_m_per_N, _positive,
+    "cone_length_m": NodeParameter(_SCENE.cone_length_m, POSITIVE, "length of the axis and the cone [m]"),
+    "force_scale_m_per_N": NodeParameter(_SCENE.force_scale_m_per_N, POSITIVE,
                                          "length of the force arrow per newton [m/N]"),
 }
 VIEW_PARAMETERS = {
-    "port": NodeParameter(8765, _port, "TCP port of the Foxglove WebSocket server (Foxglove's default 8765)"),
-    "address": NodeParameter("127.0.0.1", _address, "address to listen on: 127.0.0.1 keeps the view on this "
+    "port": NodeParameter(8765, _PORT, "TCP port of the Foxglove WebSocket server (Foxglove's default 8765)"),
+    "address": NodeParameter("127.0.0.1", _ADDRESS, "address to listen on: 127.0.0.1 keeps the view on this "
                                                     "machine; 0.0.0.0 exposes it (unauthenticated) to the network"),
-    "topics": NodeParameter(list(TOPIC_TYPES), _known_topics, "topics offered to Foxglove (raw CDR, ros2msg "
+    "topics": NodeParameter(list(TOPIC_TYPES), _KNOWN_TOPICS, "topics offered to Foxglove (raw CDR, ros2msg "
                                                               "schemas); each is subscribed only while a "
                                                               "client subscribes to it"),
-    "take_period_s": NodeParameter(0.05, _positive, "wall time [s] between takes of the subscribed messages"),
-    "queue_depth": NodeParameter(1000, _positive_int, "history depth (keep_last, best effort) of each "
+    "take_period_s": NodeParameter(0.05, POSITIVE, "wall time [s] between takes of the subscribed messages"),
+    "queue_depth": NodeParameter(1000, _POSITIVE_INT, "history depth (keep_last, best effort) of each "
                                                       "subscription"),
 }
 
@@ -402,14 +313,9 @@ def check_values(node: str, own: dict[str, NodeParameter], given: dict[str, Any]
 
 
 def checked_value(spec: NodeParameter, v, label: str):
-    """``v`` by ``spec``'s rule (an integer where a float is the default is taken as that float);
-    ConfigError ``label: why`` otherwise."""
-    if isinstance(spec.default, float) and isinstance(v, int) and not isinstance(v, bool):
-        v = float(v)
-    err = spec.check(v)
-    if err:
-        raise ConfigError(f"{label}: {err}")
-    return v
+    """``v`` by ``spec``'s rule (:mod:`rvd.params.rules`; an integer is taken as the float a number
+    rule wants); ConfigError ``label: why`` otherwise."""
+    return spec.rule.check(v, label)
 
 
 def flatten_section(params: dict, prefix: str = "") -> dict[str, Any]:

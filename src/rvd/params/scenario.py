@@ -22,21 +22,8 @@ from typing import Any, get_type_hints
 import numpy as np
 
 from rvd.base.yamlio import YamlError, dumps
+from rvd.params.rules import ConfigError, number, numbers, rule_of  # noqa: F401 (ConfigError: part of this module's face)
 from rvd.base.yamlio import load as load_yaml
-
-
-class ConfigError(ValueError):
-    """A configuration value is missing, unknown or invalid; the message names the field."""
-
-
-def _vec(default, n=None, positive=False, nonneg=False, lengths=None):
-    """A list-of-floats field of length n (or one of ``lengths``)."""
-    return field(default_factory=lambda: list(default),
-                 metadata={"len": lengths or ((n,) if n else None), "positive": positive, "nonneg": nonneg})
-
-
-def _num(default, positive=False, nonneg=False, lo=None, hi=None):
-    return field(default=default, metadata={"positive": positive, "nonneg": nonneg, "lo": lo, "hi": hi})
 
 
 #: Controller gain presets of the paper, eq. (29) and (30): (K1 diagonal, K2 diagonal).
@@ -50,10 +37,10 @@ VARIANTS = ("full", "robust", "nn", "nominal")
 @dataclass
 class OrbitConfig:
     """Target orbit (§5, D1-D2). Angles [rad]."""
-    mu_m3ps2: float = _num(3.986e14, positive=True)
-    earth_radius_m: float = _num(6378137.0, positive=True)
-    perigee_altitude_m: float = _num(400e3, nonneg=True)
-    eccentricity: float = _num(0.3, lo=0.0, hi=0.99)
+    mu_m3ps2: float = number(3.986e14, positive=True)
+    earth_radius_m: float = number(6378137.0, positive=True)
+    perigee_altitude_m: float = number(400e3, nonneg=True)
+    eccentricity: float = number(0.3, lo=0.0, hi=0.99)
     true_anomaly0_rad: float = 0.0
     raan_rad: float = 0.0
     inclination_rad: float = 0.0
@@ -63,8 +50,8 @@ class OrbitConfig:
 @dataclass
 class SpacecraftConfig:
     """Pursuer mass [kg] and inertia [kg m^2] about its CoM in pb: diagonal (3) or row-major (9)."""
-    mass_kg: float = _num(60.0, positive=True)
-    inertia_kgm2: list = _vec([4.350, 4.337, 3.664], lengths=(3, 9))
+    mass_kg: float = number(60.0, positive=True)
+    inertia_kgm2: list = numbers([4.350, 4.337, 3.664], lengths=(3, 9))
 
     def inertia_matrix(self) -> np.ndarray:
         J = np.asarray(self.inertia_kgm2, dtype=float)
@@ -83,18 +70,18 @@ def _estimate_default():
 @dataclass
 class DisturbanceConfig:
     """§5 disturbances (1 + sin(k n t) + cos(k n t)) * amplitude, pb components (D15)."""
-    force_amplitude_N: list = _vec([0.1, 0.2, 0.15], 3)
-    torque_amplitude_Nm: list = _vec([0.1, 0.2, 0.15], 3)
-    frequency_scale: float = _num(1.0, nonneg=True)  # k: multiples of the target's mean motion n
+    force_amplitude_N: list = numbers([0.1, 0.2, 0.15], 3)
+    torque_amplitude_Nm: list = numbers([0.1, 0.2, 0.15], 3)
+    frequency_scale: float = number(1.0, nonneg=True)  # k: multiples of the target's mean motion n
 
 
 @dataclass
 class InitialStateConfig:
     """Relative state at t = 0 (§5; omega in rad/s, D13), pb components."""
-    r_m: list = _vec([20.0, 10.0, -10.0], 3)
-    v_mps: list = _vec([0.5, -0.5, 0.1], 3)
-    sigma: list = _vec([-0.3, -0.4, 0.2], 3)
-    omega_radps: list = _vec([0.0, 0.0, 0.0], 3)
+    r_m: list = numbers([20.0, 10.0, -10.0], 3)
+    v_mps: list = numbers([0.5, -0.5, 0.1], 3)
+    sigma: list = numbers([-0.3, -0.4, 0.2], 3)
+    omega_radps: list = numbers([0.0, 0.0, 0.0], 3)
 
 
 @dataclass
@@ -102,8 +89,8 @@ class ControllerConfig:
     """Variant (full, robust, nn, nominal) and gains: a preset of eq. (29)/(30), or explicit diagonals."""
     variant: str = "full"
     gains: str = "29"
-    K1: list = _vec([], lengths=(0, 6), positive=True)  # empty: take the preset
-    K2: list = _vec([], lengths=(0, 6), positive=True)
+    K1: list = numbers([], lengths=(0, 6), positive=True)  # empty: take the preset
+    K2: list = numbers([], lengths=(0, 6), positive=True)
 
     def validate(self, prefix: str) -> None:
         if self.variant not in VARIANTS:
@@ -127,15 +114,15 @@ class NetworkConfig:
     gamma1: per-node gains given as k values for k equal blocks of nodes
     (D5). gamma2: one value (times I_12) or 12.
     """
-    nodes: int = _num(200, positive=True)
-    iota: float = _num(30.0, positive=True)
-    spread_factor: float = _num(3.0, positive=True)
-    seed: int = _num(20190601, nonneg=True)
-    gamma1: list = _vec([0.01, 0.1], positive=True)
-    gamma2: list = _vec([0.2], lengths=(1, 12), positive=True)
-    vartheta: float = _num(0.01, nonneg=True)
-    varpi: float = _num(0.01, positive=True)
-    chi_epsilon: float = _num(1e-12, positive=True)  # guard of chi/|chi| at chi = 0 (D21)
+    nodes: int = number(200, positive=True)
+    iota: float = number(30.0, positive=True)
+    spread_factor: float = number(3.0, positive=True)
+    seed: int = number(20190601, nonneg=True)
+    gamma1: list = numbers([0.01, 0.1], positive=True)
+    gamma2: list = numbers([0.2], lengths=(1, 12), positive=True)
+    vartheta: float = number(0.01, nonneg=True)
+    varpi: float = number(0.01, positive=True)
+    chi_epsilon: float = number(1e-12, positive=True)  # guard of chi/|chi| at chi = 0 (D21)
 
     def validate(self, prefix: str) -> None:
         if self.nodes % len(self.gamma1):
@@ -158,13 +145,13 @@ class SwitchingConfig:
     mode ``literal``: the paper's h~(a, b, n) of |y| (identically 1 with iota >= b).
     """
     mode: str = "region"
-    order: int = _num(2, positive=True)
-    r_m: list = _vec([5.0, 15.0], 2, positive=True)
-    v_mps: list = _vec([0.5, 1.5], 2, positive=True)
-    sigma: list = _vec([0.1, 0.2], 2, positive=True)
-    omega_radps: list = _vec([0.1, 0.15], 2, positive=True)
-    nu_rad: list = _vec([0.3 * math.pi, 0.8 * math.pi], 2, positive=True)
-    literal_ab: list = _vec([5.0, 28.0], 2, positive=True)
+    order: int = number(2, positive=True)
+    r_m: list = numbers([5.0, 15.0], 2, positive=True)
+    v_mps: list = numbers([0.5, 1.5], 2, positive=True)
+    sigma: list = numbers([0.1, 0.2], 2, positive=True)
+    omega_radps: list = numbers([0.1, 0.15], 2, positive=True)
+    nu_rad: list = numbers([0.3 * math.pi, 0.8 * math.pi], 2, positive=True)
+    literal_ab: list = numbers([5.0, 28.0], 2, positive=True)
 
     def validate(self, prefix: str) -> None:
         if self.mode not in ("region", "literal"):
@@ -186,8 +173,8 @@ class ActuatorConfig:
     The defaults never bind in the paper scenario (its peaks are below 90 N and 4 N m); the
     wrench applied is the clipped one, in the in-process loop and in the controller node alike.
     """
-    max_force_N: list = _vec([1000.0, 1000.0, 1000.0], 3, positive=True)
-    max_torque_Nm: list = _vec([100.0, 100.0, 100.0], 3, positive=True)
+    max_force_N: list = numbers([1000.0, 1000.0, 1000.0], 3, positive=True)
+    max_torque_Nm: list = numbers([100.0, 100.0, 100.0], 3, positive=True)
 
     def limits(self) -> np.ndarray:
         return np.array(self.max_force_N + self.max_torque_Nm, dtype=float)
@@ -196,9 +183,9 @@ class ActuatorConfig:
 @dataclass
 class TimingConfig:
     """Control period and plant step [s] (docs/decisions.md, D19); duration of a run [s]."""
-    control_period_s: float = _num(0.1, positive=True)
-    plant_step_s: float = _num(0.01, positive=True)
-    duration_s: float = _num(200.0, positive=True)
+    control_period_s: float = number(0.1, positive=True)
+    plant_step_s: float = number(0.01, positive=True)
+    duration_s: float = number(200.0, positive=True)
 
     def validate(self, prefix: str) -> None:
         n = self.control_period_s / self.plant_step_s
@@ -226,9 +213,9 @@ class DivergenceConfig:
     Far outside anything a docking approach reaches (the paper's starts 24.5 m away at 0.7 m/s),
     and below where RK4 at 0.01 s stops meaning anything (rates of tens of rad/s).
     """
-    max_position_m: float = _num(1.0e5, positive=True)
-    max_velocity_mps: float = _num(1.0e3, positive=True)
-    max_rate_radps: float = _num(20.0, positive=True)
+    max_position_m: float = number(1.0e5, positive=True)
+    max_velocity_mps: float = number(1.0e3, positive=True)
+    max_rate_radps: float = number(20.0, positive=True)
 
 
 @dataclass
@@ -317,65 +304,17 @@ def _build(cls, d, prefix):
     for name, f in names.items():
         if name not in d:
             continue
-        kwargs[name] = _coerce(hints[name], f, d[name], f"{prefix}.{name}")
-    obj = cls(**kwargs)
-    for name, f in names.items():
         if dataclasses.is_dataclass(hints[name]):
-            continue
-        _check_value(f, getattr(obj, name), f"{prefix}.{name}")
+            kwargs[name] = _build(hints[name], d[name], f"{prefix}.{name}")
+        else:
+            kwargs[name] = rule_of(f, hints[name]).check(d[name], f"{prefix}.{name}")
+    obj = cls(**kwargs)
+    for name, f in names.items():           # the defaults are checked too (a defect, if one fails)
+        if name not in d and not dataclasses.is_dataclass(hints[name]):
+            rule_of(f, hints[name]).check(getattr(obj, name), f"{prefix}.{name}")
     if hasattr(obj, "validate"):
         obj.validate(prefix)
     return obj
-
-
-def _coerce(tp, f, v, name):
-    if dataclasses.is_dataclass(tp):
-        return _build(tp, v, name)
-    if tp is bool:
-        if not isinstance(v, bool):
-            raise ConfigError(f"{name}: expected true/false, got {v!r}")
-        return v
-    if tp is int:
-        if isinstance(v, bool) or not (isinstance(v, int) or (isinstance(v, float) and v.is_integer())):
-            raise ConfigError(f"{name}: expected an integer, got {v!r}")
-        return int(v)
-    if tp is float:
-        if isinstance(v, bool) or not isinstance(v, (int, float)):
-            raise ConfigError(f"{name}: expected a number, got {v!r}")
-        return float(v)
-    if tp is str:
-        if not isinstance(v, (str, int)) or isinstance(v, bool):
-            raise ConfigError(f"{name}: expected a string, got {v!r}")
-        return str(v)
-    if tp is list:
-        if not isinstance(v, (list, tuple)) or any(isinstance(x, bool) or not isinstance(x, (int, float)) for x in v):
-            raise ConfigError(f"{name}: expected a list of numbers, got {v!r}")
-        return [float(x) for x in v]
-    raise ConfigError(f"{name}: unsupported type {tp}")  # pragma: no cover
-
-
-def _check_value(f, v, name):
-    md = f.metadata
-    vals = v if isinstance(v, list) else [v]
-    if isinstance(v, list):
-        lens = md.get("len")
-        if lens and len(v) not in lens:
-            raise ConfigError(f"{name}: expected {' or '.join(map(str, lens))} values, got {len(v)}")
-        if not v and not (lens and 0 in lens):
-            raise ConfigError(f"{name}: must not be empty")
-    for x in vals:
-        if isinstance(x, str):
-            continue
-        if not math.isfinite(x):
-            raise ConfigError(f"{name}: must be finite, got {v!r}")
-        if md.get("positive") and not x > 0:
-            raise ConfigError(f"{name}: must be > 0, got {v!r}")
-        if md.get("nonneg") and x < 0:
-            raise ConfigError(f"{name}: must be >= 0, got {v!r}")
-        if md.get("lo") is not None and x < md["lo"]:
-            raise ConfigError(f"{name}: must be >= {md['lo']}, got {v!r}")
-        if md.get("hi") is not None and x > md["hi"]:
-            raise ConfigError(f"{name}: must be <= {md['hi']}, got {v!r}")
 
 
 #: Parameters rclpy itself declares or reads; allowed in every section of a parameter file.
