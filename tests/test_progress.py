@@ -5,9 +5,10 @@
   the unit, the real-time factor and the counters); with its stderr on a pipe the same child
   prints plain ``[run] ...`` lines instead, one at least every line period and one at the end;
   with ``RVD_PROGRESS=0`` it prints nothing.
-* The lines are the plant's own format (``PlantSim._progress`` is read for it, so a change of the
-  node's format fails here): simulated time of the duration, the real-time factor, the
-  watchdog state and the counters that are not zero.
+* The lines are the plant's own records (:mod:`rvd.sim.progress_record`, written by
+  :meth:`rvd.sim.plant_session.PlantSession.progress`, so a change of either fails here):
+  simulated time of the duration, the real-time factor, the watchdog state and the counters
+  that are not zero; a sentence of the log is never taken for progress.
 * A total that is not known (an unfinished bag's replay) shows the amount without a percentage.
 """
 
@@ -25,18 +26,15 @@ import time
 from pathlib import Path
 
 from rvd.base.progress import Progress
+from rvd.sim import progress_record
 from rvd.system.run_progress import parse
 
-PLANT = Path(__file__).resolve().parents[1] / "ros2_ws" / "src" / "rvd_ros" / "rvd_ros" / "plant_sim.py"
 
-
-def plant_line(t: float, wall: float, trips: int = 0, active: str = "false", refused: int = 0) -> str:
-    """A log line in plant_sim's progress format (checked against the node's source below)."""
-    return (
-        f"[INFO] [1797347689.7] [plant_sim]: progress: phase=running t_s={t:.3f} duration_s=100 "
-        f"wall_s={wall:.3f} timeouts=0 watchdog_trips={trips} watchdog_active={active} refused={refused} "
-        f"intrusions=0"
-    )
+def plant_line(t: float, wall: float, trips: int = 0, active: bool = False, refused: int = 0) -> str:
+    """A log line of the plant's progress record, as rclpy's logger writes it."""
+    rec = {"phase": "running", "t_s": t, "duration_s": 100.0, "wall_s": wall, "timeouts": 0,
+           "watchdog_trips": trips, "watchdog_active": active, "refused": refused, "intrusions": 0}
+    return f"[INFO] [1797347689.7] [plant_sim]: {progress_record.line(rec)}"
 
 
 CHILD = r"""
@@ -46,7 +44,7 @@ sys.path.insert(0, sys.argv[1])
 from test_progress import plant_line
 p = RunProgress(100.0, line_period_s=0.2)
 for i in range(1, 11):
-    p.line(plant_line(10.0 * i, 0.1 * i, trips=1 if i > 5 else 0, active="true" if i == 6 else "false"))
+    p.line(plant_line(10.0 * i, 0.1 * i, trips=1 if i > 5 else 0, active=i == 6))
     time.sleep(0.06)
 p.close()
 """
@@ -82,22 +80,25 @@ def run_child(on_pty: bool, env_extra=None) -> str:
 
 
 def test_the_plant_writes_the_format_parsed_here():
-    src = PLANT.read_text()
-    for key in (
-        "progress: phase=",
-        "t_s=",
-        "duration_s=",
-        "wall_s=",
-        "timeouts=",
-        "watchdog_trips=",
-        "watchdog_active=",
-        "refused=",
-        "intrusions=",
-    ):
-        assert key in src, key
+    from rvd.params.nodes import PLANT_PARAMETERS
+    from rvd.params.scenario import ScenarioConfig
+    from rvd.sim.plant_session import PlantSession
+
+    class Quiet:
+        def info(self, text):
+            pass
+        warning = error = info
+
+    now = iter([0.0, 10.0, 10.0])                      # made at 0 s, asked at 10 s: past the first record's time
+    session = PlantSession(ScenarioConfig(), {n: spec.default for n, spec in PLANT_PARAMETERS.items()}, Quiet(),
+                           clock=lambda: next(now))
+    v = parse(f"[INFO] [1.0] [plant_sim]: {session.progress()}")
+    assert v is not None and v["phase"] == "discovery" and v["duration_s"] == 200.0 and v["t_s"] == 0.0
     v = parse(plant_line(12.5, 0.25))
-    assert v["t_s"] == "12.500" and v["wall_s"] == "0.250" and v["phase"] == "running"
+    assert v["t_s"] == 12.5 and v["wall_s"] == 0.25 and v["phase"] == "running"
     assert parse("[INFO] [1.0] [plant_sim]: loop closed after 2.50 s") is None
+    assert parse("[INFO] [1.0] [plant_sim]: progress: phase=running t_s=1.0") is None   # a sentence: never
+    assert parse(plant_line(1.0, 1.0).replace('"t_s":1.0', '"t_s":"x"')) is None         # a bad record: never
 
 
 def test_a_bar_on_a_pseudo_terminal():

@@ -1,4 +1,4 @@
-"""Loop statistics of ``plant_sim`` (shown on ``/rvd/plant/status``).
+"""The realtime loop"s statistics (ROS-free; ``plant_sim`` shows them on ``/rvd/plant/status``).
 
 :class:`LoopStats` measures the wall-clock discipline of the realtime loop: the interval between
 consecutive ticks of the step timer against the nominal period T / speed_factor (period jitter),
@@ -49,7 +49,7 @@ class LoopStats:
         return dt / 1e9
 
     def done(self, compute_s: float) -> None:
-        """The tick's work took ``compute_s`` [s]."""
+        """The tick"s work took ``compute_s`` [s]."""
         self.compute_max_s = max(self.compute_max_s, compute_s)
         self._compute_sum += compute_s
 
@@ -73,15 +73,15 @@ class LoopStats:
 
     def values(self, now_ns: int) -> dict:
         out = {
-            'period_nominal_s': self.period_ns / 1e9,
-            'period_last_s': self.last_interval_s,
-            'jitter_rms_s': self.jitter_rms_s,
-            'jitter_max_s': self.jitter_max_s,
-            'jitter_max_window_s': self.window_jitter_max_s,
-            'overruns': self.overruns,
-            'tick_compute_mean_s': self.compute_mean_s,
-            'tick_compute_max_s': self.compute_max_s,
-            'behind_s': self.behind_s(now_ns),
+            "period_nominal_s": self.period_ns / 1e9,
+            "period_last_s": self.last_interval_s,
+            "jitter_rms_s": self.jitter_rms_s,
+            "jitter_max_s": self.jitter_max_s,
+            "jitter_max_window_s": self.window_jitter_max_s,
+            "overruns": self.overruns,
+            "tick_compute_mean_s": self.compute_mean_s,
+            "tick_compute_max_s": self.compute_max_s,
+            "behind_s": self.behind_s(now_ns),
         }
         self.window_jitter_max_s = 0.0
         return out
