@@ -292,7 +292,7 @@ def test_diverging_raising_and_overlong_runs_are_recorded_and_the_campaign_compl
         ({"dispersions": {"scenario.spacecraft.mass_kg": {"dist": "gamma"}}}, "unknown dist 'gamma'"),
         ({"criteria": {"final_error": {"lt": 1}}}, "criteria: final_error: not a metric column"),
         ({"runz": 3}, "runz: unknown key (did you mean 'runs'?)"),
-        ({"runs": -3}, "runs: expected an integer"),
+        ({"runs": -3}, "runs: must be an integer in [1,"),
         ({"base": "missing.yaml"}, "missing.yaml: no such file"),
         (
             {"base": {"/**": {"ros__parameters": {"scenario": {"spacecraft": {"mass_kg": -1}}}}}},

@@ -266,11 +266,12 @@ def test_nan_inf_and_zero_quaternion_are_refused():
 # --- the private rclpy adapter and the shipped parameter file --------------------------------
 
 def test_private_rclpy_adapter():
-    """rvd_ros.rclpy_private on a real node: the overrides it reads and a message it takes."""
+    """rvd_ros.rclpy_private on a real node: the overrides it reads, a message it takes, a lifecycle state."""
     import rclpy
     from rclpy.context import Context
+    from rclpy.lifecycle import LifecycleNode
     from rclpy.signals import SignalHandlerOptions
-    from rvd_ros.rclpy_private import parameter_overrides, take
+    from rvd_ros.rclpy_private import lifecycle_state, parameter_overrides, take
 
     ctx = Context()
     rclpy.init(context=ctx, args=["x", "--ros-args", "-p", "scenario.timing.duration_s:=5.0", "-p", "k1:=[]"],
@@ -290,6 +291,13 @@ def test_private_rclpy_adapter():
             time.sleep(0.01)
         assert taken is not None and cdr.decode_clock(taken[0]) == 123 and "received_timestamp" in taken[1]
         node.destroy_node()
+        managed = LifecycleNode("adapter_probe_lc", context=ctx)
+        assert lifecycle_state(managed) == "unconfigured"
+        managed.trigger_configure()
+        assert lifecycle_state(managed) == "inactive"
+        managed.trigger_activate()
+        assert lifecycle_state(managed) == "active"
+        managed.destroy_node()
     finally:
         rclpy.shutdown(context=ctx)
 

@@ -37,6 +37,7 @@ from rvd.campaign.dists import Distribution, parse_distribution
 from rvd.params.loop import LoopConfig, loop_from_parameter_file
 from rvd.params.nodes import check_parameter_file
 from rvd.params.scenario import ConfigError, ScenarioConfig
+from rvd.params.rules import POSITIVE, Integer, Number
 from rvd.sim.metrics import METRIC_KEYS
 
 KEYS = ("runs", "seed", "base", "dispersions", "criteria", "retain", "wall_limit_s", "csv", "name")
@@ -137,8 +138,8 @@ def parse_campaign(doc: Any, root: Path, name: str = "<campaign>") -> Campaign:
                 f"{name}: {k}: unknown key{f' (did you mean {hint[0]!r}?)' if hint else ''} "
                 f"(known: {', '.join(KEYS)})"
             )
-    runs = _int(doc.get("runs", 100), f"{name}: runs", 1, MAX_RUNS)
-    seed = _int(doc.get("seed", 0), f"{name}: seed", 0, 2**63 - 1)
+    runs = _whole(doc.get("runs", 100), f"{name}: runs", 1, MAX_RUNS)
+    seed = _whole(doc.get("seed", 0), f"{name}: seed", 0, 2**63 - 1)
     base_doc = _base_document(doc.get("base"), root, name)
     cfg = check_parameter_file(base_doc, f"{name}: base")      # every node section, by the nodes' own tables
     loop = loop_from_parameter_file(base_doc, f"{name}: base")
@@ -159,9 +160,7 @@ def parse_campaign(doc: Any, root: Path, name: str = "<campaign>") -> Campaign:
     )
     _retain(doc.get("retain"), camp, name)
     wl = doc.get("wall_limit_s")
-    if wl is not None and (not _number(wl) or not wl > 0):
-        raise ConfigError(f"{name}: wall_limit_s: must be a number > 0 (seconds per run), got {wl!r}")
-    camp.wall_limit_s = None if wl is None else float(wl)
+    camp.wall_limit_s = None if wl is None else POSITIVE.check(wl, f"{name}: wall_limit_s (seconds per run)")
     if not isinstance(doc.get("csv", False), bool):
         raise ConfigError(f"{name}: csv: expected true or false, got {doc['csv']!r}")
     camp.csv = doc.get("csv", False)
@@ -265,9 +264,7 @@ def _criteria(doc, name) -> list[Criterion]:
         for op, b in bounds.items():
             if op not in ("lt", "le", "gt", "ge"):
                 raise ConfigError(f"{name}: criteria: {col}.{op}: unknown comparison (lt, le, gt, ge)")
-            if not _number(b) or not math.isfinite(b):
-                raise ConfigError(f"{name}: criteria: {col}.{op}: expected a finite number, got {b!r}")
-            out.append(Criterion(col, op, float(b)))
+            out.append(Criterion(col, op, Number().check(b, f"{name}: criteria: {col}.{op}")))
     return out
 
 
@@ -285,9 +282,7 @@ def _retain(doc, camp: Campaign, name) -> None:
         raise ConfigError(
             f"{name}: retain.series: a list of distinct names out of {', '.join(SERIES)}, got {series!r}"
         )
-    period = doc.get("period_s", 1.0)
-    if not _number(period) or not period > 0:
-        raise ConfigError(f"{name}: retain.period_s: must be a number > 0, got {period!r}")
+    period = POSITIVE.check(doc.get("period_s", 1.0), f"{name}: retain.period_s")
     T = camp.scenario["timing"]["control_period_s"]
     n = period / T
     if abs(n - round(n)) > 1e-9 or round(n) < 1:
@@ -335,11 +330,8 @@ def loop_estimator_dict(loop: LoopConfig) -> dict:
     return dict(loop.node_sections()["state_estimator"]["ros__parameters"]["estimator"])
 
 
-def _int(v, name, lo, hi) -> int:
-    if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
-        raise ConfigError(f"{name}: expected an integer in [{lo}, {hi}], got {v!r}")
-    return v
-
-
-def _number(v) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool)
+def _whole(v, name, lo, hi) -> int:
+    """An integer of the campaign file in [lo, hi] (a float is not taken: a run count is counted)."""
+    if isinstance(v, float):
+        raise ConfigError(f"{name}: expected an integer, got {v!r}")
+    return Integer(lo=lo, hi=hi).check(v, name)

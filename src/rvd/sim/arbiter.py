@@ -27,8 +27,31 @@ from enum import Enum, IntEnum
 
 import numpy as np
 
+from rvd.base.keys import keys
 from rvd.sim.safety import saturate
 from rvd.sim.stepping import ACCEPT, REASONS, REPEAT, CommandWatchdog, check_lag, command_verdict, in_window
+
+
+_WIRE_REASONS = ("malformed", "oversized", "unsupported_encoding", "wrong_frame")
+#: The keys of :meth:`CommandArbiter.values` (on /rvd/plant/status and in the results).
+ARBITER_KEYS = keys(
+    ("accepted_commands", "wrenches taken: applied (lockstep) or held from their arrival on (realtime)"),
+    ("repeated_commands", "the wrench already taken for its stamp, again (the answer to a repeated step): not "
+                          "applied twice"),
+    ("timeouts", "lockstep: steps whose wrench did not come within lockstep_timeout_s"),
+    ("late_commands", "realtime: steps that ended without their own wrench (the newest one held)"),
+    ("late_taken_commands", "realtime: wrenches that arrived after their step ended (held from then on)"),
+    ("clipped_commands", "wrenches clipped to the actuator limits of scenario.actuator"),
+    ("refused_commands_<reason>", "wrenches refused, per reason", _WIRE_REASONS + tuple(REASONS.values())),
+    ("refused_commands_total", "wrenches refused, all reasons"),
+    ("watchdog_active", "true while the zero wrench is applied for lack of commands"),
+    ("watchdog_periods", "N: the zero wrench from the N-th consecutive step without a fresh valid command"),
+    ("steps_without_command", "the current count of such steps"),
+    ("watchdog_trips", "times the watchdog engaged"),
+    ("watchdog_steps", "steps it applied the zero wrench over"),
+    ("watchdog_releases", "times commands came back while it was engaged"),
+    ("command_lag_steps", "command_lag_s in whole periods"),
+)
 
 
 class StepState(IntEnum):
@@ -104,7 +127,7 @@ class CommandArbiter:
         self.received[k] = 1
         if self.mode == "realtime":
             self._u_latest = u
-            if i >= k - self.lag:
+            if in_window(i, k, self.lag):
                 self.state[k] = StepState.ANSWERED
             else:
                 self.counters["late_taken_commands"] += 1   # its step was over: held from now on

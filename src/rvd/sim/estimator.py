@@ -12,8 +12,29 @@ from collections import deque
 import numpy as np
 from numba import njit
 
+from rvd.base.keys import KeyTable, keys
 from rvd.dynamics.attitude import dcm_to_mrp_into, mrp_dcm_entries
 from rvd.params.estimator import EstimatorConfig
+
+
+#: The keys of /rvd/estimator/status (``state_estimator``, every status_period_s; docs/interfaces.md).
+ESTIMATOR_STATUS_KEYS = KeyTable("/rvd/estimator/status", keys(
+    ("taken_truth", "truth messages the node took; = received + repeats + refused_truth_total"),
+    ("received", "truth stamps taken (each once)"),
+    ("published", "estimates published"),
+    ("repeats", "truth stamps seen again: what the stamp released is published again, no new noise"),
+    ("dropped", "samples dropped by the error model (dropout)"),
+    ("delayed", "samples waiting for their delay"),
+    ("error_model", "true when any estimator.* parameter is set (else a byte pass-through)"),
+    ("refused_truth_<reason>", "truths refused, per reason (`conflict`: the same stamp with other bytes; "
+                               "`future`: more than 1 s ahead of the node's clock)",
+     ("malformed", "oversized", "unsupported_encoding", "wrong_frame", "non_finite", "not_a_rotation",
+      "conflict", "backwards", "future")),
+    ("refused_truth_total", "truths refused, all reasons"),
+    ("intrusions", "publishers outside the run's description seen on loop topics"),
+    ("intruders", "who, and on which topic"),
+    ("callback_errors", "exceptions caught in a callback"),
+))
 
 
 @njit(cache=True)

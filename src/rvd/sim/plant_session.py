@@ -19,9 +19,10 @@ from typing import Protocol
 import numpy as np
 
 from rvd.base import exitcodes
+from rvd.base.keys import KeyTable, keys
 from rvd.base.throttle import Throttle
 from rvd.sim import progress_record
-from rvd.sim.arbiter import Verdict
+from rvd.sim.arbiter import ARBITER_KEYS, Verdict
 from rvd.sim.plant_phases import Event, Phase, PlantPhases
 from rvd.sim.plant_run import PlantRun, write_results
 from rvd.sim.realtime_stats import LoopStats
@@ -36,6 +37,83 @@ STARTUP_TICK_S = 0.05       # the start-up timer; ENDING_TICK_S while the status
 ENDING_TICK_S = 0.02
 WARN_PERIOD_S = 5.0         # one warning of a kind every 5 s; the next says how many were suppressed
 OK, WARN, ERROR = 0, 1, 2   # diagnostic levels
+
+_STATUS_REASONS = ("malformed", "oversized", "unsupported_encoding", "bad_value", "out_of_range", "off_grid",
+                   "future", "conflict")
+_SESSION_COUNTERS = keys(
+    ("handshake_publishes", "publishes of step 0 while the plant waited for its wrench"),
+    ("retransmissions", "lockstep: steps published again while their wrench was late"),
+    ("commands_outside_run", "wrenches taken before the handshake or after the end (not applied)"),
+    ("controller_counter_statuses", "counters statuses of the controller taken (/rvd/controller/status without h)"),
+    ("estimator_statuses", "statuses of the estimator taken"),
+)
+_NODE_KEYS = keys(
+    ("taken_<input>", "messages the node took on an input; = the sum of that input's outcomes (D44)",
+     ("wrench", "controller_status", "estimator_status")),
+    ("callback_errors", "exceptions caught in a callback (a defect: the node goes on and logs it)"),
+)
+_REFUSED_STATUS = keys(
+    ("refused_status_<reason>", "controller and estimator statuses refused, per reason", _STATUS_REASONS),
+    ("refused_status_total", "statuses refused, all reasons"),
+)
+_REALTIME = keys(
+    ("period_nominal_s", "realtime: T / speed_factor [s]"),
+    ("period_last_s", "realtime: the last measured tick interval [s]"),
+    ("jitter_rms_s", "realtime: tick interval minus the nominal period, RMS over the run [s]"),
+    ("jitter_max_s", "realtime: ... its largest absolute value over the run [s]"),
+    ("jitter_max_window_s", "realtime: ... its largest absolute value since the previous status [s]"),
+    ("overruns", "realtime: timer slots missed (a tick 1.5 periods or more after the previous one)"),
+    ("tick_compute_mean_s", "realtime: mean time spent in a tick (integration and publishing) [s]"),
+    ("tick_compute_max_s", "realtime: longest time spent in a tick [s]"),
+    ("behind_s", "realtime: how far simulated time (scaled) lags the wall clock since the start [s]"),
+)
+#: The keys of /rvd/plant/status (docs/interfaces.md, generated from this table).
+PLANT_STATUS_KEYS = KeyTable("/rvd/plant/status", keys(
+    ("mode", "`lockstep` or `realtime`"),
+    ("phase", "the run's phase (docs/plant.md)", tuple(p.value for p in Phase)),
+    ("step", "the current step k"),
+    ("t_s", "t_k of the current step [s]"),
+    ("waiting_for", "discovery: what the plant still waits for (matched subscribers and publishers)"),
+) + ARBITER_KEYS + _SESSION_COUNTERS + _REFUSED_STATUS + keys(
+    ("intrusions", "publishers outside the run's description seen on loop topics"),
+    ("intruders", "who, and on which topic"),
+) + _NODE_KEYS + _REALTIME)
+#: The keys of the plant's results file (docs/plant.md, generated from this table).
+RESULTS_KEYS = KeyTable("plant_results.npz", keys(
+    ("t", "(n+1,) t_k [s] (= k T_ns / 1e9)"),
+    ("x", "(n+1, 12) the plant's relative state at t_k: [r (pb), σ, v (pb), ω (pb)]"),
+    ("u", "(n, 6) wrench applied over [t_k, t_k+1) (after the actuators' limits): [f, τ] in pb"),
+    ("h", "(n,) switching value from the controller's step status of stamp t_k (NaN where none)"),
+    ("compute_time_s", "(n,) the controller's compute time from its step status (NaN where none)"),
+    ("cycle_s", "(n,) wall time from publishing truth t_k to receiving its own wrench [s] (negative where none)"),
+    ("command_state", "(n,) rvd.sim.arbiter.StepState: 1 answered; 2 held (lockstep timeout or realtime late); "
+                      "3 zero, no answer possible yet (command lag); 4 zero by the watchdog"),
+    ("command_received", "(n,) 1 if a wrench was taken during the step (what the watchdog counts)"),
+    ("period_s", "(n,) realtime: wall interval of the timer tick that ended the step [s] (NaN in lockstep)"),
+    ("steps", "n, the steps done"),
+    ("steps_planned", "K"),
+    ("complete", "all K steps done"),
+    ("end_reason", "why it ended",
+     ("completed", "diverged", "intrusion", "no controller", "interrupted")),
+    ("diverged", "the divergence reason (empty if none)"),
+    ("diverged_at_s", "its time (NaN if none)"),
+    ("timeout_policy", "`hold_last` or `zero`"),
+    ("control_period_s", "T [s]"),
+    ("mode", "`lockstep` or `realtime`"),
+    ("speed_factor", "realtime: simulated seconds per wall second"),
+    ("lockstep_timeout_s", "the lockstep timeout [s]"),
+    ("loop_wall_s", "wall time from the first wrench to the last step [s]"),
+    ("statuses_received", "controller step statuses taken (one per stamp)"),
+    ("statuses_repeated", "the same step status of a stamp again"),
+    ("intrusions_json", "the graph guard's findings (node, topic, gid, type, time, why, looks before)"),
+    ("peers_json", "every counter the estimator and the controller last reported"),
+    ("warnings_suppressed", "throttled warnings not printed (each kind at most every 5 s)"),
+    ("scenario_yaml", "the scenario (ScenarioConfig.to_yaml())"),
+    ("overruns", "realtime: timer slots missed"),
+    ("jitter_rms_s", "realtime: period jitter RMS [s]"),
+    ("jitter_max_s", "realtime: largest period jitter [s]"),
+    ("tick_compute_max_s", "realtime: longest tick [s]"),
+) + ARBITER_KEYS + _SESSION_COUNTERS + _REFUSED_STATUS + _NODE_KEYS)
 
 
 class Log(Protocol):

@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from rvd.base import exitcodes
+from rvd.base.keys import KeyTable, keys
 from rvd.params.nodes import process_sim_time
 from rvd.system import domain as domains
 from rvd.system.description import PACKAGE, PD_PACKAGE, RECORDER, RunDescription
@@ -311,6 +312,59 @@ class LogEcho:
 
 # --- one run ----------------------------------------------------------------------------------
 
+#: The keys of ``run.json`` (the run's record beside its results; docs/plant.md, generated from this table).
+RUN_JSON_KEYS = KeyTable("run.json", keys(
+    ("command", "the launcher's command line (argv)"),
+    ("cwd", "its working directory"),
+    ("label", "controller variant and gains (or the third-party controller)"),
+    ("mode", "`lockstep` or `realtime`"),
+    ("domain_id", "the ROS_DOMAIN_ID of the run (leased)"),
+    ("processes", "every process started: its command line"),
+    ("pids", "their process ids"),
+    ("started_utc", "when the processes were started (UTC, ISO 8601)"),
+    ("git_commit", "the rvd commit (`unknown` outside a git checkout)"),
+    ("git_dirty", "`true` when tracked files differ from that commit"),
+    ("ended_utc", "when the run ended (written at the end)"),
+    ("exit_codes", "every process's exit code (written at the end; negative: killed by that signal)"),
+    ("end_reason", "the plant's end reason (`completed`, `diverged`, `intrusion`, `no controller`, ...)"),
+    ("steps", "steps done of the steps planned (`n / K`)"),
+))
+
+
+class RunRecord:
+    """``run.json``: written when the processes are up, completed when the run ended (atomically)."""
+
+    def __init__(self, out_dir: Path, desc, domain_id: int, pids: dict, commands: dict):
+        from rvd.recording.run_info import software_info
+
+        sw = software_info()
+        self.path = Path(out_dir) / "run.json"
+        self.data = {"command": list(sys.argv), "cwd": os.getcwd(), "label": desc.label(), "mode": desc.mode,
+                     "domain_id": domain_id, "processes": {n: [str(a) for a in c] for n, c in commands.items()},
+                     "pids": pids, "started_utc": _utc_now(), "git_commit": sw["git_commit"],
+                     "git_dirty": sw["git_dirty"]}
+
+    def write(self) -> None:
+        tmp = self.path.with_name(".run.json.tmp")
+        try:
+            tmp.write_text(json.dumps(self.data, indent=2) + "\n")
+            os.replace(tmp, self.path)
+        except OSError:
+            pass                                  # a full disk: the run goes on (its results say where)
+
+    def ended(self, codes: dict, results: dict | None) -> None:
+        self.data.update(ended_utc=_utc_now(), exit_codes={n: int(c) for n, c in codes.items()})
+        if results is not None:
+            self.data.update(end_reason=str(results.get("end_reason", "")),
+                             steps=f"{int(results['steps'])} / {int(results['steps_planned'])}")
+        self.write()
+
+
+def _utc_now() -> str:
+    from datetime import datetime, timezone
+    return datetime.now(timezone.utc).isoformat(timespec="seconds")
+
+
 @dataclass
 class RunOutcome:
     """What a run left: results (the plant's npz as a dict), metrics, exit codes, paths."""
@@ -414,15 +468,19 @@ def run(desc: RunDescription, *, out_dir: Path | None = None, domain_id: int | d
     procs: dict[str, subprocess.Popen] = {}
     logs: dict[str, Path] = {}
     pids: dict[str, int] = {}
+    record = None
+    codes: dict[str, int] = {}
     interrupted = False
     failure = None
     recorder_died = False
     echoer = shown = None
     t0 = time.monotonic()
     try:
+        commands = {}
         for spec in desc.processes():
             pfile = pd_params if spec.own_params_file else params
             cmd = command(ws, spec.package, spec.executable, pfile, args=spec.args, sim_time=spec.sim_time)
+            commands[spec.name] = cmd
             logs[spec.name] = out_dir / "logs" / f"{spec.name}.log"
             procs[spec.name] = start_process(cmd, env, logs[spec.name])
             interrupt_point()
@@ -435,7 +493,8 @@ def run(desc: RunDescription, *, out_dir: Path | None = None, domain_id: int | d
                 f"  ROS_DOMAIN_ID={lease.domain_id} ./scripts/ros2run rvd_example_pd pd_controller --ros-args "
                 f"--params-file {pd_params} -p use_sim_time:=true")
         pids = {n: p.pid for n, p in procs.items()}
-        (out_dir / "run.json").write_text(json.dumps({"domain_id": lease.domain_id, "pids": pids}) + "\n")
+        record = RunRecord(out_dir, desc, lease.domain_id, pids, commands)
+        record.write()
         if on_started:
             on_started(procs)
         plant = procs["plant_sim"]
@@ -488,6 +547,8 @@ def run(desc: RunDescription, *, out_dir: Path | None = None, domain_id: int | d
         failure.args = (f"{failure}\n{tails}",)
         raise failure
     results = load_results(found) if found is not None else None
+    if record is not None:
+        record.ended(codes, results)
     metrics = None
     if results is not None and results["steps"] > 0:
         div = results.get("diverged_at_s")

@@ -30,14 +30,13 @@ SIGINT/SIGTERM stop it (code 0). Bad arguments: code 2; an unreadable bag: code 
 from __future__ import annotations
 
 import argparse
-import importlib
 import sys
 import time
 from pathlib import Path
 
 from rvd.cli.helptext import plain
+from rvd.wire.names import NS_PER_S as NS
 
-NS = 1_000_000_000
 DEFAULT_DEPTH = 10
 SLEEP_SLICE_S = 0.1  # longest sleep between checks for a shutdown
 SETTLE_S = 0.5  # after every writer sees its reader: time for the readers to see the writers
@@ -46,7 +45,6 @@ SETTLE_S = 0.5  # after every writer sees its reader: time for the readers to se
 def bag_topics(bag):
     """Topics of a bag (rvd.recording: finished or not, damaged or not). ROS-free."""
     from rvd.recording import bag_topics as read_topics
-
     return read_topics(bag)
 
 
@@ -120,12 +118,13 @@ class Player:
     """Publishers for the played topics, and the timed playback."""
 
     def __init__(self, node, args, topics: dict):
+        from .io_node import import_message_type
+
         self.node, self.args = node, args
         self.pubs = {}
         for name, t in topics.items():
-            package, _, type_name = t.type_name.partition('/msg/')
-            msg_type = getattr(importlib.import_module(f'{package}.msg'), type_name)
-            self.pubs[name] = node.create_publisher(msg_type, name, publisher_qos(t.offered))
+            self.pubs[name] = node.create_publisher(import_message_type(t.type_name), name,
+                                                    publisher_qos(t.offered))
         self.played = dict.fromkeys(self.pubs, 0)
 
     def _sleep_until(self, deadline: float) -> bool:

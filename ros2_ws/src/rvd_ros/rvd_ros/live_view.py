@@ -42,8 +42,7 @@ from rvd.system.view import exposed, links
 from rvd.wire.codec import WireError, decode_diagnostic_values
 from rvd.wire.names import MAX_MESSAGE_BYTES, PLANT_STATUS_TOPIC, TOPIC_TYPES
 
-from .bag_recorder import import_message_type
-from .io_node import io_node, never, take_all
+from .io_node import import_message_type, io_node, never, take_all
 from .params import read_parameters
 from .runtime import guarded, log, run
 

@@ -1,4 +1,4 @@
-"""The two things this package needs that rclpy 7.1.6 offers no public API for, in one place.
+"""The three things this package needs that rclpy 7.1.6 offers no public API for, in one place.
 
 * :func:`parameter_overrides`: the parameters given to a node (its parameter files and ``-p``)
   before it declares them. Reading them first is what lets a node report an unknown name
@@ -6,8 +6,11 @@
 * :func:`take`: take one message from a subscription without spinning it (the recorder takes
   what its subscriptions hold in batches, with no wake-up per message): ``Subscription.handle
   .take_message``.
+* :func:`lifecycle_state`: the label of a lifecycle node's current state (``active``,
+  ``inactive``, ``activating``, ...), which the node answers ``~/get_state`` with:
+  ``LifecycleNode._state_machine.current_state``.
 
-``tests/test_codec.py::test_private_rclpy_adapter`` exercises both on a real node and
+``tests/test_codec.py::test_private_rclpy_adapter`` exercises them on a real node and
 fails loudly when a new rclpy changes them.
 """
 
@@ -39,3 +42,14 @@ def take(subscription):
             "rclpy changed: Subscription.handle.take_message is gone (see rvd_ros.rclpy_private)"
         ) from exc
     return take_message(subscription.msg_type, True)
+
+
+def lifecycle_state(node) -> str:
+    """The label of the lifecycle node's current state (what ``~/get_state`` answers)."""
+    try:
+        return node._state_machine.current_state[1]
+    except AttributeError as exc:  # pragma: no cover - a new rclpy
+        raise RuntimeError(
+            "rclpy changed: LifecycleNode._state_machine.current_state is gone "
+            "(see rvd_ros.rclpy_private)"
+        ) from exc

@@ -68,7 +68,7 @@ class ScenePublisher(Node):
         self.published = 0
         self._next_ns = 0
         self._last_ns = -1
-        self._pending = None  # (stamp, x) of the next scene, waiting for its wrench
+        self._next_scene = None  # (stamp, x) of the next scene, waiting for its wrench
         self._wrenches: dict[int, np.ndarray] = {}
         self._io = io_node(self)
         self._truth = self._io.create_subscription(
@@ -107,17 +107,17 @@ class ScenePublisher(Node):
         for stamp, x in truths:
             if stamp < self._last_ns:  # a new run of the plant: a new trail
                 self.builder.reset()
-                self._pending, self._next_ns, self._wrenches = None, 0, {}
+                self._next_scene, self._next_ns, self._wrenches = None, 0, {}
             self._last_ns = stamp
-            if self._pending is not None and stamp > self._pending[0]:
+            if self._next_scene is not None and stamp > self._next_scene[0]:
                 n += self._publish(
-                    *self._pending
+                    *self._next_scene
                 )  # a later truth: its wrench is not coming any more
             if stamp >= self._next_ns:
-                self._pending = (stamp, x)
+                self._next_scene = (stamp, x)
                 self._next_ns = (stamp // self.period_ns + 1) * self.period_ns
-        if self._pending is not None and self._pending[0] in self._wrenches:
-            n += self._publish(*self._pending)
+        if self._next_scene is not None and self._next_scene[0] in self._wrenches:
+            n += self._publish(*self._next_scene)
         return n
 
     def _wrench_for(self, stamp: int) -> np.ndarray:
@@ -127,7 +127,7 @@ class ScenePublisher(Node):
         return self._wrenches[max(earlier)] if earlier else np.zeros(6)
 
     def _publish(self, stamp: int, x) -> int:
-        self._pending = None
+        self._next_scene = None
         self._pub.publish(
             encode_marker_array(
                 stamp, LVLH_FRAME, self.builder.markers(x, self._wrench_for(stamp))
@@ -139,8 +139,8 @@ class ScenePublisher(Node):
     def close(self, interrupted: bool) -> None:
         if rclpy.ok():
             self.step()
-            if self._pending is not None:
-                self._publish(*self._pending)
+            if self._next_scene is not None:
+                self._publish(*self._next_scene)
         log(
             self,
             f'{self.published} scenes published on {SCENE_TOPIC}'

@@ -30,7 +30,10 @@ def text(v) -> str:
 def status_message(
     stamp_ns: int, level, name: str, hardware_id: str, message: str, values: dict
 ) -> DiagnosticArray:
-    """A DiagnosticArray of one status with ``values`` as strings."""
+    """A DiagnosticArray of one status with ``values`` as strings (``level``: OK / WARN / ERROR or
+    the library's 0 / 1 / 2)."""
+    if isinstance(level, int):
+        level = bytes([level])
     msg = DiagnosticArray()
     set_stamp(msg.header.stamp, stamp_ns)
     msg.status = [
