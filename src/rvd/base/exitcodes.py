@@ -12,3 +12,13 @@ INTERRUPTED = 130   # stopped by Ctrl-C / SIGINT or SIGTERM (128 + SIGINT, the s
 
 NAMES = {OK: "ok", FAILURE: "failure", USAGE: "usage", NO_CONTROLLER: "no controller", DIVERGED: "diverged",
          INTRUDED: "intruded", INTERRUPTED: "interrupted"}
+MEANINGS = {
+    OK: "the run ended normally, or the command did what it was asked",
+    FAILURE: "something failed (a node crashed, a file could not be written, the bag is not finalized, a check "
+             "failed)",
+    USAGE: "invalid command line, configuration or parameter (the message names it)",
+    NO_CONTROLLER: "no controller: no wrench within `startup_timeout_s`",
+    DIVERGED: "the plant's state diverged (non-finite or beyond `scenario.divergence`): the run ended there",
+    INTRUDED: "a publisher outside the run's description was seen on a loop topic",
+    INTERRUPTED: "stopped by Ctrl-C / SIGINT or SIGTERM (128 + SIGINT)",
+}

@@ -13,6 +13,29 @@ METRIC_KEYS = ("final_position_error_m", "final_velocity_error_mps", "final_atti
                "final_angular_rate_error_radps", "settle_time_position_0p1m_s", "settle_time_position_0p01m_s",
                "settle_time_attitude_1e-3_s", "peak_force_N", "peak_torque_Nm", "force_impulse_Ns",
                "torque_impulse_Nms", "h_fraction", "diverged_at_s")
+FINAL_WINDOW_S = 20.0
+_FINAL = (f"the mean of {{}} over the samples t_k >= t_K − {FINAL_WINDOW_S:g} s (the last {FINAL_WINDOW_S:g} s of "
+          "the run, its end point included); none for a diverged run")
+_SETTLE = ("the first sample time t_k after which {} at every later sample to the end (t_0 if always; none "
+           "if it ends above, or the run diverged)")
+#: Each metric's exact definition (docs, generated; tests/test_contract.py recomputes each from it).
+METRIC_DEFINITIONS = {
+    "final_position_error_m": _FINAL.format("‖r(t_k)‖ [m]"),
+    "final_velocity_error_mps": _FINAL.format("‖v(t_k)‖ [m/s]"),
+    "final_attitude_error_mrp": _FINAL.format("‖σ(t_k)‖"),
+    "final_angular_rate_error_radps": _FINAL.format("‖ω(t_k)‖ [rad/s]"),
+    "settle_time_position_0p1m_s": _SETTLE.format("‖r‖ < 0.1 m"),
+    "settle_time_position_0p01m_s": _SETTLE.format("‖r‖ < 0.01 m"),
+    "settle_time_attitude_1e-3_s": _SETTLE.format("‖σ‖ < 1e-3"),
+    "peak_force_N": "per axis of pursuer_body, the largest |f_i| of the applied wrenches [N]",
+    "peak_torque_Nm": "per axis, the largest |τ_i| of the applied wrenches [N m]",
+    "force_impulse_Ns": "Σ_k ‖f_k‖ (t_k+1 − t_k) over the applied wrenches [N s]",
+    "torque_impulse_Nms": "Σ_k ‖τ_k‖ (t_k+1 − t_k) [N m s]",
+    "h_fraction": "the fractions of steps with h ≤ 0 (network only), 0 < h < 1 (blend), h ≥ 1 (robust only); "
+                  "none without h (the nominal law)",
+    "diverged_at_s": "when the run was ended as diverged (or its first non-finite sample); none otherwise",
+}
+assert tuple(METRIC_DEFINITIONS) == METRIC_KEYS
 
 
 def settle_time(t: np.ndarray, norm: np.ndarray, threshold: float):
@@ -33,7 +56,7 @@ def _finite(v: float):
     return float(v) if math.isfinite(v) else None
 
 
-def compute_metrics(t, x, u, h, final_window_s: float = 20.0, diverged_at_s: float | None = None) -> dict:
+def compute_metrics(t, x, u, h, final_window_s: float = FINAL_WINDOW_S, diverged_at_s: float | None = None) -> dict:
     """t (K+1,), x (K+1, 12), u (K, 6) held over [t_k, t_k+1), h (K,) or NaN.
 
     ``diverged_at_s``: the time the run was ended as diverged (the loop's verdict); a
