@@ -182,6 +182,10 @@ PLANT_PARAMETERS = {
     "speed_factor": NodeParameter(1.0, POSITIVE, "realtime: simulated seconds per wall-clock second"),
     "startup_timeout_s": NodeParameter(60.0, POSITIVE,
                                        "wall time [s] to wait for the other nodes and the first wrench"),
+    "controller_lost_s": NodeParameter(10.0, POSITIVE,
+                                       "lockstep: wall time [s] without a wrench taken after which the run ends "
+                                       "(exit 3, `controller lost`): a controller that stopped answering (inactive, "
+                                       "killed, hung) never makes the run crawl at one timeout per step"),
     "results_path": NodeParameter("", Text(), ".npz written at the end of the run (empty: none)"),
     "results_fallback_dir": NodeParameter("", Text(), "where the results go when results_path cannot be "
                                                        "written (full disk); empty: the system's temporary "

@@ -94,7 +94,8 @@ RESULTS_KEYS = KeyTable("plant_results.npz", keys(
     ("steps_planned", "K"),
     ("complete", "all K steps done"),
     ("end_reason", "why it ended",
-     ("completed", "diverged", "intrusion", "no controller", "interrupted")),
+     ("completed", "diverged", "intrusion", "no controller", "controller lost", "interrupted")),
+    ("last_answered_step", "the last step whose wrench was taken (-1: none)"),
     ("diverged", "the divergence reason (empty if none)"),
     ("diverged_at_s", "its time (NaN if none)"),
     ("timeout_policy", "`hold_last` or `zero`"),
@@ -131,6 +132,9 @@ class PlantSession:
         self.mode = p["mode"]
         self.timeout_ns = seconds_to_ns(p["lockstep_timeout_s"])
         self.retransmit_ns = seconds_to_ns(p["retransmit_period_s"])
+        self.lost_ns = seconds_to_ns(p["controller_lost_s"])
+        self._t_command_ns = perf_ns()          # the last wrench taken (the start counts as one)
+        self.last_answered_step = -1
         self.speed_factor = p["speed_factor"]
         self.run = PlantRun(cfg, mode=self.mode, command_lag_s=p["command_lag_s"],
                             timeout_policy=p["timeout_policy"], watchdog_periods=p["watchdog_periods"])
@@ -222,6 +226,7 @@ class PlantSession:
 
     def _start_running(self) -> None:
         self.phases.fire(Event.ANSWERED)
+        self._t_command_ns = self._perf_ns()
         self.t_run = self._clock()
         self._log.info(f"loop closed after {self.t_run - self.t_start:.2f} s "
                        f"({self.counters['handshake_publishes']} publishes of step 0)")
@@ -265,6 +270,7 @@ class PlantSession:
         started = self.phase is Phase.HANDSHAKE
         if started:
             self._start_running()
+        self._t_command_ns, self.last_answered_step = t_recv_ns, k
         if verdict is Verdict.APPLY:
             self.advance(self.arbiter.wrench(k))
             return started, True
@@ -304,7 +310,14 @@ class PlantSession:
         """lockstep: ``retransmit`` the late step, or ``advance`` after the timeout policy decided it."""
         if self.phase is not Phase.RUNNING:
             return None
-        waited = self._perf_ns() - self._sent_ns
+        now = self._perf_ns()
+        waited = now - self._sent_ns
+        if now - self._t_command_ns >= self.lost_ns:
+            since = self.last_answered_step
+            self._log.error(f"no wrench taken for {self.lost_ns / 1e9:g} s (controller_lost_s), since step "
+                            f"{since if since >= 0 else 'none'}: controller lost; the run ends at step {self.k}")
+            self.end("controller lost", exitcodes.NO_CONTROLLER)
+            return "ended"
         if waited >= self.timeout_ns:
             zero = self.arbiter.watchdog.would_zero()
             self._warn("timeout", f"no wrench for t = {self.k * self.T:.3f} s within {self.timeout_ns / 1e9} s: "
@@ -439,7 +452,8 @@ class PlantSession:
                    mode=self.mode, speed_factor=self.speed_factor, lockstep_timeout_s=self.timeout_ns / 1e9,
                    loop_wall_s=wall, end_reason=self.end_reason or "interrupted",
                    intrusions_json=json.dumps(self.intrusions), peers_json=json.dumps(self.peers),
-                   warnings_suppressed=sum(self.throttle.suppressed.values()), **self.counters, **node_values)
+                   warnings_suppressed=sum(self.throttle.suppressed.values()),
+                   last_answered_step=self.last_answered_step, **self.counters, **node_values)
         return out
 
     def write_results(self, node_values: dict) -> None:

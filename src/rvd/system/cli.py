@@ -194,9 +194,16 @@ def _main(argv) -> int:
         done = f" at t = {r['steps'] * r['control_period_s']:g} s" if r else ""
         log(f"[rvd] interrupted{done}; all nodes stopped" + (f"; bag {outcome.bag}" if outcome.bag else ""))
         return exitcodes.INTERRUPTED
-    if outcome.metrics is None:
+    if outcome.results is None:
         log("demo.sh: the plant wrote no results")
         return exitcodes.FAILURE
+    if outcome.metrics is None:                   # results of no step: the run ended before its first
+        for line in summary_lines(outcome):
+            log(f"[rvd] {line}")
+        code = outcome.exit_code()
+        log(f"demo.sh: the run ended at step 0 ({outcome.results.get('end_reason', '?')}); results in "
+            f"{outcome.results_path}; exit {code} ({exitcodes.NAMES[code]})")
+        return code
     print(format_table({outcome.label: outcome.metrics}))
     for line in summary_lines(outcome):
         log(f"[rvd] {line}")

@@ -401,6 +401,8 @@ class RunOutcome:
             return exitcodes.INTRUDED
         if self.diverged:
             return exitcodes.DIVERGED
+        if str(self.results.get("end_reason", "")) in ("no controller", "controller lost"):
+            return exitcodes.NO_CONTROLLER
         if any(c != 0 for c in self.exit_codes.values()):
             return exitcodes.FAILURE
         return exitcodes.OK
@@ -516,10 +518,9 @@ def run(desc: RunDescription, *, out_dir: Path | None = None, domain_id: int | d
             time.sleep(0.05)
         else:
             code = plant.returncode
-            if code in (exitcodes.USAGE, exitcodes.NO_CONTROLLER) or code not in (
-                    exitcodes.OK, exitcodes.DIVERGED, exitcodes.INTRUDED):
+            if code not in (exitcodes.OK, exitcodes.DIVERGED, exitcodes.INTRUDED, exitcodes.NO_CONTROLLER):
                 failure = RunError(f"plant_sim exited with code {code} ({exitcodes.NAMES.get(code, 'crashed')})",
-                                   code if code in (exitcodes.USAGE, exitcodes.NO_CONTROLLER) else exitcodes.FAILURE)
+                                   code if code == exitcodes.USAGE else exitcodes.FAILURE)
     except KeyboardInterrupt:
         interrupted = True
     finally:

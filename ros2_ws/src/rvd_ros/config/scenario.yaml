@@ -115,6 +115,7 @@ plant_sim:
     timeout_policy: hold_last
     speed_factor: 1.0
     startup_timeout_s: 60.0
+    controller_lost_s: 10.0
     results_path: ''
     results_fallback_dir: ''
     wait_for_subscribers: 0

@@ -197,6 +197,9 @@ class PlantSim(Node):
             self._publish_step(new=False)
         elif action == 'advance':
             self._after_step()
+        elif action == 'ended':  # the controller was lost
+            self._publish_status(force=True)
+            self._end()
 
     def _on_tick(self) -> None:
         if self.s.realtime_tick() == 'advance':
