@@ -72,9 +72,12 @@ def test_sigkill_controller_watchdog_engages_then_loop_recovers(workspace, tmp_p
     # uncontrolled pursuer drifts and the disturbance torque spins it up by about 0.05 rad/s per
     # second. (At speed factor 10 an outage of 45-60 s simulated can take |omega| past
     # guard.max_rate_radps = 5 rad/s: the restarted controller then refuses every estimate.)
+    # The restarted controller starts from zero weights, as at t = 0, and gets the paper's settling
+    # time (about 100 s simulated) after its first command: the run lasts 160 s, so a restart of up to
+    # 35 s simulated (7 s of wall time; 4.6 s measured beside two busy loops and a demo loop) still docks.
     N, speed, t_kill = 5, 5.0, 25.0
-    cfg = ScenarioConfig().with_overrides(timing={"duration_s": 100.0})
-    K = 1000
+    cfg = ScenarioConfig().with_overrides(timing={"duration_s": 160.0})
+    K = 1600
     results = tmp_path / "plant.npz"
     plant = {"mode": "realtime", "speed_factor": speed, "watchdog_periods": N, "results_path": str(results),
              "status_period_s": 0.1, "wait_for_subscribers": 1}
@@ -129,6 +132,7 @@ def test_sigkill_controller_watchdog_engages_then_loop_recovers(workspace, tmp_p
     assert (b"\x01", "true") in levels and levels[-1][1] == "false"   # WARN while engaged, released at the end
     assert {"jitter_rms_s", "overruns", "late_commands", "watchdog_trips"} <= set(listener.plant_status[-1][1])
     ok, rn, sn = converged(r["x"])
+    assert k_back <= K - 1000, f"the restart took {k_back / 10 - t_kill:.1f} s simulated: too slow to judge"
     assert ok, f"after the restart (t = {k_back / 10:.1f} s) the pursuer ends at |r| = {rn:.3f} m, |sigma| = {sn:.4f}"
     # the recorder kept recording
     topics = bag_messages(tmp_path / "bag")

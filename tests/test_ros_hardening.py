@@ -297,7 +297,7 @@ def test_rogue_publishers_are_flagged_within_a_second_and_stop_the_run(workspace
     # How long discovery takes is the machine's: scripts/bench_guard.py measures it (docs/benchmarks.md).
     assert intrusions[0]["looks_before"] == 0, intrusions
     assert r["steps"] == round(intrusions[0]["t_s"] / cfg.timing.control_period_s), (r["steps"], intrusions)
-    assert "reset" not in out.logs["adaptive_controller"].read_text()
+    assert "~/reset at t =" not in out.logs["adaptive_controller"].read_text()
 
 
 def test_rogue_wrench_with_policy_flag_goes_on_flagged(workspace, tmp_path):
@@ -328,7 +328,7 @@ def test_rogue_wrench_with_policy_flag_goes_on_flagged(workspace, tmp_path):
     assert json.loads(r["intrusions_json"])[0]["node"] == "/rogue_wrench"
     refused = sum(int(r.get(f"refused_commands_{k}", 0)) for k in ("conflict", "stale", "future"))
     assert refused > 0, "the rogue's wrenches were never refused"
-    assert "reset" not in out.logs["adaptive_controller"].read_text()
+    assert "~/reset at t =" not in out.logs["adaptive_controller"].read_text()
 
 
 FLOOD = """\

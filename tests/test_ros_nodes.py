@@ -119,7 +119,7 @@ def test_a_new_run_is_announced_by_reset_never_by_a_message(workspace, tmp_path)
                 assert listener.call("ctl", Trigger.Request()).success
             f = write_params(tmp_path / f"plant{run}.yaml", cfg, {"plant_sim": {
                 "results_path": str(tmp_path / f"r{run}.npz"), "lockstep_timeout_s": 30.0,
-                "startup_timeout_s": startup}})
+                "startup_timeout_s": startup}}, common={"graph_guard.rig": ["test_listener"]})  # calls ~/reset
             plant = start_node(workspace, "plant_sim", f, env, tmp_path / f"logs{run}")
             procs[f"plant{run}"] = plant
             assert plant.wait(timeout=90) == expect, (tmp_path / f"logs{run}" / "plant_sim.log").read_text()
@@ -133,7 +133,7 @@ def test_a_new_run_is_announced_by_reset_never_by_a_message(workspace, tmp_path)
     est = [v for _, v in listener.estimator_status if int(v.get("refused_truth_backwards", 0))]
     assert est, "the estimator did not refuse the restarted plant's stamps"
     log = (tmp_path / "logs" / "adaptive_controller.log").read_text()
-    assert "reset: adaptive state cleared" in log
+    assert "~/reset at t = " in log
 
 
 # --- real time ---------------------------------------------------------------------------------

@@ -37,6 +37,7 @@ from ros_harness import (
 )
 from test_example_pd import closed_loop, shipped_params
 
+from rvd.base import exitcodes
 from rvd.params.scenario import ScenarioConfig
 from rvd.system.launcher import load_results, stop_processes
 
@@ -107,7 +108,8 @@ def test_handover_between_managed_controllers_without_stopping_the_plant(workspa
     results = tmp_path / "plant.npz"
     params = write_params(tmp_path / "params.yaml", cfg, {"plant_sim": {"mode": "realtime", "speed_factor": 10.0,
                                                                         "results_path": str(results)}},
-                          common={"graph_guard.controller": ["adaptive_controller", "adaptive_controller_b"]})
+                          common={"graph_guard.controller": ["adaptive_controller", "adaptive_controller_b"],
+                                  "graph_guard.rig": ["test_listener"]})       # the hand-over's caller
     domain = fresh_domain()
     env = workspace.environment(domain)
     logs = tmp_path / "logs"
@@ -140,11 +142,12 @@ def test_handover_between_managed_controllers_without_stopping_the_plant(workspa
         assert change("activate")
         assert listener.call("a_state", GetState.Request()).current_state.label == "inactive"
         assert listener.call("b_state", GetState.Request()).current_state.label == "active"
-        assert procs["plant_sim"].wait(timeout=120) == 0, (logs / "plant_sim.log").read_text()
+        # a hand-over is no plain success: the run completed, flown by two controllers (exit 6)
+        assert procs["plant_sim"].wait(timeout=120) == exitcodes.ALTERED, (logs / "plant_sim.log").read_text()
     finally:
         codes = stop_processes(procs)
         listener.close()
-    assert all(c == 0 for c in codes.values()), codes
+    assert codes.pop("plant_sim") == exitcodes.ALTERED and all(c == 0 for c in codes.values()), codes
     a = sorted({s for name, s, v in listener.controller_status if name == "adaptive_controller" and "h" in v})
     b = sorted({s for name, s, v in listener.controller_status if name == "adaptive_controller_b" and "h" in v})
     assert a and b and a[-1] < b[0], "both controllers answered after the handover"
@@ -153,6 +156,20 @@ def test_handover_between_managed_controllers_without_stopping_the_plant(workspa
     assert r["complete"]
     k_b = int(b[0] // 100_000_000)
     assert r["command_received"][k_b:].any() and r["intrusions_json"] == "[]"   # it answers; no intruder
+    # who flew each step: A up to the hand-over, B from its first answer on; both shares add up
+    shares = {c["node"]: c for c in json.loads(r["controllers_json"])}
+    a_c, b_c = shares["/adaptive_controller"], shares["/adaptive_controller_b"]
+    assert a_c["last_step"] < b_c["first_step"] and b_c["first_step"] >= k_b, (a_c, b_c)
+    assert sum(c["steps"] for c in shares.values()) == r["steps"]
+    assert set(r["commanded_by_source"][r["command_received"].astype(bool)]) == {1}   # by step statuses
+    hand = json.loads(r["handovers_json"])
+    assert [(h["from"], h["to"], h["step"]) for h in hand] == [("/adaptive_controller", "/adaptive_controller_b",
+                                                                 b_c["first_step"])]
+    altered = json.loads(r["altered_json"])
+    assert any("hand-over" in w for w in altered), altered
+    assert any(w.startswith("/adaptive_controller: deactivate") for w in altered), altered
+    assert any(e["node"] == "/adaptive_controller_b" and e["to"] in ("activating", "active")
+               for e in json.loads(r["lifecycle_json"])), r["lifecycle_json"]
     ok, rn, sn = converged(r["x"])
     assert ok, f"after the handover at t = {k_b / 10:.1f} s: |r| = {rn:.3f} m, |sigma| = {sn:.4f}"
-    assert "active: answering estimates" in (logs / "adaptive_controller_b.log").read_text()
+    assert "activate at t = " in (logs / "adaptive_controller_b.log").read_text()

@@ -8,10 +8,11 @@ USAGE = 2           # invalid command line, configuration or parameter (the mess
 NO_CONTROLLER = 3   # the plant saw no wrench within startup_timeout_s
 DIVERGED = 4        # the plant state diverged (non-finite or beyond scenario.divergence): the run ended there
 INTRUDED = 5        # a publisher outside the run's description was seen on a loop topic
+ALTERED = 6         # the run completed, but its controller was reset, deactivated or handed over during it
 INTERRUPTED = 130   # stopped by Ctrl-C / SIGINT or SIGTERM (128 + SIGINT, the shell's convention)
 
 NAMES = {OK: "ok", FAILURE: "failure", USAGE: "usage", NO_CONTROLLER: "no controller", DIVERGED: "diverged",
-         INTRUDED: "intruded", INTERRUPTED: "interrupted"}
+         INTRUDED: "intruded", ALTERED: "altered", INTERRUPTED: "interrupted"}
 MEANINGS = {
     OK: "the run ended normally, or the command did what it was asked",
     FAILURE: "something failed (a node crashed, a file could not be written, the bag is not finalized, a check "
@@ -19,6 +20,9 @@ MEANINGS = {
     USAGE: "invalid command line, configuration or parameter (the message names it)",
     NO_CONTROLLER: "no controller: no wrench within `startup_timeout_s`",
     DIVERGED: "the plant's state diverged (non-finite or beyond `scenario.divergence`): the run ended there",
-    INTRUDED: "a publisher outside the run's description was seen on a loop topic",
+    INTRUDED: "a publisher outside the run's description was seen on a loop topic, a node outside it held a "
+              "client of one of its state-changing services, or two sources answered one step",
+    ALTERED: "the run completed, but not as described: its steps were flown by more than one controller, or a "
+             "controller or the estimator took a state-changing call while it ran (the summary names each)",
     INTERRUPTED: "stopped by Ctrl-C / SIGINT or SIGTERM (128 + SIGINT)",
 }

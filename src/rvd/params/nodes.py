@@ -115,6 +115,9 @@ def process_sim_time(executable: str, nodes: tuple = ()) -> bool:
         return False
     return runs_on_sim_time(nodes[0] if nodes else executable)
 GUARD_POLICIES = ("stop", "flag", "off")
+#: The services of a run's nodes that change the run: a client of one, held by a node outside the run's
+#: roles and its rig, is an intrusion (rvd_ros.graph_guard). ``set_parameters*``: rclpy's own.
+STATE_SERVICES = ("enable", "change_state", "reset", "set_parameters", "set_parameters_atomically")
 
 COMMON_PARAMETERS = {
     "graph_guard.policy": NodeParameter(
@@ -128,6 +131,11 @@ COMMON_PARAMETERS = {
         f"nodes that may publish {', '.join(ROLE_TOPICS[role])}"
         + (" (empty: the one that answers the plant's start-up handshake)" if role == "controller" else ""))
        for role, names in DEFAULT_ROLE_NODES.items()},
+    "graph_guard.rig": NodeParameter(
+        [], _NODE_NAMES,
+        "nodes that may call the run's state-changing services (a hand-over rig, an operator's command line); "
+        f"any other node holding a client of one ({', '.join('~/' + s for s in STATE_SERVICES)}) is an "
+        "intruder"),
 }
 
 _ESTIMATOR_DOC = {
@@ -218,8 +226,9 @@ RECORDED_TOPICS = list(LOOP_TOPICS)
 RECORDER_PARAMETERS = {
     "topics": NodeParameter(list(RECORDED_TOPICS), Texts(),
                             "topics to record; each must have a publisher before last_topics are subscribed"),
-    "topic_regex": NodeParameter("^/rvd/", Regex(),
-                                 "also record every topic whose name matches this (re.search; empty: none)"),
+    "topic_regex": NodeParameter("^/rvd/|/transition_event$", Regex(),
+                                 "also record every topic whose name matches this (re.search; empty: none): "
+                                 "by default the run's topics and every lifecycle node's transitions"),
     "output_dir": NodeParameter("runs", Text(), "directory of the bags (relative: to the working directory)"),
     "bag_name": NodeParameter("", Text(), "bag directory <output_dir>/<bag_name>, file <bag_name>_0.mcap "
                                            "(empty: rvd_<UTC start time>)"),

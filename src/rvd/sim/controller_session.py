@@ -31,7 +31,7 @@ from rvd.control.backstepping import DIAG_FIELDS, make_controller
 from rvd.dynamics.orbit import KeplerOrbit, TargetState
 from rvd.sim.pairing import Pairing
 from rvd.sim.safety import EstimateAdmission, StateGuard, saturate, stamp_age_reason
-from rvd.wire.codec import WireError, WrenchEncoder, decode_odometry, decode_target
+from rvd.wire.codec import WireError, WrenchEncoder, decode_odometry, decode_target, decode_wrench_command
 from rvd.wire.fields import relative_state_fields, relative_state_from_fields
 from rvd.wire.names import ns_to_seconds
 
@@ -82,6 +82,10 @@ COUNTERS_STATUS_KEYS = KeyTable("/rvd/controller/status, counters status", keys(
     ("callback_errors", "exceptions caught in a callback (a defect: the node goes on and logs it)"),
     ("intrusions", "publishers outside the run's description seen on loop topics"),
     ("lifecycle_state", "the lifecycle node's state (`active`, `inactive`, ...)"),
+    ("state_calls", "state-changing calls taken (`~/enable`, `~/reset`, lifecycle transitions), start-up's included"),
+    ("last_state_call", "the last of them: what, when (simulated time) and the state after it"),
+    ("newest_answered_s", "the newest stamp answered on /rvd/wrench_cmd by any controller [s] (an incoming "
+                          "controller answers only newer estimates: no conflict at a hand-over)"),
 ))
 COUNTER_KEYS = tuple(k for k in (("answered", "repeated", "accepted", "taken_estimate", "new_estimates",
                                   "waiting_repeats", "inactive_estimates", "taken_target", "new_targets",
@@ -89,7 +93,8 @@ COUNTER_KEYS = tuple(k for k in (("answered", "repeated", "accepted", "taken_est
                                  + ("refused_total", "missed_estimates", "unanswered_no_target")
                                  + tuple(f"refused_target_{r}" for r in TARGET_REASONS)
                                  + ("rejected_targets", "saturated_steps", "saturated_fraction",
-                                    "non_finite_outputs", "callback_errors", "intrusions", "lifecycle_state")))
+                                    "non_finite_outputs", "callback_errors", "intrusions", "lifecycle_state",
+                                    "state_calls", "last_state_call", "newest_answered_s")))
 assert not COUNTERS_STATUS_KEYS.undocumented(COUNTER_KEYS)
 
 
@@ -119,6 +124,8 @@ class ControllerSession:
         self.saturated_steps = self.non_finite_outputs = 0
         self._wrench = WrenchEncoder()
         self._last_wrench = b""
+        self.calls: list[dict] = []                 # every state-changing call taken (D73)
+        self.newest_answered_ns = -1                # the newest stamp anyone answered on /rvd/wrench_cmd
 
     # --- runs ---------------------------------------------------------------------------------
     def warm_up(self) -> None:
@@ -144,6 +151,32 @@ class ControllerSession:
         """``~/reset``: a new run of the plant follows (its stamps start again at 0)."""
         self.forget_run()
         self.pairing.reset()
+        self.newest_answered_ns = -1
+
+    def call(self, what: str, now_ns: int, state: str) -> dict:
+        """A state-changing call taken at ``now_ns`` (the node's clock); the record (logged by the node)."""
+        rec = {"call": what, "t_s": now_ns / 1e9, "state": state}
+        self.calls.append(rec)
+        return rec
+
+    # --- what others answered -------------------------------------------------------------------
+    def heard_wrench(self, data) -> None:
+        """A wrench on /rvd/wrench_cmd (anyone's): the newest stamp answered."""
+        try:
+            stamp, _ = decode_wrench_command(data)
+        except WireError:
+            return
+        self.newest_answered_ns = max(self.newest_answered_ns, stamp)
+
+    def answerable_on_activation(self, data) -> bool:
+        """The estimate kept while inactive may be answered on activation only if nobody answered its
+        stamp (or a newer one) yet: else it would be a second, different wrench for a step another
+        controller decided, which the plant takes as a second source (D74)."""
+        try:
+            stamp, *_ = decode_odometry(data)
+        except WireError:
+            return True                      # refused by the normal path, counted there
+        return stamp > self.newest_answered_ns
 
     def _warn(self, key: str, text: str, level: str = "warning") -> None:
         line = self.throttle(key, text)
@@ -258,7 +291,11 @@ class ControllerSession:
                "rejected_targets": sum(target.values()), "saturated_steps": self.saturated_steps,
                "saturated_fraction": self.saturated_steps / self.answered if self.answered else 0.0,
                "non_finite_outputs": self.non_finite_outputs, "callback_errors": node_values["callback_errors"],
-               "intrusions": node_values["intrusions"], "lifecycle_state": node_values["lifecycle_state"]}
+               "intrusions": node_values["intrusions"], "lifecycle_state": node_values["lifecycle_state"],
+               "state_calls": len(self.calls),
+               "last_state_call": (f"{self.calls[-1]['call']} at t = {self.calls[-1]['t_s']:g} s -> "
+                                   f"{self.calls[-1]['state']}") if self.calls else "",
+               "newest_answered_s": self.newest_answered_ns / 1e9 if self.newest_answered_ns >= 0 else -1.0}
         return {k: out[k] for k in COUNTER_KEYS}
 
     def mark(self, callback_errors: int, intrusions: int) -> tuple:

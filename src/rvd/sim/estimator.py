@@ -31,6 +31,8 @@ ESTIMATOR_STATUS_KEYS = KeyTable("/rvd/estimator/status", keys(
      ("malformed", "oversized", "unsupported_encoding", "wrong_frame", "non_finite", "not_a_rotation",
       "conflict", "backwards", "future")),
     ("refused_truth_total", "truths refused, all reasons"),
+    ("state_calls", "`~/reset` calls taken"),
+    ("last_state_call", "the last of them, with its time (simulated)"),
     ("intrusions", "publishers outside the run's description seen on loop topics"),
     ("intruders", "who, and on which topic"),
     ("callback_errors", "exceptions caught in a callback"),

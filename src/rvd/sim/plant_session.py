@@ -25,9 +25,10 @@ from rvd.sim import progress_record
 from rvd.sim.arbiter import ARBITER_KEYS, Verdict
 from rvd.sim.plant_phases import Event, Phase, PlantPhases
 from rvd.sim.plant_run import PlantRun, write_results
+from rvd.sim.provenance import Provenance
 from rvd.sim.realtime_stats import LoopStats
-from rvd.wire.codec import (RelativeStateEncoder, TargetEncoder, WireError, decode_diagnostic_values,
-                            decode_wrench_command, encode_clock)
+from rvd.wire.codec import (RelativeStateEncoder, TargetEncoder, WireError, decode_diagnostic, decode_wrench_command,
+                            encode_clock)
 from rvd.wire.names import ns_to_seconds, seconds_to_ns
 
 HANDSHAKE_PERIOD_S = 0.5    # step 0 again while the handshake waits
@@ -74,9 +75,13 @@ PLANT_STATUS_KEYS = KeyTable("/rvd/plant/status", keys(
     ("step", "the current step k"),
     ("t_s", "t_k of the current step [s]"),
     ("waiting_for", "discovery: what the plant still waits for (matched subscribers and publishers)"),
+    ("end_reason", "once the run is over (`ending`): why, as in the results (a controller may watch for it)"),
 ) + ARBITER_KEYS + _SESSION_COUNTERS + _REFUSED_STATUS + keys(
     ("intrusions", "publishers outside the run's description seen on loop topics"),
     ("intruders", "who, and on which topic"),
+    ("commanded_by", "the node that commanded the latest step someone commanded (docs/authority.md)"),
+    ("handovers", "changes of commander so far"),
+    ("altered", "why the run is no plain success so far (hand-overs, state-changing calls); absent if none"),
 ) + _NODE_KEYS + _REALTIME)
 #: The keys of the plant's results file (docs/plant.md, generated from this table).
 RESULTS_KEYS = KeyTable("plant_results.npz", keys(
@@ -114,6 +119,16 @@ RESULTS_KEYS = KeyTable("plant_results.npz", keys(
     ("jitter_rms_s", "realtime: period jitter RMS [s]"),
     ("jitter_max_s", "realtime: largest period jitter [s]"),
     ("tick_compute_max_s", "realtime: longest tick [s]"),
+    ("commanded_by", "(n,) the node that commanded each step: its index in controllers_json (-1 unknown, -2 "
+                     "none: no wrench taken; D70)"),
+    ("commanded_by_source", "(n,) how it was learnt: 1 its step status of that stamp, 2 the graph, 0 unknown"),
+    ("controllers_json", "every node that commanded steps: its steps, share, first and last step"),
+    ("handovers_json", "each change of commander: step, time, from, to"),
+    ("state_calls_json", "state-changing calls the controllers and the estimator reported while the loop ran"),
+    ("lifecycle_json", "the controllers' lifecycle transitions heard while the loop ran"),
+    ("peers_by_node_json", "every counter each controller and the estimator last reported, by node"),
+    ("altered_json", "why the run is no plain success (exit 6): hand-overs, calls, transitions; [] if none"),
+    ("other_source_statuses", "a second node's step status for a stamp another had answered"),
 ) + ARBITER_KEYS + _SESSION_COUNTERS + _REFUSED_STATUS + _NODE_KEYS)
 
 
@@ -126,8 +141,10 @@ class Log(Protocol):
 class PlantSession:
     """One run of the plant as the node runs it. ``p``: the node's checked parameters."""
 
-    def __init__(self, cfg, p: dict, log: Log, clock=time.monotonic, perf_ns=time.perf_counter_ns):
+    def __init__(self, cfg, p: dict, log: Log, clock=time.monotonic, perf_ns=time.perf_counter_ns,
+                 wrench_publishers=lambda: []):
         self.cfg, self.p, self._log = cfg, p, log
+        self._wrench_publishers = wrench_publishers      # node names publishing /rvd/wrench_cmd (the graph)
         self._clock, self._perf_ns = clock, perf_ns
         self.mode = p["mode"]
         self.timeout_ns = seconds_to_ns(p["lockstep_timeout_s"])
@@ -141,6 +158,7 @@ class PlantSession:
         self.arbiter, self.plant = self.run.arbiter, self.run.plant
         self.T, self.T_ns, self.K = self.run.T, self.run.T_ns, self.run.K
         self.phases = PlantPhases()
+        self.provenance = Provenance(self.K, self.T_ns)
         self.stats = LoopStats(self.T / self.speed_factor)
         self.throttle = Throttle(WARN_PERIOD_S)
         # every message taken is counted once: taken_<input> (the node) = the sum of its outcomes
@@ -260,8 +278,9 @@ class PlantSession:
         if verdict is Verdict.REFUSED:
             reason, text = self.arbiter.last_reason, f"wrench stamped {ns_to_seconds(stamp)} s at step {k}"
             if reason == "conflict":
-                self._warn("wrench conflict", f"{text}: a second, different wrench for a stamp already applied "
-                                              "(evidence of a second source; refused)", "error")
+                self._warn("wrench conflict", f"{text}: a second, different wrench for a stamp already taken "
+                                              "(a second source of /rvd/wrench_cmd; refused)", "error")
+                self._second_source(stamp)
             else:
                 self._warn(f"wrench {reason}", f"wrench refused ({reason}): {text}")
             return False, False
@@ -271,6 +290,7 @@ class PlantSession:
         if started:
             self._start_running()
         self._t_command_ns, self.last_answered_step = t_recv_ns, k
+        self.provenance.decided(k, self._wrench_publishers())
         if verdict is Verdict.APPLY:
             self.advance(self.arbiter.wrench(k))
             return started, True
@@ -280,9 +300,9 @@ class PlantSession:
         return started, False
 
     def take_controller_status(self, data) -> None:
-        """The controller's step status (h and compute time of a stamp) or its counters status."""
+        """A controller's step status (h and compute time of a stamp) or its counters status."""
         try:
-            stamp, values = decode_diagnostic_values(data)
+            stamp, name, values = decode_diagnostic(data)
         except WireError as exc:
             self.run.status_refusals.count(exc.reason)
             self._warn(f"status {exc.reason}", f"controller status refused: {exc}")
@@ -290,20 +310,47 @@ class PlantSession:
         if "h" not in values:
             self.counters["controller_counter_statuses"] += 1
             self.peers["controller"] = dict(values)
+            self.provenance.counters(name, values, self.k, self.k * self.T_ns / 1e9, self._running())
             return
         reason = self.run.take_status(stamp, values)
+        if reason is None:
+            self.provenance.step_status(stamp, name)
         if reason in ("bad_value", "conflict"):
             self._warn(f"status {reason}", f"controller status of t = {ns_to_seconds(stamp)} s refused ({reason}): "
                                            f"h = {values['h']!r}")
 
     def take_estimator_status(self, data) -> None:
         try:
-            _, values = decode_diagnostic_values(data)
+            _, name, values = decode_diagnostic(data)
         except WireError as exc:
             self.run.status_refusals.count(exc.reason)
             return
         self.counters["estimator_statuses"] += 1
         self.peers["estimator"] = dict(values)
+        self.provenance.counters(name, values, self.k, self.k * self.T_ns / 1e9, self._running())
+
+    def transition(self, node: str, start: str, goal: str) -> None:
+        """A lifecycle transition event of a controller (its ``~/transition_event``)."""
+        self.provenance.transition(node, start, goal, self.k, self.k * self.T_ns / 1e9, self._running())
+
+    def _running(self) -> bool:
+        return self.phase is Phase.RUNNING
+
+    def controller_silent(self, quiet_s: float = 0.5) -> bool:
+        """No wrench taken for ``quiet_s`` of wall time, or steps ended without one: a restarted
+        controller is plausible (the graph guard's grace for two publishers of its name)."""
+        return (self.arbiter.watchdog.streak > 0 or not self._running()
+                or self._perf_ns() - self._t_command_ns > quiet_s * 1e9)
+
+    def _second_source(self, stamp: int) -> None:
+        """Two different wrenches for one stamp: a second source, an intrusion at once (D71)."""
+        policy = self.p.get("graph_guard.policy", "stop")
+        if policy == "off" or any(i.get("why", "").startswith("conflicting wrenches") for i in self.intrusions):
+            return
+        self.intruded({"topic": "/rvd/wrench_cmd", "node": "unknown (two sources)", "gid": "",
+                       "type": "geometry_msgs/msg/WrenchStamped", "t_s": self.k * self.T_ns / 1e9,
+                       "why": f"conflicting wrenches for the stamp t = {ns_to_seconds(stamp)} s: two sources",
+                       "looks_before": 0}, policy)
 
     # --- the running loop's timers --------------------------------------------------------------
     def lockstep_tick(self) -> str | None:
@@ -381,7 +428,18 @@ class PlantSession:
         return self.t_run is not None
 
     def exit_code(self) -> int:
-        return exitcodes.INTRUDED if self.code == exitcodes.OK and self.intrusions else self.code
+        if self.code != exitcodes.OK:
+            return self.code
+        if self.intrusions:
+            return exitcodes.INTRUDED
+        return exitcodes.ALTERED if self.altered() else exitcodes.OK
+
+    def commanders(self):
+        return self.provenance.commanders(self.k, self.arbiter.received[:self.k].astype(bool))
+
+    def altered(self) -> list[str]:
+        """Why the run is no plain success (hand-overs, state-changing calls while it ran), or []."""
+        return self.provenance.altered(self.commanders()[0])
 
     # --- status, progress, summary, results -------------------------------------------------------
     def refused_total(self) -> int:
@@ -393,16 +451,20 @@ class PlantSession:
         values = {"mode": self.mode, "phase": self.phase.value, "step": self.k, "t_s": self.k * self.T_ns / 1e9}
         if self.phase is Phase.DISCOVERY:
             values["waiting_for"] = "; ".join(waiting)
+        if self.phases.over:
+            values["end_reason"] = self.end_reason
         values.update(self.arbiter.values())
         values.update(self.counters)
         values.update(self.run.status_refusals.values("refused_status_"))
         values.update(guard_values)
+        values.update(self.provenance.status_values(self.k, self.arbiter.received[:self.k].astype(bool)))
         values.update(node_values)
         if self.mode == "realtime":
             values.update(self.stats.values(self._perf_ns()))
         if self.intrusions:
             i = self.intrusions[0]
-            return ERROR, f"intruded: {i['node']} (gid {i['gid'][:16]}…) publishes {i['topic']}: {i['why']}", values
+            gid = f" (gid {i['gid'][:16]}…)" if i.get("gid") else ""
+            return ERROR, f"intruded: {i['node']}{gid} on {i['topic']}: {i['why']}", values
         if self.run.diverged:
             return ERROR, f"diverged: {self.run.diverged}", values
         if wd.active:
@@ -447,6 +509,7 @@ class PlantSession:
         counts itself, e.g. ``taken_<input>`` and ``callback_errors``)."""
         wall = (self.t_end or self._clock()) - self.t_run if self.t_run else float("nan")
         out = self.run.results()
+        out.update(self.provenance.results(self.k, self.arbiter.received[:self.k].astype(bool)))
         out.update(overruns=self.stats.overruns, jitter_rms_s=self.stats.jitter_rms_s,
                    jitter_max_s=self.stats.jitter_max_s, tick_compute_max_s=self.stats.compute_max_s,
                    mode=self.mode, speed_factor=self.speed_factor, lockstep_timeout_s=self.timeout_ns / 1e9,

@@ -160,7 +160,7 @@ def main(argv=None) -> int:
 
 def _main(argv) -> int:
     from rvd.sim.metrics import format_table
-    from rvd.system.launcher import RunError, Workspace, run, summary_lines
+    from rvd.system.launcher import RunError, Workspace, flown_by, run, summary_lines
 
     log = lambda s: print(s, file=sys.stderr, flush=True)  # noqa: E731
     try:
@@ -204,7 +204,7 @@ def _main(argv) -> int:
         log(f"demo.sh: the run ended at step 0 ({outcome.results.get('end_reason', '?')}); results in "
             f"{outcome.results_path}; exit {code} ({exitcodes.NAMES[code]})")
         return code
-    print(format_table({outcome.label: outcome.metrics}))
+    print(format_table({flown_by(outcome.results, outcome.label): outcome.metrics}))
     for line in summary_lines(outcome):
         log(f"[rvd] {line}")
     from rvd.base.output import write_json

@@ -388,6 +388,11 @@ class RunOutcome:
         return json.loads(text) if isinstance(text, str) else []
 
     @property
+    def altered(self) -> list:
+        text = (self.results or {}).get("altered_json", "[]")
+        return json.loads(str(text)) if text is not None else []
+
+    @property
     def diverged(self) -> str:
         return str((self.results or {}).get("diverged", "") or "")
 
@@ -403,6 +408,10 @@ class RunOutcome:
             return exitcodes.DIVERGED
         if str(self.results.get("end_reason", "")) in ("no controller", "controller lost"):
             return exitcodes.NO_CONTROLLER
+        if any(c != 0 for n, c in self.exit_codes.items() if n != "plant_sim"):
+            return exitcodes.FAILURE
+        if self.altered:
+            return exitcodes.ALTERED
         if any(c != 0 for c in self.exit_codes.values()):
             return exitcodes.FAILURE
         return exitcodes.OK
@@ -518,7 +527,8 @@ def run(desc: RunDescription, *, out_dir: Path | None = None, domain_id: int | d
             time.sleep(0.05)
         else:
             code = plant.returncode
-            if code not in (exitcodes.OK, exitcodes.DIVERGED, exitcodes.INTRUDED, exitcodes.NO_CONTROLLER):
+            if code not in (exitcodes.OK, exitcodes.DIVERGED, exitcodes.INTRUDED, exitcodes.NO_CONTROLLER,
+                            exitcodes.ALTERED):
                 failure = RunError(f"plant_sim exited with code {code} ({exitcodes.NAMES.get(code, 'crashed')})",
                                    code if code == exitcodes.USAGE else exitcodes.FAILURE)
     except KeyboardInterrupt:
@@ -585,6 +595,22 @@ def _remove_empty(d: Path) -> None:
         pass
 
 
+#: The plant's counters the summary shows when they are not zero (every refusal and taken count is too).
+PLANT_COUNTERS = ("timeouts", "retransmissions", "handshake_publishes", "late_commands", "late_taken_commands",
+                  "clipped_commands", "repeated_commands", "commands_outside_run", "watchdog_trips",
+                  "watchdog_steps", "watchdog_releases", "statuses_repeated", "other_source_statuses",
+                  "warnings_suppressed", "callback_errors")
+
+
+def flown_by(results: dict | None, label: str) -> str:
+    """The metrics' column header: the run's label, or each controller that flew it with its share."""
+    flown = [c for c in json.loads(str((results or {}).get("controllers_json", "[]")))
+             if c["steps"] and c["node"].startswith("/")]
+    if len(flown) <= 1:
+        return label
+    return " + ".join(f"{c['node']} {100 * c['share']:.0f} %" for c in flown)
+
+
 def summary_lines(outcome: RunOutcome) -> list[str]:
     """The counters and speed of a run, for the console (what the user must know, not only in logs)."""
     r = outcome.results
@@ -596,17 +622,23 @@ def summary_lines(outcome: RunOutcome) -> list[str]:
     lines = [f"{r['mode']}: {r['steps']} steps ({sim:g} s simulated) in {wall:.2f} s wall{speed}; "
              f"timeouts {r['timeouts']}, retransmissions {r.get('retransmissions', 0)}, watchdog "
              f"{r.get('watchdog_trips', 0)} trips ({r.get('watchdog_steps', 0)} zero-wrench steps)"]
-    refused = {k[len("refused_commands_"):]: int(v) for k, v in r.items()
-               if k.startswith("refused_commands_") and k != "refused_commands_total" and int(v)}
-    status = {k[len("refused_status_"):]: int(v) for k, v in r.items()
-              if k.startswith("refused_status_") and k != "refused_status_total" and int(v)}
-    if refused or status:
-        lines.append("plant refused: " + ", ".join([f"wrench {k} {v}" for k, v in sorted(refused.items())]
-                                                  + [f"status {k} {v}" for k, v in sorted(status.items())]))
-    for role, values in json.loads(str(r.get("peers_json", "{}"))).items():
-        counts = {k: v for k, v in values.items() if k != "refused_total" and v not in ("0", "0.0", "")}
+    counted = {k: int(r[k]) for k in PLANT_COUNTERS if k in r and int(r[k])}
+    counted.update({k: int(v) for k, v in r.items() if k.startswith(("refused_commands_", "refused_status_", "taken_"))
+                    and not k.endswith("_total") and int(v)})
+    if counted:
+        lines.append("plant counted: " + ", ".join(f"{k} {v}" for k, v in counted.items()))
+    by_node = json.loads(str(r.get("peers_by_node_json", "{}")))
+    for node, values in by_node.items():
+        counts = {k: v for k, v in values.items() if k != "refused_total" and v not in ("0", "0.0", "", "-1.0")}
         if counts:
-            lines.append(f"{role} counted: " + ", ".join(f"{k} {v}" for k, v in sorted(counts.items())))
+            lines.append(f"{node} counted: " + ", ".join(f"{k} {v}" for k, v in sorted(counts.items())))
+    flown = [c for c in json.loads(str(r.get("controllers_json", "[]"))) if c["steps"]]
+    if flown:
+        lines.append("commanded by: " + ", ".join(
+            f"{c['node']} {c['steps']} steps ({100 * c['share']:.0f} %"
+            + (f", steps {c['first_step']}-{c['last_step']})" if "first_step" in c else ")") for c in flown))
+    for why in outcome.altered:
+        lines.append(f"NOT A PLAIN SUCCESS: {why}")
     if r["mode"] == "realtime" and "jitter_rms_s" in r:
         lines.append(f"timer period jitter rms {r['jitter_rms_s'] * 1e3:.2f} ms, max {r['jitter_max_s'] * 1e3:.2f} ms; "
                      f"overruns {r['overruns']}, late {r['late_commands']}")
@@ -615,7 +647,7 @@ def summary_lines(outcome: RunOutcome) -> list[str]:
         lines.append(f"cycle (state published -> wrench back) median {np.median(cyc):.2f} ms, "
                      f"p99 {np.percentile(cyc, 99):.2f} ms")
     for i in outcome.intrusions:
-        lines.append(f"INTRUDED: node {i['node']!r} published {i['topic']} (named at t = {i['t_s']:g} s)")
+        lines.append(f"INTRUDED: {i['node']} on {i['topic']}: {i['why']} (named at t = {i['t_s']:g} s)")
     if outcome.diverged:
         lines.append(f"DIVERGED at t = {r['diverged_at_s']:g} s: {outcome.diverged}")
     if not r["complete"] and not outcome.interrupted:

@@ -201,6 +201,13 @@ def decode_clock(data) -> int:
 
 def decode_diagnostic_values(data) -> tuple[int, dict]:
     """(stamp [ns], {key: value}) of the first DiagnosticStatus of a CDR DiagnosticArray."""
+    stamp, _, values = decode_diagnostic(data)
+    return stamp, values
+
+
+def decode_diagnostic(data) -> tuple[int, str, dict]:
+    """(stamp [ns], name, {key: value}) of the first DiagnosticStatus of a CDR DiagnosticArray
+    (name: the status's ``name``, the node that sent it by the interface's convention)."""
     t = "diagnostic_msgs/msg/DiagnosticArray"
     stamp, _, off, e = _read_header(data, t)
     off = _align(off, 4)
@@ -209,10 +216,11 @@ def decode_diagnostic_values(data) -> tuple[int, dict]:
     if count > _MAX_STATUSES:
         raise WireError("malformed", f"{t}: {count} statuses")
     if count < 1:
-        return stamp, {}
+        return stamp, "", {}
     _unpack("B", data, off, t)                 # level (octet)
     off += 1
-    for _ in range(3):                         # name, message, hardware_id
+    name, off = _read_string(data, off, e, t)
+    for _ in range(2):                         # message, hardware_id
         _, off = _read_string(data, off, e, t)
     off = _align(off, 4)
     (nv,) = _unpack(e + "I", data, off, t)
@@ -224,4 +232,4 @@ def decode_diagnostic_values(data) -> tuple[int, dict]:
         key, off = _read_string(data, off, e, t)
         val, off = _read_string(data, off, e, t)
         values[key] = val
-    return stamp, values
+    return stamp, name, values

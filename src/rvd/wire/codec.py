@@ -21,6 +21,7 @@ from rvd.wire.cdr import (  # noqa: F401
     WireError,
     WrenchWriter,
     decode_clock,
+    decode_diagnostic,
     decode_diagnostic_values,
     decode_odometry,
     decode_wrench,

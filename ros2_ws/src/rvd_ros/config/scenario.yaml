@@ -135,6 +135,7 @@ plant_sim:
       - bag_recorder
       scene:
       - scene_publisher
+      rig: []
 state_estimator:
   ros__parameters:
     use_sim_time: true
@@ -176,6 +177,7 @@ state_estimator:
       - bag_recorder
       scene:
       - scene_publisher
+      rig: []
 adaptive_controller:
   ros__parameters:
     use_sim_time: true
@@ -202,6 +204,7 @@ adaptive_controller:
       - bag_recorder
       scene:
       - scene_publisher
+      rig: []
 bag_recorder:
   ros__parameters:
     use_sim_time: true
@@ -212,7 +215,7 @@ bag_recorder:
     - /rvd/relative/estimate
     - /rvd/wrench_cmd
     - /rvd/controller/status
-    topic_regex: ^/rvd/
+    topic_regex: ^/rvd/|/transition_event$
     output_dir: runs
     bag_name: ''
     compression: zstd
@@ -239,6 +242,7 @@ bag_recorder:
       - bag_recorder
       scene:
       - scene_publisher
+      rig: []
 scene_publisher:
   ros__parameters:
     period_s: 0.5
@@ -272,6 +276,7 @@ scene_publisher:
       - bag_recorder
       scene:
       - scene_publisher
+      rig: []
 live_view:
   ros__parameters:
     port: 8765
@@ -302,3 +307,4 @@ live_view:
       - bag_recorder
       scene:
       - scene_publisher
+      rig: []

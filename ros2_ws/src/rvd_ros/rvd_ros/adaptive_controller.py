@@ -114,6 +114,9 @@ class AdaptiveController(LifecycleNode):
                     Odometry, ESTIMATE_TOPIC, guarded(self, self._on_estimate, 'estimate'),
                     copy.copy(LOOP_QOS), raw=True,
                     qos_overriding_options=QoSOverridingOptions.with_default_policies()),
+                # anyone's wrenches: an incoming controller answers no step already decided
+                self.create_subscription(WrenchStamped, WRENCH_TOPIC, self.s.heard_wrench,
+                                         LOOP_QOS, raw=True),
             ]
             self._pub_status = self.create_lifecycle_publisher(
                 DiagnosticArray, STATUS_TOPIC, LOOP_QOS)
@@ -127,29 +130,39 @@ class AdaptiveController(LifecycleNode):
         self.get_logger().info(
             f'configured: controller {self.s.ctrl.variant}, gains ({self.cfg.controller.gains}), '
             f'{self.cfg.network.nodes} RBF nodes')
+        self._called('configure', 'inactive')
         return super().on_configure(state)
 
     def on_activate(self, state) -> TransitionCallbackReturn:
         self.s.forget_run()
         ret = super().on_activate(state)  # enables the lifecycle publishers
-        self.get_logger().info('active: answering estimates')
+        self._called('activate', 'active')
         latest, self._inactive_latest = self._inactive_latest, None
-        if latest is not None:
+        if latest is not None and self.s.answerable_on_activation(latest):
             self.s.replayed()
             self._on_estimate(latest)  # the estimate the plant may be waiting for now
         return ret
 
     def on_deactivate(self, state) -> TransitionCallbackReturn:
-        self.get_logger().info('inactive: publishing nothing')
+        self._called('deactivate', 'inactive')
         return super().on_deactivate(state)
 
     def on_cleanup(self, state) -> TransitionCallbackReturn:
         self._destroy_entities()
+        self._called('cleanup', 'unconfigured')
         return super().on_cleanup(state)
 
     def on_shutdown(self, state) -> TransitionCallbackReturn:
         self._destroy_entities()
+        self._called('shutdown', 'finalized')
         return TransitionCallbackReturn.SUCCESS
+
+    def _called(self, what: str, state: str) -> None:
+        """A state-changing call taken: a WARN with its time, and the counters status at once (the
+        plant and the bag record it)."""
+        rec = self.s.call(what, self._now_ns(), state)
+        self.get_logger().warning(f'{what} at t = {rec["t_s"]:g} s: {state} (state-changing call)')
+        self._publish_counters(force=True)
 
     def _destroy_entities(self) -> None:
         for s in self._subs:
@@ -181,7 +194,7 @@ class AdaptiveController(LifecycleNode):
     def _on_reset(self, request, response):
         """~/reset: a new run of the plant follows: the adaptive law starts afresh."""
         self.s.reset()
-        self.get_logger().info('reset: adaptive state cleared, ready for a new run')
+        self._called('~/reset', 'the adaptive law afresh')
         response.success, response.message = True, 'reset'
         return response
 

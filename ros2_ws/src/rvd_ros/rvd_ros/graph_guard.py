@@ -18,7 +18,11 @@ During discovery the graph may know an endpoint before the name of its node
 intruder of unknown name if it stays unknown for ``UNKNOWN_GRACE_S`` (a bare DDS participant
 publishing on a ROS topic has no ROS node name at all). A second publisher of an allowed node
 name is an impostor once both have been there ``DUPLICATE_GRACE_S`` (a node killed and started
-again is in the graph twice until its old participant's lease ends).
+again is in the graph twice until its old participant's lease ends), on the command topic at
+once unless the plant says its controller had fallen silent (a restart). Services are part of the
+guard: a node outside the run's roles and its rig (``graph_guard.rig``) that holds a client of a
+state-changing service of a node of the run (``rvd.params.nodes.STATE_SERVICES``) is an intruder
+too (``get_client_names_and_types_by_node``; the request of a call names no caller in rclpy).
 """
 
 from __future__ import annotations
@@ -26,15 +30,19 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 
-from rvd.params.nodes import ROLE_TOPICS
-from rvd.wire.names import TOPIC_TYPES
+from rvd.params.nodes import ROLE_TOPICS, STATE_SERVICES
+from rvd.wire.names import TOPIC_TYPES, WRENCH_TOPIC
 
 _TOPIC_ROLE = {topic: role for role, topics in ROLE_TOPICS.items() for topic in topics}
 _UNKNOWN = "_NODE_NAME_UNKNOWN_"
 UNKNOWN_GRACE_S = 5.0  # a loaded machine can take seconds to tell a new node's name
-#: Two publishers of one node name are an impostor only if both last longer than a killed process
-#: stays in the graph (the participant lease of config/fastdds_discovery.xml, 4 s, and a margin).
+#: Two publishers of one node name on a loop topic are an impostor only if both last longer than
+#: a killed process stays in the graph (the participant lease of config/fastdds_discovery.xml, 4 s,
+#: and a margin) ...
 DUPLICATE_GRACE_S = 6.0
+#: ... except on the command topic, watched by the plant: there a second publisher of the
+#: controller's name is an impostor at once, unless the plant says a restart is plausible (its
+#: controller fell silent before the second one appeared: D71).
 
 
 @dataclass(frozen=True)
@@ -62,7 +70,8 @@ class Intrusion:
         }
 
     def text(self) -> str:
-        return f"{self.node} (gid {self.gid[:16]}…) publishes {self.topic}: {self.why}"
+        gid = f" (gid {self.gid[:16]}…)" if self.gid else ""
+        return f"{self.node}{gid} on {self.topic}: {self.why}"
 
 
 def _fqn(namespace: str, name: str) -> str:
@@ -77,11 +86,14 @@ def _matches(fqn: str, allowed: list[str]) -> bool:
 class GraphGuard:
     """Looks at the publishers of every loop topic; reports those outside the roles (once each)."""
 
-    def __init__(self, node, values: dict, on_intrusion=None, time_s=None):
+    def __init__(self, node, values: dict, on_intrusion=None, time_s=None, restart_plausible=None):
         self.node = node
         self._time_s = time_s or (lambda: node.get_clock().now().nanoseconds / 1e9)
+        self._restart_plausible = restart_plausible  # the plant's: its controller fell silent
         self.policy = values["graph_guard.policy"]
         self.roles = {role: list(values[f"graph_guard.{role}"]) for role in ROLE_TOPICS}
+        self.rig = list(values.get("graph_guard.rig", []))
+        self.publishers: dict[str, list[str]] = {}  # topic -> its publishers' nodes, last look
         self.intrusions: list[Intrusion] = []
         self._seen: set[tuple[str, str]] = set()
         self._looks = 0  # looks done
@@ -150,12 +162,14 @@ class GraphGuard:
                     why = f"not a {role} of this run ({', '.join(allowed)})"
                 elif per_node[fqn] > 1:
                     first = self._duplicate_since.setdefault(gid, wall)
-                    if wall - first < DUPLICATE_GRACE_S:
+                    quick = topic == WRENCH_TOPIC and self._restart_plausible is not None
+                    if quick and not self._restart_plausible():
+                        why = f"a second publisher of {fqn}, the first answering (an impostor)"
+                    elif wall - first < DUPLICATE_GRACE_S:
                         continue  # maybe a restarted node whose old self has not left yet
-                    why = (
-                        f"a second publisher of node {fqn} for {DUPLICATE_GRACE_S:g} s "
-                        "(two nodes of one name)"
-                    )
+                    else:
+                        why = (f"a second publisher of node {fqn} for {DUPLICATE_GRACE_S:g} s "
+                               "(two nodes of one name)")
                 elif not allowed and len(per_node) > 1:
                     why = f"a second {role} (this run has one: {next(iter(per_node))})"
                 if why and (topic, gid) not in self._seen:
@@ -163,6 +177,8 @@ class GraphGuard:
                     new.append(
                         Intrusion(topic, fqn, gid, info.topic_type, now, why, look - first_look)
                     )
+            self.publishers[topic] = [_fqn(i.node_namespace, i.node_name) for i in infos]
+        new += self._service_clients(now)
         for i in new:
             self.intrusions.append(i)
             self.node.get_logger().error(
@@ -170,6 +186,31 @@ class GraphGuard:
             )
             if self._on_intrusion is not None:
                 self._on_intrusion(i)
+        return new
+
+    def _service_clients(self, now: float) -> list:
+        """Nodes outside the run's roles and its rig holding a client of a state-changing service
+        of a node of the run (``~/enable``, ``~/change_state``, ``~/reset``, ...)."""
+        ours = [n for names in self.roles.values() for n in names]
+        if not ours:
+            return []
+        wanted = {f'/{n.lstrip("/")}/{s}' for n in ours for s in STATE_SERVICES}
+        me = self.node.get_fully_qualified_name()
+        new = []
+        for name, namespace in self.node.get_node_names_and_namespaces():
+            fqn = _fqn(namespace, name)
+            if fqn == me or _matches(fqn, ours) or _matches(fqn, self.rig):
+                continue
+            try:
+                clients = self.node.get_client_names_and_types_by_node(name, namespace)
+            except Exception:  # noqa: BLE001 - the node left between the two graph queries
+                continue
+            for service, types in clients:
+                if service in wanted and (service, fqn) not in self._seen:
+                    self._seen.add((service, fqn))
+                    why = (f"holds a client of {service}, a state-changing service of the run "
+                           "(not a node of the run or of its rig: graph_guard.rig)")
+                    new.append(Intrusion(service, fqn, "", ",".join(types), now, why, 0))
         return new
 
     def status_values(self) -> dict:

@@ -22,6 +22,7 @@ import time
 
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import WrenchStamped
+from lifecycle_msgs.msg import TransitionEvent
 from nav_msgs.msg import Odometry
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
@@ -68,7 +69,7 @@ class PlantSim(Node):
         self.cfg, p = read_parameters(self, PLANT_PARAMETERS)
         self.exit_code = None
         self.p = p
-        self.s = PlantSession(self.cfg, p, _Log(self))
+        self.s = PlantSession(self.cfg, p, _Log(self), wrench_publishers=self._wrench_publishers)
         self.extra_subscribers = p['wait_for_subscribers']  # recorders: see _waiting_for
         self._t_status = 0.0
         self._watchdog_reported = False
@@ -77,7 +78,10 @@ class PlantSim(Node):
         self._pub_truth = self.create_publisher(Odometry, TRUTH_TOPIC, LOOP_QOS)
         self._pub_status = self.create_publisher(DiagnosticArray, PLANT_STATUS_TOPIC, LOOP_QOS)
         self.guard = GraphGuard(self, p, self._on_intrusion,
-                                time_s=lambda: self.s.k * self.s.T_ns / 1e9)
+                                time_s=lambda: self.s.k * self.s.T_ns / 1e9,
+                                restart_plausible=self.s.controller_silent)
+        self._transitions = {}  # controller -> its ~/transition_event subscription
+        self._watch_transitions(self.guard.roles['controller'])
         self._sub_wrench = self.create_subscription(
             WrenchStamped, WRENCH_TOPIC, guarded(self, self._on_wrench, 'wrench'), LOOP_QOS,
             raw=True)
@@ -95,6 +99,10 @@ class PlantSim(Node):
         self._ending = False
         self.get_logger().info(
             f'{self.s.mode}: {self.s.K} steps of {self.s.T} s; waiting for the controller')
+
+    def _wrench_publishers(self) -> list[str]:
+        """The nodes publishing the command topic at the guard's last look."""
+        return self.guard.publishers.get(WRENCH_TOPIC, [])
 
     # --- publishing -----------------------------------------------------------------------
     def _publish_step(self, new: bool = True) -> None:
@@ -118,6 +126,7 @@ class PlantSim(Node):
                 or now - self._t_status >= self.p['status_period_s']):
             return
         self._t_status, self._watchdog_reported = now, active
+        self._watch_transitions(self.guard.roles['controller'])  # one adopted since
         waiting = self._waiting_for() if self.s.phase is Phase.DISCOVERY else []
         level, text, values = self.s.status(waiting, self.guard.status_values(),
                                             self._node_values())
@@ -176,8 +185,18 @@ class PlantSim(Node):
         if self.s.phases.over:
             self._end()
 
+    def _watch_transitions(self, names) -> None:
+        """Each controller's lifecycle transitions, for the record of the run (provenance)."""
+        for name in names:
+            if name not in self._transitions:
+                def seen(m, n=name):
+                    self.s.transition(n, m.start_state.label, m.goal_state.label)
+                self._transitions[name] = self.create_subscription(
+                    TransitionEvent, f'/{name.lstrip("/")}/transition_event', seen, 10)
+
     def _start_running(self) -> None:
         self.guard.adopt_controller()  # external: the one that answered the handshake
+        self._watch_transitions(self.guard.roles['controller'])
         self._startup_timer.cancel()
         self._publish_status(force=True)  # the loop's phase, at once (live_view waits for it)
         tick = self._on_lockstep_timer if self.s.mode == 'lockstep' else self._on_tick
@@ -185,11 +204,16 @@ class PlantSim(Node):
 
     # --- the loop -------------------------------------------------------------------------
     def _on_wrench(self, data) -> None:
+        intruded = len(self.s.intrusions)
         started, advanced = self.s.take_wrench(data, time.perf_counter_ns())
         if started:
             self._start_running()
         if advanced:
             self._after_step()
+        elif len(self.s.intrusions) > intruded:  # two sources of one stamp: named at once
+            self._publish_status(force=True)
+            if self.s.phases.over:
+                self._end()
 
     def _on_lockstep_timer(self) -> None:
         action = self.s.lockstep_tick()

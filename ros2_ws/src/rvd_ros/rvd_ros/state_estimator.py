@@ -82,6 +82,7 @@ class StateEstimator(Node):
         self._released: list[bytes] = []  # what the last truth stamp released
         self.refusals = Refusals()
         self.received = self.repeats = self.published = 0
+        self.state_calls: list[str] = []
         self._pub_status = self.create_publisher(DiagnosticArray, ESTIMATOR_STATUS_TOPIC, LOOP_QOS)
         self.guard = GraphGuard(self, p, lambda _i: self._publish_status())
         self.create_subscription(
@@ -151,7 +152,11 @@ class StateEstimator(Node):
         """~/reset: a new run of the plant follows (the model restarts with its seed)."""
         self.model.reset()
         self._last_stamp, self._last_bytes, self._released = -1, b'', []
-        self.get_logger().info('reset: ready for a new run')
+        t_s = self.get_clock().now().nanoseconds / 1e9
+        self.state_calls.append(f'~/reset at t = {t_s:g} s')
+        self.get_logger().warning(
+            f'~/reset at t = {t_s:g} s: the error model from its seed (state-changing call)')
+        self._publish_status()
         response.success, response.message = True, 'reset'
         return response
 
@@ -166,6 +171,8 @@ class StateEstimator(Node):
             'error_model': self.active,
         }
         out.update(self.refusals.values('refused_truth_'))
+        out.update(state_calls=len(self.state_calls),
+                   last_state_call=self.state_calls[-1] if self.state_calls else '')
         out.update(self.guard.status_values())
         out['callback_errors'] = callback_errors(self)
         return out

@@ -1,0 +1,70 @@
+"""Who commanded each step (rvd.sim.provenance), ROS-free: the evidence and the record it gives.
+
+The DDS side (a real hand-over, a real impostor, real service callers) is in test_ros_swap and
+test_ros_authority; here each rule of the record is checked on its own, including the cases where
+it cannot tell (unknown) and where nobody commanded (no wrench taken).
+"""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+
+from rvd.sim.provenance import FROM_GRAPH, FROM_STATUS, NOBODY, UNKNOWN, UNKNOWN_NODE, Provenance
+
+T_NS = 100_000_000
+
+
+def test_step_status_names_the_commander_and_a_change_is_a_handover():
+    p = Provenance(10, T_NS)
+    for k in range(10):
+        p.step_status(k * T_NS, "a" if k < 6 else "/b")
+    by, src = p.commanders(10, np.ones(10, bool))
+    assert list(by) == [0] * 6 + [1] * 4 and set(src) == {FROM_STATUS}
+    assert p.handovers(by) == [{"step": 6, "t_s": 0.6, "from": "/a", "to": "/b"}]
+    shares = p.shares(by)
+    assert [(s["node"], s["steps"], s["first_step"], s["last_step"]) for s in shares] == [
+        ("/a", 6, 0, 5), ("/b", 4, 6, 9)]
+    assert any("hand-over at step 6" in w for w in p.altered(by))
+
+
+def test_the_graph_is_second_evidence_and_several_publishers_are_unknown():
+    p = Provenance(4, T_NS)
+    p.decided(0, ["/pd"])                          # one publisher: it
+    p.decided(1, ["/pd", "/rogue"])                # two, nobody says it is active: cannot tell
+    p.counters("/pd", {"lifecycle_state": "active"}, 2, 0.2, True)
+    p.counters("/rogue", {"lifecycle_state": "inactive"}, 2, 0.2, True)
+    p.decided(2, ["/pd", "/rogue"])                # two, one active: the active one
+    applied = np.array([True, True, True, False])  # step 3: no wrench taken (watchdog)
+    by, src = p.commanders(4, applied)
+    assert list(by) == [0, UNKNOWN_NODE, 0, NOBODY]
+    assert list(src) == [FROM_GRAPH, UNKNOWN, FROM_GRAPH, UNKNOWN]
+    labels = {s["node"]: s["steps"] for s in p.shares(by)}
+    assert labels == {"/pd": 2, "unknown": 1, "none (no wrench taken)": 1}   # only commanders are indexed
+    assert sum(labels.values()) == 4
+    assert p.handovers(by) == [] and p.altered(by) == []
+
+
+def test_a_status_from_a_second_node_for_an_answered_stamp_is_counted_never_taken():
+    p = Provenance(3, T_NS)
+    p.step_status(T_NS, "/a")
+    p.step_status(T_NS, "/impostor")
+    p.step_status(T_NS + 1, "/a")                  # not a step's stamp: ignored
+    assert p.other_source_statuses == 1 and p.by_status[1] == 0
+
+
+def test_state_changing_calls_while_running_alter_the_run_and_start_up_does_not():
+    p = Provenance(5, T_NS)
+    p.counters("adaptive_controller", {"state_calls": "2", "last_state_call": "activate"}, 0, 0.0, False)
+    p.counters("adaptive_controller", {"state_calls": "2"}, 1, 0.1, True)      # none new
+    assert p.calls == []
+    p.counters("adaptive_controller", {"state_calls": "3", "last_state_call": "reset at t = 0.3 s"}, 3, 0.3, True)
+    p.transition("adaptive_controller", "active", "deactivating", 4, 0.4, True)
+    p.transition("adaptive_controller", "inactive", "activating", 0, 0.0, False)  # before the loop: not kept
+    by, _ = p.commanders(5, np.zeros(5, bool))
+    why = p.altered(by)
+    assert why == ["/adaptive_controller: reset at t = 0.3 s (step 3)",
+                   "/adaptive_controller: active -> deactivating (step 4)"]
+    r = p.results(5, np.zeros(5, bool))
+    assert json.loads(r["altered_json"]) == why
+    assert json.loads(r["peers_by_node_json"])["/adaptive_controller"]["state_calls"] == "3"
