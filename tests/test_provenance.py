@@ -68,3 +68,27 @@ def test_state_changing_calls_while_running_alter_the_run_and_start_up_does_not(
     r = p.results(5, np.zeros(5, bool))
     assert json.loads(r["altered_json"]) == why
     assert json.loads(r["peers_by_node_json"])["/adaptive_controller"]["state_calls"] == "3"
+
+
+def test_two_endpoints_of_one_name_tell_nothing_and_a_conflict_disputes_every_later_step():
+    p = Provenance(6, T_NS)
+    p.decided(0, ["/adaptive_controller"])
+    p.decided(1, ["/adaptive_controller", "/adaptive_controller"])    # an impostor of its name, or a restart
+    for k in range(6):
+        p.step_status(k * T_NS, "adaptive_controller")             # the statuses claim every step
+    p.dispute(3)                                                    # two different wrenches for step 3
+    p.dispute(4)                                                    # a later one changes nothing
+    by, src = p.commanders(6, np.ones(6, bool))
+    assert list(by[:3]) == [0, 0, 0] and list(by[3:]) == [UNKNOWN_NODE] * 3 and set(src[3:]) == {UNKNOWN}
+    assert p.by_graph[1] == -1
+    assert p.results(6, np.ones(6, bool))["disputed_from_step"] == 3
+
+
+def test_a_new_process_of_a_peers_name_is_a_restart_and_alters_the_run():
+    p = Provenance(5, T_NS)
+    p.counters("adaptive_controller", {"state_calls": "2", "instance": "bench:100"}, 1, 0.1, True)
+    p.counters("adaptive_controller", {"state_calls": "2", "instance": "bench:100"}, 2, 0.2, True)
+    assert p.calls == []
+    p.counters("adaptive_controller", {"state_calls": "2", "instance": "bench:200"}, 3, 0.3, True)
+    assert [c["last"] for c in p.calls] == ["restarted (process bench:200, was bench:100)"]
+    assert p.altered(p.commanders(5, np.zeros(5, bool))[0])

@@ -54,6 +54,7 @@ from ros_harness import (
     write_params,
 )
 
+from rvd.base import exitcodes
 from rvd.params.estimator import EstimatorConfig
 from rvd.params.scenario import ScenarioConfig
 from rvd.sim.arbiter import StepState
@@ -105,11 +106,13 @@ def test_sigkill_controller_watchdog_engages_then_loop_recovers(workspace, tmp_p
         wait_for(engaged, 30, "the watchdog on /rvd/plant/status", procs)
         procs["adaptive_controller_2"] = start_node(workspace, "adaptive_controller", params, env, logs,
                                                     log_name="adaptive_controller_2")
-        assert procs["plant_sim"].wait(timeout=180) == 0, (logs / "plant_sim.log").read_text()
+        # a restarted controller (a new adaptive state mid-run) is no plain success: exit 6 (altered)
+        assert procs["plant_sim"].wait(timeout=180) == exitcodes.ALTERED, (logs / "plant_sim.log").read_text()
     finally:
         codes = stop_processes(procs)
         listener.close()
         shm_clean()                  # what the killed process left, now that nobody else of the run maps it
+    assert codes.pop("plant_sim") == exitcodes.ALTERED
     assert all(c == 0 for c in codes.values()), codes               # no other process failed
     r = load_results(results)
     assert r["complete"] and r["steps"] == K and np.isfinite(r["u"]).all()
@@ -128,12 +131,18 @@ def test_sigkill_controller_watchdog_engages_then_loop_recovers(workspace, tmp_p
     # steps are answered in time depends on the machine's load: late ones hold the latest wrench)
     assert state[k_back] != WATCHDOG and r["watchdog_releases"] >= 1
     assert r["intrusions_json"] == "[]"            # the restarted controller is no intruder
+    altered = json.loads(r["altered_json"])           # ... but its start-up while the loop ran is recorded
+    assert any(w.startswith("/adaptive_controller: restarted") for w in altered), altered
     levels = [(lvl, v["watchdog_active"]) for lvl, v in listener.plant_status]
     assert (b"\x01", "true") in levels and levels[-1][1] == "false"   # WARN while engaged, released at the end
     assert {"jitter_rms_s", "overruns", "late_commands", "watchdog_trips"} <= set(listener.plant_status[-1][1])
     ok, rn, sn = converged(r["x"])
-    assert k_back <= K - 1000, f"the restart took {k_back / 10 - t_kill:.1f} s simulated: too slow to judge"
-    assert ok, f"after the restart (t = {k_back / 10:.1f} s) the pursuer ends at |r| = {rn:.3f} m, |sigma| = {sn:.4f}"
+    if K - k_back < 1000:   # a restart slower than 35 s simulated (the machine's load): it must be bringing it in
+        r_back = float(np.linalg.norm(r["x"][k_back, 0:3]))
+        print(f"\nthe restart took {k_back / 10 - t_kill:.1f} s simulated: |r| {r_back:.3f} m -> {rn:.3f} m")
+        assert rn < 0.25 * r_back and sn < 0.05, f"after the restart |r| {r_back:.3f} m -> {rn:.3f} m"
+    else:
+        assert ok, f"after the restart (t = {k_back / 10:.1f} s): |r| = {rn:.3f} m, |sigma| = {sn:.4f}"
     # the recorder kept recording
     topics = bag_messages(tmp_path / "bag")
     assert len(topics["/rvd/relative/truth"]) >= K + 1

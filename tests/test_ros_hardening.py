@@ -287,7 +287,12 @@ def test_rogue_publishers_are_flagged_within_a_second_and_stop_the_run(workspace
     assert out.exit_codes["plant_sim"] == exitcodes.INTRUDED and out.exit_code() == exitcodes.INTRUDED
     assert all(c == 0 for n, c in out.exit_codes.items() if n != "plant_sim"), out.exit_codes
     intrusions = json.loads(r["intrusions_json"])
-    assert intrusions and intrusions[0]["node"] == f"/rogue_{kind}", intrusions
+    if kind == "wrench" and intrusions and intrusions[0]["node"] == "unknown (two sources)":
+        # its wrench (stamp 0, another wrench than the controller's) may reach the plant before the
+        # graph shows it: two different wrenches for one stamp are named at once as a second source (D71)
+        assert intrusions[0]["why"].startswith("conflicting wrenches for the stamp t = 0"), intrusions
+    else:
+        assert intrusions and intrusions[0]["node"] == f"/rogue_{kind}", intrusions
     assert r["end_reason"] == "intrusion" and not r["complete"]
     assert "t" in seen, f"no plant status named the intrusion: {seen}"
     latency = seen["t"] - rogue["t"]

@@ -24,6 +24,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from rvd.base.instance import process_instance
 from rvd.base.keys import KeyTable, keys
 from rvd.base.refusals import Refusals
 from rvd.base.throttle import Throttle
@@ -82,6 +83,7 @@ COUNTERS_STATUS_KEYS = KeyTable("/rvd/controller/status, counters status", keys(
     ("callback_errors", "exceptions caught in a callback (a defect: the node goes on and logs it)"),
     ("intrusions", "publishers outside the run's description seen on loop topics"),
     ("lifecycle_state", "the lifecycle node's state (`active`, `inactive`, ...)"),
+    ("instance", "`host:pid` of the node's process (another one after a restart)"),
     ("state_calls", "state-changing calls taken (`~/enable`, `~/reset`, lifecycle transitions), start-up's included"),
     ("last_state_call", "the last of them: what, when (simulated time) and the state after it"),
     ("newest_answered_s", "the newest stamp answered on /rvd/wrench_cmd by any controller [s] (an incoming "
@@ -94,7 +96,7 @@ COUNTER_KEYS = tuple(k for k in (("answered", "repeated", "accepted", "taken_est
                                  + tuple(f"refused_target_{r}" for r in TARGET_REASONS)
                                  + ("rejected_targets", "saturated_steps", "saturated_fraction",
                                     "non_finite_outputs", "callback_errors", "intrusions", "lifecycle_state",
-                                    "state_calls", "last_state_call", "newest_answered_s")))
+                                    "instance", "state_calls", "last_state_call", "newest_answered_s")))
 assert not COUNTERS_STATUS_KEYS.undocumented(COUNTER_KEYS)
 
 
@@ -125,6 +127,7 @@ class ControllerSession:
         self._wrench = WrenchEncoder()
         self._last_wrench = b""
         self.calls: list[dict] = []                 # every state-changing call taken (D73)
+        self.instance = process_instance()
         self.newest_answered_ns = -1                # the newest stamp anyone answered on /rvd/wrench_cmd
 
     # --- runs ---------------------------------------------------------------------------------
@@ -292,7 +295,7 @@ class ControllerSession:
                "saturated_fraction": self.saturated_steps / self.answered if self.answered else 0.0,
                "non_finite_outputs": self.non_finite_outputs, "callback_errors": node_values["callback_errors"],
                "intrusions": node_values["intrusions"], "lifecycle_state": node_values["lifecycle_state"],
-               "state_calls": len(self.calls),
+               "instance": self.instance, "state_calls": len(self.calls),
                "last_state_call": (f"{self.calls[-1]['call']} at t = {self.calls[-1]['t_s']:g} s -> "
                                    f"{self.calls[-1]['state']}") if self.calls else "",
                "newest_answered_s": self.newest_answered_ns / 1e9 if self.newest_answered_ns >= 0 else -1.0}

@@ -31,6 +31,7 @@ ESTIMATOR_STATUS_KEYS = KeyTable("/rvd/estimator/status", keys(
      ("malformed", "oversized", "unsupported_encoding", "wrong_frame", "non_finite", "not_a_rotation",
       "conflict", "backwards", "future")),
     ("refused_truth_total", "truths refused, all reasons"),
+    ("instance", "`host:pid` of the node's process (another one after a restart)"),
     ("state_calls", "`~/reset` calls taken"),
     ("last_state_call", "the last of them, with its time (simulated)"),
     ("intrusions", "publishers outside the run's description seen on loop topics"),

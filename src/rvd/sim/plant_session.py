@@ -129,6 +129,8 @@ RESULTS_KEYS = KeyTable("plant_results.npz", keys(
     ("peers_by_node_json", "every counter each controller and the estimator last reported, by node"),
     ("altered_json", "why the run is no plain success (exit 6): hand-overs, calls, transitions; [] if none"),
     ("other_source_statuses", "a second node's step status for a stamp another had answered"),
+    ("disputed_from_step", "the first step two different wrenches answered (a second source): from it on no "
+                           "step is credited to anyone (-1: none)"),
 ) + ARBITER_KEYS + _SESSION_COUNTERS + _REFUSED_STATUS + _NODE_KEYS)
 
 
@@ -343,13 +345,17 @@ class PlantSession:
                 or self._perf_ns() - self._t_command_ns > quiet_s * 1e9)
 
     def _second_source(self, stamp: int) -> None:
-        """Two different wrenches for one stamp: a second source, an intrusion at once (D71)."""
+        """Two different wrenches for one stamp: a second source, an intrusion at once (D71); from
+        that step on no step status can say who commanded (D70)."""
+        self.provenance.dispute(stamp // self.T_ns)
         policy = self.p.get("graph_guard.policy", "stop")
         if policy == "off" or any(i.get("why", "").startswith("conflicting wrenches") for i in self.intrusions):
             return
+        shown = ", ".join(self._wrench_publishers()) or "no publisher yet"
         self.intruded({"topic": "/rvd/wrench_cmd", "node": "unknown (two sources)", "gid": "",
                        "type": "geometry_msgs/msg/WrenchStamped", "t_s": self.k * self.T_ns / 1e9,
-                       "why": f"conflicting wrenches for the stamp t = {ns_to_seconds(stamp)} s: two sources",
+                       "why": f"conflicting wrenches for the stamp t = {ns_to_seconds(stamp)} s: two sources "
+                              f"(the graph's last look shows {shown})",
                        "looks_before": 0}, policy)
 
     # --- the running loop's timers --------------------------------------------------------------

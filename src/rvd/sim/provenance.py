@@ -8,12 +8,14 @@ says about itself (D70):
 * failing that (a controller that publishes no step status), the **graph**: the one node that
   publishes ``/rvd/wrench_cmd`` when the step was decided, or the one of them whose counters say
   it is active (a lifecycle publisher stays in the graph while inactive);
-* else ``unknown``.
+* else ``unknown``; and from the first step two different wrenches answered (a second source:
+  the step statuses and the graph may both be an impostor's), ``unknown`` for every step.
 
 A change of commander between two steps is a **hand-over** (step, time, from, to). Every
 state-changing call the controllers and the estimator report (their ``state_calls`` counters:
 ``~/enable``, ``~/reset``, lifecycle transitions) and every lifecycle transition event the plant
-hears while the loop runs is recorded with its step. A run with any of these is *altered*: it
+hears while the loop runs is recorded with its step, and so is a new process of a peer's name (its
+``instance``, ``host:pid``: a restart). A run with any of these is *altered*: it
 never ends with a plain success (exit code 6, rvd.base.exitcodes.ALTERED).
 """
 from __future__ import annotations
@@ -45,6 +47,7 @@ class Provenance:
         self.calls: list[dict] = []            # state-changing calls reported while the loop ran
         self.lifecycle: list[dict] = []        # transition events heard while the loop ran
         self.other_source_statuses = 0         # a second node's step status for a stamp
+        self.disputed_from = -1                # the first step two sources answered (-1: none)
 
     def index(self, name: str) -> int:
         """The node's index in :attr:`names`."""
@@ -66,19 +69,27 @@ class Provenance:
             self.other_source_statuses += 1
 
     def decided(self, k: int, publishers: list[str]) -> None:
-        """Step k was decided by a wrench taken while ``publishers`` published /rvd/wrench_cmd."""
+        """Step k was decided by a wrench taken while ``publishers`` (one entry per endpoint) published
+        /rvd/wrench_cmd: the one publisher, or the one of several distinct nodes whose counters say it
+        is active; two endpoints of one name (an impostor, or a restart not yet gone) tell nothing."""
         if not 0 <= k < self.K:
             return
-        names = sorted(set(publishers))
-        if len(names) > 1:
-            active = [n for n in names if self.peers.get(n, {}).get("lifecycle_state") == "active"]
-            names = active if len(active) == 1 else names
+        names = [fqn(n) for n in publishers]
+        if len(names) > 1 and len(set(names)) == len(names):
+            names = [n for n in names if self.peers.get(n, {}).get("lifecycle_state") == "active"]
         if len(names) == 1:
             self.by_graph[k] = self.index(names[0])
 
+    def dispute(self, k: int) -> None:
+        """Two different wrenches answered step k: from k on, nobody's evidence is enough."""
+        if 0 <= k and (self.disputed_from < 0 or k < self.disputed_from):
+            self.disputed_from = int(k)
+
     def counters(self, name: str, values: dict, k: int, t_s: float, running: bool) -> None:
-        """A peer's counters (a controller's, or the estimator's): its state-changing calls are noted."""
+        """A peer's counters (a controller's, or the estimator's): its state-changing calls, and a
+        new process of its name (``instance``: a restart, a new adaptive state), are noted."""
         name = fqn(name)
+        before = self.peers.get(name)
         self.peers[name] = dict(values)
         try:
             n = int(values.get("state_calls", 0))
@@ -86,7 +97,12 @@ class Provenance:
             return
         seen = self._calls_seen.get(name)
         self._calls_seen[name] = n
-        if running and seen is not None and n > seen:
+        if not running or before is None:
+            return
+        if values.get("instance", "") != before.get("instance", ""):
+            self.calls.append({"node": name, "calls": n, "last": f"restarted (process {values.get('instance', '?')}, "
+                               f"was {before.get('instance', '?')})", "step": int(k), "t_s": float(t_s)})
+        elif seen is not None and n > seen:
             self.calls.append({"node": name, "calls": n - seen, "last": str(values.get("last_state_call", "")),
                                "step": int(k), "t_s": float(t_s)})
 
@@ -103,6 +119,8 @@ class Provenance:
         status, graph = self.by_status[:n], self.by_graph[:n]
         by = np.where(status >= 0, status, np.where(graph >= 0, graph, UNKNOWN_NODE)).astype(np.int16)
         src = np.where(status >= 0, FROM_STATUS, np.where(graph >= 0, FROM_GRAPH, UNKNOWN)).astype(np.int8)
+        if self.disputed_from >= 0:
+            by[self.disputed_from:], src[self.disputed_from:] = UNKNOWN_NODE, UNKNOWN
         by[~applied], src[~applied] = NOBODY, UNKNOWN
         return by, src
 
@@ -151,4 +169,5 @@ class Provenance:
         return {"commanded_by": by, "commanded_by_source": src, "controllers_json": json.dumps(self.shares(by)),
                 "handovers_json": json.dumps(self.handovers(by)), "state_calls_json": json.dumps(self.calls),
                 "lifecycle_json": json.dumps(self.lifecycle), "peers_by_node_json": json.dumps(self.peers),
-                "altered_json": json.dumps(self.altered(by)), "other_source_statuses": self.other_source_statuses}
+                "altered_json": json.dumps(self.altered(by)), "other_source_statuses": self.other_source_statuses,
+                "disputed_from_step": self.disputed_from}

@@ -98,6 +98,7 @@ class GraphGuard:
         self._seen: set[tuple[str, str]] = set()
         self._looks = 0  # looks done
         self._first_look: dict[str, int] = {}  # gid -> the first look that showed it, named
+        self._node_first_look: dict[str, int] = {}  # node outside the run -> first look of it
         # gid -> wall time its node name was first unknown / it was first a second one of its name
         self._unknown_since: dict[str, float] = {}
         self._duplicate_since: dict[str, float] = {}
@@ -178,7 +179,7 @@ class GraphGuard:
                         Intrusion(topic, fqn, gid, info.topic_type, now, why, look - first_look)
                     )
             self.publishers[topic] = [_fqn(i.node_namespace, i.node_name) for i in infos]
-        new += self._service_clients(now)
+        new += self._service_clients(now, look)
         for i in new:
             self.intrusions.append(i)
             self.node.get_logger().error(
@@ -188,7 +189,7 @@ class GraphGuard:
                 self._on_intrusion(i)
         return new
 
-    def _service_clients(self, now: float) -> list:
+    def _service_clients(self, now: float, look: int) -> list:
         """Nodes outside the run's roles and its rig holding a client of a state-changing service
         of a node of the run (``~/enable``, ``~/change_state``, ``~/reset``, ...)."""
         ours = [n for names in self.roles.values() for n in names]
@@ -201,6 +202,7 @@ class GraphGuard:
             fqn = _fqn(namespace, name)
             if fqn == me or _matches(fqn, ours) or _matches(fqn, self.rig):
                 continue
+            first = self._node_first_look.setdefault(fqn, look)  # the node in the graph since
             try:
                 clients = self.node.get_client_names_and_types_by_node(name, namespace)
             except Exception:  # noqa: BLE001 - the node left between the two graph queries
@@ -210,7 +212,8 @@ class GraphGuard:
                     self._seen.add((service, fqn))
                     why = (f"holds a client of {service}, a state-changing service of the run "
                            "(not a node of the run or of its rig: graph_guard.rig)")
-                    new.append(Intrusion(service, fqn, "", ",".join(types), now, why, 0))
+                    new.append(Intrusion(service, fqn, "", ",".join(types), now, why,
+                                         look - first))
         return new
 
     def status_values(self) -> dict:

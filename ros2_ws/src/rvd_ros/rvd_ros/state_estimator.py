@@ -34,6 +34,7 @@ from nav_msgs.msg import Odometry
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos_overriding_options import QoSOverridingOptions
+from rvd.base.instance import process_instance
 from rvd.base.refusals import Refusals
 from rvd.params.nodes import ESTIMATOR_PARAMETERS, estimator_config
 from rvd.params.scenario import ConfigError
@@ -83,6 +84,7 @@ class StateEstimator(Node):
         self.refusals = Refusals()
         self.received = self.repeats = self.published = 0
         self.state_calls: list[str] = []
+        self.instance = process_instance()
         self._pub_status = self.create_publisher(DiagnosticArray, ESTIMATOR_STATUS_TOPIC, LOOP_QOS)
         self.guard = GraphGuard(self, p, lambda _i: self._publish_status())
         self.create_subscription(
@@ -171,7 +173,7 @@ class StateEstimator(Node):
             'error_model': self.active,
         }
         out.update(self.refusals.values('refused_truth_'))
-        out.update(state_calls=len(self.state_calls),
+        out.update(instance=self.instance, state_calls=len(self.state_calls),
                    last_state_call=self.state_calls[-1] if self.state_calls else '')
         out.update(self.guard.status_values())
         out['callback_errors'] = callback_errors(self)
