@@ -611,6 +611,16 @@ def flown_by(results: dict | None, label: str) -> str:
     return " + ".join(f"{c['node']} {100 * c['share']:.0f} %" for c in flown)
 
 
+def _count(key: str, value) -> bool:
+    """A peer's non-zero counter (not a state, a time or an identity: those are in the results)."""
+    if key == "refused_total" or key.endswith("_s"):
+        return False
+    try:
+        return float(value) != 0.0
+    except (TypeError, ValueError):
+        return False
+
+
 def summary_lines(outcome: RunOutcome) -> list[str]:
     """The counters and speed of a run, for the console (what the user must know, not only in logs)."""
     r = outcome.results
@@ -629,9 +639,10 @@ def summary_lines(outcome: RunOutcome) -> list[str]:
         lines.append("plant counted: " + ", ".join(f"{k} {v}" for k, v in counted.items()))
     by_node = json.loads(str(r.get("peers_by_node_json", "{}")))
     for node, values in by_node.items():
-        counts = {k: v for k, v in values.items() if k != "refused_total" and v not in ("0", "0.0", "", "-1.0")}
+        counts = {k: v for k, v in values.items() if _count(k, v)}
         if counts:
-            lines.append(f"{node} counted: " + ", ".join(f"{k} {v}" for k, v in sorted(counts.items())))
+            lines.append(f"{node} counted (its last status): "
+                         + ", ".join(f"{k} {v}" for k, v in sorted(counts.items())))
     flown = [c for c in json.loads(str(r.get("controllers_json", "[]"))) if c["steps"]]
     if flown:
         lines.append("commanded by: " + ", ".join(

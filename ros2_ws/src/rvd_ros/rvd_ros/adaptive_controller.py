@@ -78,9 +78,11 @@ class AdaptiveController(LifecycleNode):
         self.create_service(SetBool, '~/enable', self._on_enable)
         self.create_service(Trigger, '~/reset', self._on_reset)
         if p['auto_activate']:
+            self._starting = True  # its own start-up: logged as INFO, counted all the same
             if self.trigger_configure() != TransitionCallbackReturn.SUCCESS:
                 raise ConfigError(f'configure failed: {self._configure_error}')
             self.trigger_activate()
+            self._starting = False
         else:
             self.get_logger().info(
                 'unconfigured (auto_activate false): waiting for configure/activate '
@@ -161,7 +163,11 @@ class AdaptiveController(LifecycleNode):
         """A state-changing call taken: a WARN with its time, and the counters status at once (the
         plant and the bag record it)."""
         rec = self.s.call(what, self._now_ns(), state)
-        self.get_logger().warning(f'{what} at t = {rec["t_s"]:g} s: {state} (state-changing call)')
+        text = f'{what} at t = {rec["t_s"]:g} s: {state} (state-changing call)'
+        if getattr(self, '_starting', False):
+            self.get_logger().info(text)
+        else:
+            self.get_logger().warning(text)
         self._publish_counters(force=True)
 
     def _destroy_entities(self) -> None:
