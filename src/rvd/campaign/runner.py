@@ -25,6 +25,7 @@ from rvd.control.backstepping import BacksteppingController
 from rvd.control.rbfnn import RBFNetwork
 from rvd.sim.arbiter import StepState
 from rvd.sim.compiled import WallTimeExceeded, run_compiled
+from rvd.sim.metrics import network_coverage
 
 
 @dataclass
@@ -63,17 +64,18 @@ def retained_series(run, names, every: int, samples: int) -> np.ndarray:
 
 
 @lru_cache(maxsize=8)
-def _network(nodes, iota, spread_factor, seed):
-    """Centres and spreads are a function of these four numbers: built once per worker."""
+def _network(variant, nodes, iota, spread_factor, seed, phase_nodes, phase_spread_factor):
+    """Centres and spreads are a function of the variant and these numbers: built once per worker."""
     from rvd.params.scenario import NetworkConfig
-    return RBFNetwork.from_config(
-        NetworkConfig(nodes=nodes, iota=iota, spread_factor=spread_factor, seed=seed)
-    )
+    return RBFNetwork.for_variant(
+        NetworkConfig(nodes=nodes, iota=iota, spread_factor=spread_factor, seed=seed, phase_nodes=phase_nodes,
+                      phase_spread_factor=phase_spread_factor), variant)
 
 
 def _controller(cfg) -> BacksteppingController:
     nc = cfg.network
-    net = _network(nc.nodes, nc.iota, nc.spread_factor, nc.seed)
+    net = _network(cfg.controller.variant, nc.nodes, nc.iota, nc.spread_factor, nc.seed, nc.phase_nodes,
+                   nc.phase_spread_factor)
     return BacksteppingController(cfg, network=net)
 
 
@@ -86,10 +88,9 @@ def run_one(camp: Campaign, index: int) -> RunResult:
         d = draw_run(camp, index)
         row.update(d.columns())
         cfg = d.scenario
-        run = run_compiled(
-            cfg, d.loop if d.loop.active() else None, _controller(cfg), wall_limit_s=camp.wall_limit_s
-        )
-        m = flat_metrics(run.metrics())
+        ctrl = _controller(cfg)
+        run = run_compiled(cfg, d.loop if d.loop.active() else None, ctrl, wall_limit_s=camp.wall_limit_s)
+        m = flat_metrics(run.metrics(network_coverage(cfg, run.t, run.x, ctrl)))
         row.update(m)
         if run.diverged:
             row["status"], row["reason"] = "diverged", run.diverged

@@ -18,7 +18,7 @@ from rvd.params.loop import load_loop
 from rvd.params.scenario import GAIN_PRESETS, ConfigError
 from rvd.sim.closed_loop import approximation_error, progress_printer, run_closed_loop
 from rvd.sim.compiled import run_compiled
-from rvd.sim.metrics import format_table
+from rvd.sim.metrics import format_table, network_coverage
 
 
 def main(argv=None) -> int:
@@ -48,7 +48,7 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print("rvd-sim: interrupted", file=sys.stderr)
         return exitcodes.INTERRUPTED
-    metrics = run.metrics()
+    metrics = run.metrics(network_coverage(cfg, run.t, run.x))
     print(format_table({label: metrics}))
     if run.diverged:
         print(f"rvd-sim: DIVERGED at t = {run.diverged_at_s:g} s ({run.diverged}): the run was ended there",

@@ -10,7 +10,8 @@ with ``x`` the measured relative state of :mod:`rvd.dynamics.relative` and
 in-process loop (:mod:`rvd.sim.closed_loop`) and inside the ROS node.
 
 Variants (:class:`Variant`): ``full`` (switching h of :mod:`rvd.control.switching`), ``robust`` (h = 1),
-``nn`` (h = 0), ``nominal`` (backstepping without network and robust term).
+``nn`` (h = 0), ``nominal`` (backstepping without network and robust term), ``anywhere`` (``full`` with
+the orbit phase seen as cos nu, sin nu, centres over the orbit and no |nu| in h: D75-D77).
 K1, K2 are diagonal (the paper's are).
 
 Adaptation (23) is integrated over each control period exactly for the inputs
@@ -76,9 +77,11 @@ class Variant(IntEnum):
     ROBUST = 1      # h = 1
     NN = 2          # h = 0
     NOMINAL = 3     # backstepping without network and robust term
+    ANYWHERE = 4    # full with the orbit phase as (cos nu, sin nu) and no |nu| in h (D75-D77)
 
 
-_ROBUST, _NN, _NOMINAL = int(Variant.ROBUST), int(Variant.NN), int(Variant.NOMINAL)
+_ROBUST, _NN, _NOMINAL, _ANYWHERE = (int(Variant.ROBUST), int(Variant.NN), int(Variant.NOMINAL),
+                                     int(Variant.ANYWHERE))
 VARIANT_CODE = {name: int(Variant[name.upper()]) for name in VARIANTS}
 
 
@@ -93,7 +96,7 @@ class ControllerParams(NamedTuple):
     sw_bounds: np.ndarray   # (2, 5) inner / outer bounds of |r|, |v|, |sigma|, |omega|, |nu|
     sw_order: int           # n of Definition 1
     lit_ab: np.ndarray      # (2,) a, b of the literal h
-    centres: np.ndarray     # (l, 13) RBF centres mu_i
+    centres: np.ndarray     # (l, m) RBF centres mu_i (m = 13; 14 for anywhere)
     inv_eta2: np.ndarray    # (l,) 1 / eta_i^2
     iota: float             # |y| = iota
     chi_eps: float          # guard of chi/|chi| (D21)
@@ -109,7 +112,7 @@ class ControllerState(NamedTuple):
     Theta_hat: np.ndarray   # (12,) [epsilon_hat (6), gamma_hat (6)]
     held: np.ndarray        # (8 + l,) [has_prev, h, z2 (6), Phi (l)] of the previous call, for (23)
     diag: np.ndarray        # (len(DIAG_FIELDS),)
-    work: np.ndarray        # (32,) scratch: z2, y, network output
+    work: np.ndarray        # (32,) scratch: z2 [0:6], y [6:6+m], network output [20:26]
 
 
 def controller_state(nodes: int) -> ControllerState:
@@ -159,12 +162,41 @@ def switching_h(p, x, tgt):
     ss = x[3] * x[3] + x[4] * x[4] + x[5] * x[5]
     vv = x[6] * x[6] + x[7] * x[7] + x[8] * x[8]
     ww = x[9] * x[9] + x[10] * x[10] + x[11] * x[11]
-    if p.sw_mode == 0:  # region form (D3)
-        return h_region(
-            np.sqrt(rr), np.sqrt(vv), np.sqrt(ss), np.sqrt(ww), abs(tgt[1]), p.sw_bounds, p.sw_order
-        )
+    if p.sw_mode == 0:  # region form (D3); anywhere: no |nu| group, the network covers the orbit (D76)
+        nu = 0.0 if p.variant == _ANYWHERE else abs(tgt[1])
+        return h_region(np.sqrt(rr), np.sqrt(vv), np.sqrt(ss), np.sqrt(ww), nu, p.sw_bounds, p.sw_order)
     chi_n = np.sqrt(rr + ss + vv + ww + tgt[1] * tgt[1])  # literal h(y), |y| = iota
     return h_tilde(p.iota if chi_n > p.chi_eps else 0.0, p.lit_ab[0], p.lit_ab[1], p.sw_order)
+
+
+@njit(cache=True)
+def network_input(p, x, tgt, y):
+    """The network's input y = iota chi / |chi| (D21) into y: chi = [x1, x2, nu] (the paper, §4), or for
+    ``anywhere`` chi = [x1, x2, cos nu, sin nu] (D75), which stays on one circle along the whole orbit."""
+    m = y.shape[0]
+    if p.variant == _ANYWHERE:
+        c, s = np.cos(tgt[1]), np.sin(tgt[1])
+        chi_n = c * c + s * s
+    else:
+        chi_n = tgt[1] * tgt[1]
+    for j in range(12):
+        chi_n += x[j] * x[j]
+    scale = p.iota / max(np.sqrt(chi_n), p.chi_eps)
+    for j in range(12):
+        y[j] = scale * x[j]
+    if p.variant == _ANYWHERE:
+        y[m - 2] = scale * c
+        y[m - 1] = scale * s
+    else:
+        y[12] = scale * tgt[1]
+
+
+@njit(cache=True)
+def basis_peak(p, x, tgt, y, phi):
+    """max_i phi_i(y) of the network at input y = :func:`network_input` (x, tgt): its coverage (docs/plant.md)."""
+    network_input(p, x, tgt, y)
+    rbf_phi_into(y, p.centres, p.inv_eta2, phi)
+    return phi.max() if phi.shape[0] > 0 else 0.0
 
 
 @njit(cache=True)
@@ -293,18 +325,12 @@ def adaptive_20(p, st, x, tgt, h, z2, u):
     W, Th, held, diag, wk = st.W_hat, st.Theta_hat, st.held, st.diag, st.work
     l = p.centres.shape[0]
     phi = held[8 : 8 + l]
-    nn = wk[19:25]
+    nn = wk[20:26]
     for j in range(6):
         nn[j] = 0.0
     if h < 1.0:
-        y = wk[6:19]
-        chi_n = tgt[1] * tgt[1]
-        for j in range(12):
-            chi_n += x[j] * x[j]
-        scale = p.iota / max(np.sqrt(chi_n), p.chi_eps)
-        for j in range(12):
-            y[j] = scale * x[j]
-        y[12] = scale * tgt[1]
+        y = wk[6:6 + p.centres.shape[1]]
+        network_input(p, x, tgt, y)
         rbf_phi_into(y, p.centres, p.inv_eta2, phi)
         for i in range(l):
             for j in range(6):
@@ -368,7 +394,7 @@ class BacksteppingController:
         self.K1, self.K2 = cfg.controller.gain_diagonals()
         self.m_hat = float(cfg.estimate.mass_kg)
         self.J_hat = cfg.estimate.inertia_matrix()
-        self.network = network if network is not None else RBFNetwork.from_config(cfg.network)
+        self.network = network if network is not None else RBFNetwork.for_variant(cfg.network, self.variant)
         nc, sc = cfg.network, cfg.switching
         self._g1 = nc.gamma1_per_node()
         self._g2 = nc.gamma2_diag()

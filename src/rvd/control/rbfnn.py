@@ -55,6 +55,36 @@ class RBFNetwork:
         eta = nc.spread_factor * median_nn_distance(c) if nc.nodes > 1 else nc.spread_factor * nc.iota
         return cls(c, eta)
 
+    @classmethod
+    def for_variant(cls, nc, variant: str) -> "RBFNetwork":
+        """The network of a controller variant: :meth:`from_config` (R^13), or :meth:`orbit_phase` for anywhere."""
+        return cls.orbit_phase(nc) if variant == "anywhere" else cls.from_config(nc)
+
+    @classmethod
+    def orbit_phase(cls, nc) -> "RBFNetwork":
+        """The ``anywhere`` network in R^14 (D75-D76): y = iota [x1, x2, cos nu, sin nu] / |chi|.
+
+        The first ``phase_nodes`` centres (the first blocks of Gamma_1, D5) lie evenly on the circle
+        iota (0, ..., 0, cos theta_k, sin theta_k), theta_k = 2 pi k / phase_nodes, where y goes as the state
+        settles at any true anomaly, with spread phase_spread_factor x their spacing 2 pi iota / phase_nodes;
+        the others are the sphere centres of :meth:`from_config` in R^14 (the transient's directions) with
+        its spread rule.
+        """
+        k = int(nc.phase_nodes)
+        rest = nc.nodes - k
+        parts, eta = [], []
+        if k:
+            th = 2.0 * np.pi * np.arange(k) / k
+            c = np.zeros((k, 14))
+            c[:, 12], c[:, 13] = nc.iota * np.cos(th), nc.iota * np.sin(th)
+            parts.append(c)
+            eta.append(np.full(k, nc.phase_spread_factor * 2.0 * np.pi * nc.iota / k))
+        if rest:
+            c = sphere_centres(rest, 14, nc.iota, nc.seed)
+            parts.append(c)
+            eta.append(np.full(rest, nc.spread_factor * (median_nn_distance(c) if rest > 1 else nc.iota)))
+        return cls(np.concatenate(parts), np.concatenate(eta))
+
     @property
     def nodes(self) -> int:
         return len(self.centres)

@@ -31,7 +31,7 @@ GAIN_PRESETS = {
     "29": ([0.1, 0.1, 0.1, 5.0, 5.0, 5.0], [1.25, 1.25, 1.25, 5.0, 5.0, 5.0]),
     "30": ([0.2, 0.2, 0.2, 10.0, 10.0, 10.0], [2.5, 2.5, 2.5, 10.0, 10.0, 10.0]),
 }
-VARIANTS = ("full", "robust", "nn", "nominal")
+VARIANTS = ("full", "robust", "nn", "nominal", "anywhere")
 
 
 @dataclass
@@ -86,7 +86,7 @@ class InitialStateConfig:
 
 @dataclass
 class ControllerConfig:
-    """Variant (full, robust, nn, nominal) and gains: a preset of eq. (29)/(30), or explicit diagonals."""
+    """Variant (full, robust, nn, nominal, anywhere) and gains: a preset of eq. (29)/(30), or explicit diagonals."""
     variant: str = "full"
     gains: str = "29"
     K1: list = numbers([], lengths=(0, 6), positive=True)  # empty: take the preset
@@ -112,7 +112,8 @@ class NetworkConfig:
     Spread eta = spread_factor x the median nearest-neighbour distance of the
     centres (the default comes from ``scripts/rbf_sweep.py``, see README).
     gamma1: per-node gains given as k values for k equal blocks of nodes
-    (D5). gamma2: one value (times I_12) or 12.
+    (D5). gamma2: one value (times I_12) or 12. The ``anywhere`` variant's centres: the last
+    ``phase_nodes`` on the orbit-phase circle, the rest on the sphere in R^14 (D76).
     """
     nodes: int = number(200, positive=True)
     iota: float = number(30.0, positive=True)
@@ -123,10 +124,14 @@ class NetworkConfig:
     vartheta: float = number(0.01, nonneg=True)
     varpi: float = number(0.01, positive=True)
     chi_epsilon: float = number(1e-12, positive=True)  # guard of chi/|chi| at chi = 0 (D21)
+    phase_nodes: int = number(100, nonneg=True)  # anywhere: centres on the orbit-phase circle (D76)
+    phase_spread_factor: float = number(3.0, positive=True)  # anywhere: their spread / their spacing
 
     def validate(self, prefix: str) -> None:
         if self.nodes % len(self.gamma1):
             raise ConfigError(f"{prefix}.gamma1: {len(self.gamma1)} blocks do not divide {self.nodes} nodes")
+        if self.phase_nodes > self.nodes:
+            raise ConfigError(f"{prefix}.phase_nodes: {self.phase_nodes} is more than the {self.nodes} nodes")
 
     def gamma1_per_node(self) -> np.ndarray:
         return np.repeat(np.asarray(self.gamma1, float), self.nodes // len(self.gamma1))

@@ -8,12 +8,24 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numba import njit
+
+from rvd.control.backstepping import basis_peak
+from rvd.dynamics.orbit import KeplerOrbit, target_array_into, target_params
 
 METRIC_KEYS = ("final_position_error_m", "final_velocity_error_mps", "final_attitude_error_mrp",
                "final_angular_rate_error_radps", "settle_time_position_0p1m_s", "settle_time_position_0p01m_s",
                "settle_time_attitude_1e-3_s", "peak_force_N", "peak_torque_Nm", "force_impulse_Ns",
-               "torque_impulse_Nms", "h_fraction", "diverged_at_s")
+               "torque_impulse_Nms", "h_fraction", "h_exit_s", "h_active_fraction", "coverage_exit_s",
+               "uncovered_fraction", "coverage_min", "diverged_at_s")
 FINAL_WINDOW_S = 20.0
+#: A sample is covered by the network when its largest activation max_i phi_i(y) is at least this.
+COVERAGE_THRESHOLD = 0.5
+#: ... and the network is taken as in charge once that (or h = 0) held for this long [s].
+EXIT_DWELL_S = 20.0
+_EXIT = ("the first sample time t_k at which {} no longer holds, after it held at every sample of a span of "
+         f"at least {EXIT_DWELL_S:g} s (the network in charge, then not); none if it never held that long or "
+         "held to the end{{}}")
 _FINAL = (f"the mean of {{}} over the samples t_k >= t_K − {FINAL_WINDOW_S:g} s (the last {FINAL_WINDOW_S:g} s of "
           "the run, its end point included); none for a diverged run")
 _SETTLE = ("the first sample time t_k after which {} at every later sample to the end (t_0 if always; none "
@@ -33,6 +45,14 @@ METRIC_DEFINITIONS = {
     "torque_impulse_Nms": "Σ_k ‖τ_k‖ (t_k+1 − t_k) [N m s]",
     "h_fraction": "the fractions of steps with h ≤ 0 (network only), 0 < h < 1 (blend), h ≥ 1 (robust only); "
                   "none without h (the nominal law)",
+    "h_exit_s": _EXIT.format("h_k ≤ 0", "; none without h (the nominal law)"),
+    "h_active_fraction": "the fraction of steps with h > 0 (the robust term acting, alone or blended); none "
+                         "without h",
+    "coverage_exit_s": _EXIT.format(f"the coverage c_k ≥ {COVERAGE_THRESHOLD:g}", "; c_k = max_i φ_i(y_k), the "
+                                    "largest activation of any centre at the network's input y_k of the true "
+                                    "state x_k and the target at t_k (§2.2, (17)); none without a network"),
+    "uncovered_fraction": f"the fraction of samples with c_k < {COVERAGE_THRESHOLD:g}; none without a network",
+    "coverage_min": "the smallest c_k over the samples; none without a network",
     "diverged_at_s": "when the run was ended as diverged (or its first non-finite sample); none otherwise",
 }
 assert tuple(METRIC_DEFINITIONS) == METRIC_KEYS
@@ -51,13 +71,63 @@ def settle_time(t: np.ndarray, norm: np.ndarray, threshold: float):
     return round(float(t[above[-1] + 1]), 9)
 
 
+def first_exit(t: np.ndarray, held: np.ndarray, dwell_s: float = EXIT_DWELL_S):
+    """The first t_k with ``held[k]`` False after ``held`` was True at every sample of a span of at least
+    ``dwell_s`` [s]; None if it never held that long or held to the end. t (>= len(held),)."""
+    held = np.asarray(held, bool)
+    t = np.asarray(t, float)[:len(held)]
+    k, n = 0, len(held)
+    while k < n:
+        if not held[k]:
+            k += 1
+            continue
+        off = np.nonzero(~held[k:])[0]
+        end = n if len(off) == 0 else k + off[0]
+        if end == n:
+            return None
+        if t[end] - t[k] >= dwell_s:
+            return round(float(t[end]), 9)
+        k = end
+    return None
+
+
+@njit(cache=True)
+def _coverage(p, tp, t, x, out):
+    tgt = np.empty(6)
+    y = np.empty(p.centres.shape[1])
+    phi = np.empty(p.centres.shape[0])
+    for k in range(t.shape[0]):
+        target_array_into(t[k], tp, tgt)
+        out[k] = basis_peak(p, x[k], tgt, y, phi)
+
+
+def network_coverage(cfg, t, x, controller=None) -> np.ndarray | None:
+    """c_k = max_i φ_i(y_k) per sample (K+1,): the network's input y_k of the state x_k and the target at t_k.
+
+    ``controller``: the run's :class:`rvd.control.backstepping.BacksteppingController` (built from ``cfg``
+    otherwise). None for the nominal law (no network). NaN where the state is not finite.
+    """
+    from rvd.control.backstepping import BacksteppingController
+
+    ctrl = controller if controller is not None else BacksteppingController(cfg)
+    if ctrl.variant == "nominal":
+        return None
+    t = np.ascontiguousarray(t, dtype=float)
+    x = np.ascontiguousarray(x, dtype=float)
+    out = np.empty(len(t))
+    _coverage(ctrl.params, target_params(KeplerOrbit.from_config(cfg.orbit)), t, x, out)
+    return out
+
+
 def _finite(v: float):
     """A float, or None when it is not finite (JSON has no NaN)."""
     return float(v) if math.isfinite(v) else None
 
 
-def compute_metrics(t, x, u, h, final_window_s: float = FINAL_WINDOW_S, diverged_at_s: float | None = None) -> dict:
-    """t (K+1,), x (K+1, 12), u (K, 6) held over [t_k, t_k+1), h (K,) or NaN.
+def compute_metrics(t, x, u, h, final_window_s: float = FINAL_WINDOW_S, diverged_at_s: float | None = None,
+                    coverage=None) -> dict:
+    """t (K+1,), x (K+1, 12), u (K, 6) held over [t_k, t_k+1), h (K,) or NaN; coverage (K+1,) c_k of
+    :func:`network_coverage` or None (its metrics are then none).
 
     ``diverged_at_s``: the time the run was ended as diverged (the loop's verdict); a
     non-finite state is taken as divergence at its first sample in any case.
@@ -71,10 +141,17 @@ def compute_metrics(t, x, u, h, final_window_s: float = FINAL_WINDOW_S, diverged
          (("r", slice(0, 3)), ("sigma", slice(3, 6)), ("v", slice(6, 9)), ("omega", slice(9, 12)))}
     last = t >= t[-1] - final_window_s
     dt = np.diff(t)
-    hf = None
+    hf = h_exit = h_active = None
     if len(h) and not np.all(np.isnan(h)):
         hf = {"nn_only": float(np.mean(h <= 0.0)), "blend": float(np.mean((h > 0.0) & (h < 1.0))),
               "robust_only": float(np.mean(h >= 1.0))}
+        h_exit, h_active = first_exit(t, h <= 0.0), float(np.mean(h > 0.0))
+    cov_exit = uncovered = cov_min = None
+    if coverage is not None and len(coverage):
+        c = np.asarray(coverage, float)
+        covered = c >= COVERAGE_THRESHOLD
+        cov_exit, uncovered = first_exit(t, covered), float(np.mean(~covered))
+        cov_min = _finite(np.min(np.where(np.isfinite(c), c, np.inf))) if np.isfinite(c).any() else None
 
     def final(name):
         return None if diverged else _finite(n[name][last].mean())
@@ -96,6 +173,11 @@ def compute_metrics(t, x, u, h, final_window_s: float = FINAL_WINDOW_S, diverged
         "force_impulse_Ns": float(np.sum(np.linalg.norm(uf[:, 0:3], axis=1) * dt)),
         "torque_impulse_Nms": float(np.sum(np.linalg.norm(uf[:, 3:6], axis=1) * dt)),
         "h_fraction": hf,
+        "h_exit_s": h_exit,
+        "h_active_fraction": h_active,
+        "coverage_exit_s": cov_exit,
+        "uncovered_fraction": uncovered,
+        "coverage_min": cov_min,
         "diverged_at_s": None if diverged_at_s is None else round(float(diverged_at_s), 9),
     }
 

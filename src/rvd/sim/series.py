@@ -32,7 +32,8 @@ class RunSeries:
         """The time of the diverged state (the last sample), None for a run that did not diverge."""
         return float(self.t[-1]) if self.diverged else None
 
-    def metrics(self) -> dict:
-        """:func:`rvd.sim.metrics.compute_metrics` of this run (divergence included)."""
+    def metrics(self, coverage=None) -> dict:
+        """:func:`rvd.sim.metrics.compute_metrics` of this run (divergence included); ``coverage``: its c_k
+        (:func:`rvd.sim.metrics.network_coverage`), or None."""
         from rvd.sim.metrics import compute_metrics
-        return compute_metrics(self.t, self.x, self.u, self.h, diverged_at_s=self.diverged_at_s)
+        return compute_metrics(self.t, self.x, self.u, self.h, diverged_at_s=self.diverged_at_s, coverage=coverage)

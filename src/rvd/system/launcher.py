@@ -441,7 +441,7 @@ def run(desc: RunDescription, *, out_dir: Path | None = None, domain_id: int | d
     SIGTERM mapped to it by the command line) stops the nodes cleanly and returns with
     ``interrupted=True``. RunError when a node fails (its ``code``: 2 for invalid parameters).
     """
-    from rvd.sim.metrics import compute_metrics
+    from rvd.sim.metrics import compute_metrics, network_coverage
 
     ws = ws or Workspace()
     ws.ensure_built(log)
@@ -563,8 +563,10 @@ def run(desc: RunDescription, *, out_dir: Path | None = None, domain_id: int | d
     metrics = None
     if results is not None and results["steps"] > 0:
         div = results.get("diverged_at_s")
+        cov = network_coverage(desc.cfg, results["t"], results["x"]) if desc.controller == "adaptive" else None
         metrics = compute_metrics(results["t"], results["x"], results["u"], results["h"],
-                                  diverged_at_s=float(div) if div is not None and np.isfinite(div) else None)
+                                  diverged_at_s=float(div) if div is not None and np.isfinite(div) else None,
+                                  coverage=cov)
     warnings = echoer.lines if echoer is not None else []
     return RunOutcome(out_dir=out_dir, results=results, metrics=metrics, exit_codes=codes, pids=pids,
                       domain_id=lease.domain_id, interrupted=interrupted, label=desc.label(), logs=logs,

@@ -69,6 +69,8 @@
         vartheta: 0.01
         varpi: 0.01
         chi_epsilon: 1.0e-12
+        phase_nodes: 100
+        phase_spread_factor: 3.0
       switching:
         mode: region
         order: 2
