@@ -24,7 +24,7 @@ import time
 import numpy as np
 
 from rvd.params.estimator import EstimatorConfig
-from rvd.params.scenario import ScenarioConfig
+from rvd.params.scenario import VARIANTS, ScenarioConfig
 from rvd.sim.closed_loop import run_closed_loop_estimated
 
 SWEEPS = {
@@ -70,7 +70,7 @@ def worst(cfg, seeds, **kw) -> dict:
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     p.add_argument('--gains', default='29', choices=['29', '30'])
-    p.add_argument('--controller', default='full', choices=['full', 'robust', 'nn', 'nominal'])
+    p.add_argument('--controller', default='full', choices=list(VARIANTS))
     p.add_argument('--seeds', type=int, default=2, help='noise seeds per level (the worst is reported)')
     p.add_argument('--markdown', action='store_true', help='print a markdown table')
     args = p.parse_args(argv)

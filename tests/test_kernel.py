@@ -3,7 +3,7 @@
 ``tests/reference_loop.py`` is a verbatim copy of the kernels and loops before they were rewritten
 (commit e91db4a). What is validated and why:
 
-* every variant (full, robust, nn, nominal) with both gain presets, the paper's 200 s scenario:
+* every variant of the paper (full, robust, nn, nominal) with both gain presets, the paper's 200 s scenario:
   the compiled loop's final state equals the reference's to 1e-12 relative (the rewrite reorders
   floating-point operations; its differences stay at round-off, about 1e-16 m absolute);
 * with estimator errors (noise, biases, delay, dropout) and both timeout policies, a command lag
@@ -23,7 +23,7 @@ from rvd.control.backstepping import VARIANT_CODE, Variant, make_controller
 from rvd.dynamics.plant import Plant
 from rvd.params.estimator import EstimatorConfig
 from rvd.params.loop import LoopConfig
-from rvd.params.scenario import GAIN_PRESETS, VARIANTS, ScenarioConfig
+from rvd.params.scenario import GAIN_PRESETS, PAPER_VARIANTS, ScenarioConfig
 from rvd.sim.closed_loop import run_closed_loop
 from rvd.sim.compiled import run_compiled
 from rvd.sim.closed_loop import run_closed_loop_estimated
@@ -56,7 +56,7 @@ def scenario(variant="full", gains="29", duration=200.0, **over):
 
 
 @pytest.mark.parametrize("gains", sorted(GAIN_PRESETS))
-@pytest.mark.parametrize("variant", VARIANTS)
+@pytest.mark.parametrize("variant", PAPER_VARIANTS)
 def test_compiled_loop_equals_the_frozen_reference(variant, gains):
     cfg = scenario(variant, gains)
     t, x, u, h, diverged = ref.run_closed_loop(cfg)
@@ -127,7 +127,7 @@ def test_plant_equals_reference_open_loop_tumbling():
 
 
 @pytest.mark.parametrize("mode", ["region", "literal"])
-@pytest.mark.parametrize("variant", VARIANTS)
+@pytest.mark.parametrize("variant", PAPER_VARIANTS)
 def test_controller_kernel_equals_reference_on_the_same_inputs(variant, mode):
     cfg = ScenarioConfig().with_overrides(switching={"mode": mode})
     plant, new, old = ref.RefPlant(cfg), make_controller(cfg, variant), ref.RefController(cfg, variant)

@@ -396,7 +396,7 @@ class BacksteppingController:
         self.J_hat = cfg.estimate.inertia_matrix()
         self.network = network if network is not None else RBFNetwork.for_variant(cfg.network, self.variant)
         nc, sc = cfg.network, cfg.switching
-        self._g1 = nc.gamma1_per_node()
+        self._g1 = nc.gamma1_per_node(self.variant)
         self._g2 = nc.gamma2_diag()
         self.params = ControllerParams(
             self.m_hat,

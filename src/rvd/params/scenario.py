@@ -31,7 +31,10 @@ GAIN_PRESETS = {
     "29": ([0.1, 0.1, 0.1, 5.0, 5.0, 5.0], [1.25, 1.25, 1.25, 5.0, 5.0, 5.0]),
     "30": ([0.2, 0.2, 0.2, 10.0, 10.0, 10.0], [2.5, 2.5, 2.5, 10.0, 10.0, 10.0]),
 }
-VARIANTS = ("full", "robust", "nn", "nominal", "anywhere")
+#: The paper's controller and its baselines (frozen by the reference of tests/test_kernel.py) ...
+PAPER_VARIANTS = ("full", "robust", "nn", "nominal")
+#: ... and every variant: ``anywhere`` docks at any true anomaly (D75-D79).
+VARIANTS = PAPER_VARIANTS + ("anywhere",)
 
 
 @dataclass
@@ -113,7 +116,8 @@ class NetworkConfig:
     centres (the default comes from ``scripts/rbf_sweep.py``, see README).
     gamma1: per-node gains given as k values for k equal blocks of nodes
     (D5). gamma2: one value (times I_12) or 12. The ``anywhere`` variant's centres: the last
-    ``phase_nodes`` on the orbit-phase circle, the rest on the sphere in R^14 (D76).
+    ``phase_nodes`` on the orbit-phase circle, the rest on the sphere in R^14 (D76), adapting with the
+    blocks of ``anywhere_gamma1`` in place of ``gamma1`` (D78).
     """
     nodes: int = number(200, positive=True)
     iota: float = number(30.0, positive=True)
@@ -126,15 +130,18 @@ class NetworkConfig:
     chi_epsilon: float = number(1e-12, positive=True)  # guard of chi/|chi| at chi = 0 (D21)
     phase_nodes: int = number(100, nonneg=True)  # anywhere: centres on the orbit-phase circle (D76)
     phase_spread_factor: float = number(3.0, positive=True)  # anywhere: their spread / their spacing
+    anywhere_gamma1: list = numbers([0.01, 0.3], positive=True)  # anywhere: its gamma1 (D78)
 
     def validate(self, prefix: str) -> None:
-        if self.nodes % len(self.gamma1):
-            raise ConfigError(f"{prefix}.gamma1: {len(self.gamma1)} blocks do not divide {self.nodes} nodes")
-        if self.phase_nodes > self.nodes:
-            raise ConfigError(f"{prefix}.phase_nodes: {self.phase_nodes} is more than the {self.nodes} nodes")
+        for name in ("gamma1", "anywhere_gamma1"):
+            if self.nodes % len(getattr(self, name)):
+                raise ConfigError(f"{prefix}.{name}: {len(getattr(self, name))} blocks do not divide "
+                                  f"{self.nodes} nodes")
 
-    def gamma1_per_node(self) -> np.ndarray:
-        return np.repeat(np.asarray(self.gamma1, float), self.nodes // len(self.gamma1))
+    def gamma1_per_node(self, variant: str = "full") -> np.ndarray:
+        """Gamma_1 per node (D5): ``gamma1`` in blocks, ``anywhere_gamma1`` for the anywhere variant (D78)."""
+        g = self.anywhere_gamma1 if variant == "anywhere" else self.gamma1
+        return np.repeat(np.asarray(g, float), self.nodes // len(g))
 
     def gamma2_diag(self) -> np.ndarray:
         g = np.asarray(self.gamma2, float)
@@ -237,6 +244,12 @@ class ScenarioConfig:
     actuator: ActuatorConfig = field(default_factory=ActuatorConfig)
     timing: TimingConfig = field(default_factory=TimingConfig)
     divergence: DivergenceConfig = field(default_factory=DivergenceConfig)
+
+    def validate(self, prefix: str) -> None:
+        nc = self.network
+        if self.controller.variant == "anywhere" and nc.phase_nodes > nc.nodes:
+            raise ConfigError(f"{prefix}.network.phase_nodes: {nc.phase_nodes} is more than the {nc.nodes} nodes "
+                              "(controller variant anywhere)")
 
     # --- dict / YAML ---------------------------------------------------------
     def to_dict(self) -> dict:

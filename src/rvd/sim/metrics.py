@@ -25,7 +25,7 @@ COVERAGE_THRESHOLD = 0.5
 EXIT_DWELL_S = 20.0
 _EXIT = ("the first sample time t_k at which {} no longer holds, after it held at every sample of a span of "
          f"at least {EXIT_DWELL_S:g} s (the network in charge, then not); none if it never held that long or "
-         "held to the end{{}}")
+         "held to the end{}")
 _FINAL = (f"the mean of {{}} over the samples t_k >= t_K − {FINAL_WINDOW_S:g} s (the last {FINAL_WINDOW_S:g} s of "
           "the run, its end point included); none for a diverged run")
 _SETTLE = ("the first sample time t_k after which {} at every later sample to the end (t_0 if always; none "

@@ -71,6 +71,9 @@
         chi_epsilon: 1.0e-12
         phase_nodes: 100
         phase_spread_factor: 3.0
+        anywhere_gamma1:
+        - 0.01
+        - 0.3
       switching:
         mode: region
         order: 2

@@ -37,8 +37,8 @@ ARGUMENTS = (  # name, default, description (choices are checked by rvd.system.d
     (
         'controller',
         'full',
-        'adaptive_controller variant (full, robust, nn, nominal), pd (rvd_example_pd) or '
-        'external (none started)',
+        'adaptive_controller variant (full, robust, nn, nominal, anywhere), '
+        'pd (rvd_example_pd) or external (none started)',
     ),
     ('auto_activate', 'true', 'adaptive_controller: configure and activate at start-up'),
     ('pd_params_file', None, 'controller:=pd: parameter file of pd_controller'),
