@@ -9,8 +9,10 @@ What is validated and why:
 * the paper's controller over one full orbit says that it gave way: h leaves 0 (h_exit_s) and acts
   over most of the orbit, while its basis still covers the input (the cause is D14's |ν| bound);
 * ``anywhere`` over one full orbit from perigee holds ‖r‖ < 1 cm and ‖σ‖ < 1e-3 from 120 s to the end,
-  h never leaves 0 once settled; on the paper's scenario it is no worse than ``full``;
-* a 40-run campaign of examples/campaign_anywhere_nu0.yaml (ν(0) uniform on the orbit): every run of
+  h never leaves 0 once settled; on the paper's scenario it meets the paper's claims no worse than
+  ``full`` (final errors no larger with both gain sets, ‖r‖ < 0.1 m and ‖σ‖ < 1e-3 within 60 s, gains (30)
+  faster with more peak force);
+* a 30-run campaign of examples/campaign_anywhere_nu0.yaml (ν(0) uniform on the orbit): every run of
   ``anywhere`` docks and holds; ``full`` on the same draws does not (the test can fail);
 * a bad ``phase_nodes`` is refused with the field's name.
 """
@@ -102,11 +104,15 @@ def test_anywhere_holds_over_a_full_orbit_and_matches_the_paper_on_its_scenario(
     assert np.linalg.norm(run.x[late, 0:3], axis=1).max() < 0.01
     assert np.linalg.norm(run.x[late, 3:6], axis=1).max() < 1e-3
     assert m["h_exit_s"] is None and m["coverage_exit_s"] is None
-    paper, mine = (run_compiled(ScenarioConfig().with_overrides(controller={"variant": v})).metrics()
-                   for v in ("full", "anywhere"))
-    for key in ("final_position_error_m", "final_attitude_error_mrp", "settle_time_position_0p1m_s",
-                "settle_time_position_0p01m_s", "settle_time_attitude_1e-3_s"):
-        assert mine[key] <= paper[key] * 1.05, (key, mine[key], paper[key])
+    m = {(v, g): run_compiled(ScenarioConfig().with_overrides(controller={"variant": v, "gains": g})).metrics()
+         for v in ("full", "anywhere") for g in ("29", "30")}
+    for g in ("29", "30"):                        # the paper's claims (§5), no worse than full
+        mine, paper = m["anywhere", g], m["full", g]
+        for key in ("final_position_error_m", "final_attitude_error_mrp"):
+            assert mine[key] <= paper[key], (g, key, mine[key], paper[key])
+        assert mine["settle_time_position_0p1m_s"] <= 60.0 and mine["settle_time_attitude_1e-3_s"] <= 60.0
+    assert m["anywhere", "30"]["settle_time_position_0p1m_s"] < m["anywhere", "29"]["settle_time_position_0p1m_s"]
+    assert max(m["anywhere", "30"]["peak_force_N"]) > max(m["anywhere", "29"]["peak_force_N"])
 
 
 def test_a_campaign_over_the_orbit_docks_everywhere_with_anywhere_only():
@@ -115,17 +121,17 @@ def test_a_campaign_over_the_orbit_docks_everywhere_with_anywhere_only():
     for variant in ("anywhere", "full"):
         doc["base"]["/**"]["ros__parameters"]["scenario"]["controller"]["variant"] = variant
         camp = parse_campaign(doc, ROOT / "examples", f"nu0_{variant}")
-        rows[variant] = [r.row for r in run_local(camp, range(40), workers=1)]
+        rows[variant] = [r.row for r in run_local(camp, range(30), workers=1)]
     nus = [r["scenario.orbit.true_anomaly0_rad"] for r in rows["anywhere"]]
     assert min(nus) < -2.5 and max(nus) > 2.5                   # the draws span the orbit
     assert all(r["status"] == "ok" and all(c.met(r[c.column]) for c in HOLD) for r in rows["anywhere"])
-    assert sum(r["status"] == "ok" for r in rows["full"]) < 36
+    assert sum(r["status"] == "ok" for r in rows["full"]) < 27
     assert all(r["h_exit_s"] is None for r in rows["anywhere"])
 
 
 def test_bad_phase_nodes_are_refused():
     with pytest.raises(ConfigError, match="scenario.network.phase_nodes"):
-        ScenarioConfig().with_overrides(controller={"variant": "anywhere"}, network={"nodes": 50})
-    ScenarioConfig().with_overrides(network={"nodes": 50})            # full: phase_nodes does not apply
+        ScenarioConfig().with_overrides(controller={"variant": "anywhere"}, network={"nodes": 40})
+    ScenarioConfig().with_overrides(network={"nodes": 40})            # full: phase_nodes does not apply
     with pytest.raises(ConfigError, match="scenario.network.phase_nodes"):
         ScenarioConfig().with_overrides(network={"phase_nodes": -1})

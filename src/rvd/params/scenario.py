@@ -128,7 +128,7 @@ class NetworkConfig:
     vartheta: float = number(0.01, nonneg=True)
     varpi: float = number(0.01, positive=True)
     chi_epsilon: float = number(1e-12, positive=True)  # guard of chi/|chi| at chi = 0 (D21)
-    phase_nodes: int = number(100, nonneg=True)  # anywhere: centres on the orbit-phase circle (D76)
+    phase_nodes: int = number(50, nonneg=True)  # anywhere: centres on the orbit-phase circle (D76)
     phase_spread_factor: float = number(3.0, positive=True)  # anywhere: their spread / their spacing
     anywhere_gamma1: list = numbers([0.01, 0.3], positive=True)  # anywhere: its gamma1 (D78)
 

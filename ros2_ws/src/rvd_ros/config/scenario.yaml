@@ -69,7 +69,7 @@
         vartheta: 0.01
         varpi: 0.01
         chi_epsilon: 1.0e-12
-        phase_nodes: 100
+        phase_nodes: 50
         phase_spread_factor: 3.0
         anywhere_gamma1:
         - 0.01
