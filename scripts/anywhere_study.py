@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """The design study of the ``anywhere`` controller (D75-D79): candidate designs as rvd-mc campaigns.
 
-    python scripts/anywhere_study.py OUT_DIR [--runs 400] [--orbit-runs 30] [--workers N] [--only NAME]
+    python scripts/anywhere_study.py OUT_DIR [--runs 400] [--orbit-runs 30] [--workers N] [--only NAME] [--table-only]
 
 Each candidate is ``examples/campaign_anywhere_nu0.yaml`` (the paper's §5 scenario, ν(0) uniform on the
 orbit) with its base controller, network and switching set as the candidate says, run twice by
@@ -101,6 +101,7 @@ def main() -> int:
     ap.add_argument("--orbit-runs", type=int, default=30)
     ap.add_argument("--workers", type=int)
     ap.add_argument("--only", action="append", help="run only these candidates (their names)")
+    ap.add_argument("--table-only", action="store_true", help="print the table of the campaigns in OUT_DIR")
     a = ap.parse_args()
     base = load_yaml(CAMPAIGN)
     a.out.mkdir(parents=True, exist_ok=True)
@@ -117,7 +118,8 @@ def main() -> int:
             scen.setdefault("timing", {})["duration_s"] = dur
             d["name"] = f"anywhere_study_{i}_{tag}"
             d["wall_limit_s"] = 600
-            tables.append(run_campaign(d, a.out / f"c{i}_{tag}", runs, a.workers))
+            out = a.out / f"c{i}_{tag}"
+            tables.append(read_table(out / "runs.parquet") if a.table_only else run_campaign(d, out, runs, a.workers))
         short, orbit = tables
         rows.append((name, rate(*successes(short, DOCK)), rate(*successes(short, HOLD)),
                      rate(*successes(orbit, HOLD)), p99(short, "final_position_error_m"),
