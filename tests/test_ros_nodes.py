@@ -52,7 +52,7 @@ from ros_harness import (
 from rvd.base import exitcodes
 from rvd.params.scenario import ScenarioConfig
 from rvd.sim.closed_loop import run_closed_loop
-from rvd.sim.metrics import compute_metrics
+from rvd.sim.metrics import compute_metrics, network_coverage
 from rvd.system.launcher import load_results, stop_processes
 
 pytestmark = pytest.mark.ros
@@ -85,7 +85,8 @@ def test_lockstep_matches_in_process_loop_and_is_deterministic(workspace, tmp_pa
     assert err < 1e-9, f"final state differs from run_closed_loop by {err:.2e} (relative)"
     np.testing.assert_allclose(r["t"], ref.t, rtol=0, atol=1e-9)
     np.testing.assert_allclose(r["h"], ref.h, rtol=0, atol=1e-9)      # h arrives through the status topic
-    assert_metrics_agree(runs[0].metrics, compute_metrics(ref.t, ref.x, ref.u, ref.h))
+    assert_metrics_agree(runs[0].metrics, compute_metrics(ref.t, ref.x, ref.u, ref.h,
+                                                          coverage=network_coverage(cfg, ref.t, ref.x)))
     second = runs[1].results
     for key in ("t", "x", "u", "h"):
         assert np.array_equal(second[key], r[key]), f"two lockstep runs differ in {key}"
