@@ -330,7 +330,10 @@ def test_rogue_wrench_with_policy_flag_goes_on_flagged(workspace, tmp_path):
     # rogue's 3 N m may spin the pursuer up until the run ends diverged; either way the run is flagged,
     # every second wrench of a stamp refused and counted, and the controller never reset
     assert out.exit_code() == exitcodes.INTRUDED and r["end_reason"] in ("completed", "diverged"), r["end_reason"]
-    assert json.loads(r["intrusions_json"])[0]["node"] == "/rogue_wrench"
+    # named by the graph, and maybe first by the evidence of two sources (a conflict, D71), whichever
+    # comes first
+    named = [i["node"] for i in json.loads(r["intrusions_json"])]
+    assert "/rogue_wrench" in named and named[0] in ("/rogue_wrench", "unknown (two sources)"), named
     refused = sum(int(r.get(f"refused_commands_{k}", 0)) for k in ("conflict", "stale", "future"))
     assert refused > 0, "the rogue's wrenches were never refused"
     assert "~/reset at t =" not in out.logs["adaptive_controller"].read_text()
@@ -400,9 +403,13 @@ def test_estimate_flood_cannot_starve_the_loop(workspace, tmp_path):
           f"steps in {r['loop_wall_s']:.1f} s, retransmissions {r['retransmissions']}, timeouts {r['timeouts']}, "
           f"controller took {ctl['taken_estimate']} estimates, refused {ctl['refused_total']}")
     assert flooded["until_ns"] >= 10**9, "the loop did not advance under the flood"
-    assert r["complete"] and out.exit_code() == exitcodes.INTRUDED
-    assert json.loads(r["intrusions_json"])[0]["node"] == "/flooder"
-    assert int(ctl["refused_total"]) > 0 and int(ctl["taken_estimate"]) > int(ctl["new_estimates"])
+    assert r["complete"] and out.exit_code() == exitcodes.INTRUDED, (r["end_reason"], out.exit_code())
+    # the flooder is named first: by its name, or (the flood can hold back the graph's news of a node's
+    # name past the guard's grace on a loaded machine) as an estimate publisher of no known ROS node
+    first = json.loads(r["intrusions_json"])[0]
+    assert first["topic"] == "/rvd/relative/estimate" and (
+        first["node"] == "/flooder" or "no known ROS node" in first["why"]), first
+    assert int(ctl["refused_total"]) > 0 and int(ctl["taken_estimate"]) > int(ctl["new_estimates"]), ctl
 
 
 def test_domain_rules_of_the_launcher(workspace, tmp_path):

@@ -351,7 +351,7 @@ class PlantSession:
         policy = self.p.get("graph_guard.policy", "stop")
         if policy == "off" or any(i.get("why", "").startswith("conflicting wrenches") for i in self.intrusions):
             return
-        shown = ", ".join(self._wrench_publishers()) or "no publisher yet"
+        shown = ", ".join(n or "a node of no known name yet" for n in self._wrench_publishers()) or "no publisher yet"
         self.intruded({"topic": "/rvd/wrench_cmd", "node": "unknown (two sources)", "gid": "",
                        "type": "geometry_msgs/msg/WrenchStamped", "t_s": self.k * self.T_ns / 1e9,
                        "why": f"conflicting wrenches for the stamp t = {ns_to_seconds(stamp)} s: two sources "

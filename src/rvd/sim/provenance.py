@@ -71,9 +71,10 @@ class Provenance:
     def decided(self, k: int, publishers: list[str]) -> None:
         """Step k was decided by a wrench taken while ``publishers`` (one entry per endpoint) published
         /rvd/wrench_cmd: the one publisher, or the one of several distinct nodes whose counters say it
-        is active; two endpoints of one name (an impostor, or a restart not yet gone) tell nothing."""
-        if not 0 <= k < self.K:
-            return
+        is active; two endpoints of one name (an impostor, or a restart not yet gone), or one whose node
+        the graph has not named yet (""), tell nothing."""
+        if not 0 <= k < self.K or not all(publishers):
+            return                           # "": an endpoint the graph cannot name yet tells nothing
         names = [fqn(n) for n in publishers]
         if len(names) > 1 and len(set(names)) == len(names):
             names = [n for n in names if self.peers.get(n, {}).get("lifecycle_state") == "active"]

@@ -19,10 +19,12 @@ intruder of unknown name if it stays unknown for ``UNKNOWN_GRACE_S`` (a bare DDS
 publishing on a ROS topic has no ROS node name at all). A second publisher of an allowed node
 name is an impostor once both have been there ``DUPLICATE_GRACE_S`` (a node killed and started
 again is in the graph twice until its old participant's lease ends), on the command topic at
-once unless the plant says its controller had fallen silent (a restart). Services are part of the
-guard: a node outside the run's roles and its rig (``graph_guard.rig``) that holds a client of a
-state-changing service of a node of the run (``rvd.params.nodes.STATE_SERVICES``) is an intruder
-too (``get_client_names_and_types_by_node``; the request of a call names no caller in rclpy).
+once unless the plant's controller had fallen silent at a look since the last one that showed a
+single publisher there (a restart: the new process may answer before the graph names it).
+Services are part of the guard: a node outside the run's roles and its rig (``graph_guard.rig``)
+that holds a client of a state-changing service of a node of the run
+(``rvd.params.nodes.STATE_SERVICES``) is an intruder too
+(``get_client_names_and_types_by_node``; the request of a call names no caller in rclpy).
 """
 
 from __future__ import annotations
@@ -103,6 +105,9 @@ class GraphGuard:
         self._unknown_since: dict[str, float] = {}
         self._duplicate_since: dict[str, float] = {}
         self._adopt = False  # the plant waits to learn its controller's name
+        # the plant's controller fell silent at a look since the last one that showed one publisher
+        # of its name on the command topic: a second one then is plausibly its restart (D71)
+        self._silent_since_single = True
         self._on_intrusion = on_intrusion
         if self.policy != "off":
             self._timer = node.create_timer(
@@ -140,6 +145,8 @@ class GraphGuard:
         wall = time.monotonic()
         look = self._looks
         self._looks += 1
+        silent = self._restart_plausible is not None and self._restart_plausible()
+        self._silent_since_single = self._silent_since_single or silent
         for topic, role in _TOPIC_ROLE.items():
             allowed = self.roles[role]
             infos = self.node.get_publishers_info_by_topic(topic)
@@ -164,7 +171,7 @@ class GraphGuard:
                 elif per_node[fqn] > 1:
                     first = self._duplicate_since.setdefault(gid, wall)
                     quick = topic == WRENCH_TOPIC and self._restart_plausible is not None
-                    if quick and not self._restart_plausible():
+                    if quick and not self._silent_since_single:
                         why = f"a second publisher of {fqn}, the first answering (an impostor)"
                     elif wall - first < DUPLICATE_GRACE_S:
                         continue  # maybe a restarted node whose old self has not left yet
@@ -178,7 +185,13 @@ class GraphGuard:
                     new.append(
                         Intrusion(topic, fqn, gid, info.topic_type, now, why, look - first_look)
                     )
-            self.publishers[topic] = [_fqn(i.node_namespace, i.node_name) for i in infos]
+            # an endpoint whose node the graph cannot name yet is "" (it tells no one's provenance)
+            self.publishers[topic] = [
+                "" if i.node_name == _UNKNOWN else _fqn(i.node_namespace, i.node_name)
+                for i in infos
+            ]
+            if topic == WRENCH_TOPIC and len(infos) == 1 and not silent:
+                self._silent_since_single = False
         new += self._service_clients(now, look)
         for i in new:
             self.intrusions.append(i)
