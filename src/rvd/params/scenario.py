@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import functools
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -292,10 +293,16 @@ def unflatten(flat: dict[str, Any], prefix: str = "scenario") -> dict:
     return out
 
 
+#: A dataclass's resolved field types, resolved once: resolving them was more than half of a
+#: configuration's build (``with_overrides`` 11.1 ms -> 5.0 ms median, docs/benchmarks.md), which a
+#: campaign pays for every run.
+_hints = functools.cache(get_type_hints)
+
+
 def _build(cls, d, prefix):
     if not isinstance(d, dict):
         raise ConfigError(f"{prefix}: expected a mapping, got {type(d).__name__}")
-    hints = get_type_hints(cls)
+    hints = _hints(cls)
     names = {f.name: f for f in dataclasses.fields(cls)}
     unknown = sorted(set(d) - set(names))
     if unknown:
