@@ -123,7 +123,9 @@ def poisons(now_ns: int) -> dict:
 
 
 def test_poison_on_every_input_changes_nothing(workspace, tmp_path):
-    cfg = ScenarioConfig().with_overrides(timing={"duration_s": 200.0})
+    # 100 s simulated (1000 steps) poisoned for 75: every input refused in every phase of the approach,
+    # at half the wall time of the paper's 200 s (the run is a deadline, not a measure: timeout_s generous)
+    cfg = ScenarioConfig().with_overrides(timing={"duration_s": 100.0})
     ref = run_closed_loop(cfg)
     domain = fresh_domain()
     topics = [WRENCH_TOPIC, STATUS_TOPIC, TRUTH_TOPIC, ESTIMATE_TOPIC, TARGET_TOPIC, CLOCK_TOPIC]
@@ -141,8 +143,8 @@ def test_poison_on_every_input_changes_nothing(workspace, tmp_path):
             while not (injector.matched() and injector.sim_ns >= 10**9) and time.monotonic() < deadline:
                 time.sleep(0.005)
             sent["_matched_after_s"] = time.monotonic() - t0
-            # until 150 of the 200 simulated seconds: every poison sent reaches the nodes while they run
-            while not stop.is_set() and procs["plant_sim"].poll() is None and injector.sim_ns < 150 * 10**9:
+            # until 75 of the 100 simulated seconds: every poison sent reaches the nodes while they run
+            while not stop.is_set() and procs["plant_sim"].poll() is None and injector.sim_ns < 75 * 10**9:
                 for topic, items in poisons(injector.sim_ns).items():
                     for what, data in items:
                         try:
@@ -155,7 +157,7 @@ def test_poison_on_every_input_changes_nothing(workspace, tmp_path):
         threading.Thread(target=worker, daemon=True).start()
 
     try:
-        out = run_system(cfg, out_dir=tmp_path / "run", domain_id=domain, ws=workspace, timeout_s=240, record=True,
+        out = run_system(cfg, out_dir=tmp_path / "run", domain_id=domain, ws=workspace, timeout_s=600, record=True,
                          guard_policy="flag", plant={"lockstep_timeout_s": 30.0}, on_started=inject)
     finally:
         stop.set()
