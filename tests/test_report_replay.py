@@ -26,6 +26,7 @@ from nav_msgs.msg import Odometry
 from rclpy.serialization import serialize_message
 from rosgraph_msgs.msg import Clock
 
+from rvd.base import exitcodes
 from rvd.cli.replay import main as replay_main
 from rvd.cli.report import main as report_main
 from rvd.control.backstepping import DIAG_FIELDS, make_controller
@@ -375,8 +376,54 @@ def test_replay_with_another_controller_differs(bags, tmp_path, capsys):
     assert res["controller"] == "nominal" and not res["pass"]
     assert res["max"] > 1e-2
     assert "FAIL" in capsys.readouterr().out
-    # without a tolerance the comparison is only reported
-    assert replay_main([str(path), "--rerun-controller", "--controller", "nominal"]) == 0
+    # the default bound (1e-9) is a bound too: another law never passes (D80)
+    assert replay_main([str(path), "--rerun-controller", "--controller", "nominal"]) == 1
+
+
+def _results_beside(bag: Path, tmp_path: Path, by, names) -> Path:
+    """A copy of the bag with a plant results file that credits step k to ``names[by[k]]``."""
+    copy = tmp_path / "run"
+    shutil.copytree(bag, copy)
+    shares = [{"node": n, "steps": int(np.sum(np.asarray(by) == j))} for j, n in enumerate(names)]
+    np.savez(copy / "plant_results.npz", commanded_by=np.asarray(by, dtype=np.int16),
+             controllers_json=json.dumps(shares), disputed_from_step=-1)
+    return copy
+
+
+def test_replay_compares_only_the_steps_the_law_flew(bags, tmp_path, capsys):
+    """Who flew each step (the plant's results beside the bag) decides what is compared: another
+    node's steps are named and not compared; none of the law's: CANNOT TELL (exit 7), never pass."""
+    path, _, run, _ = bags["29"]
+    K = len(run.u)
+    # the plant says another node flew every step: nothing of the law's to compare
+    other = _results_beside(path, tmp_path / "a", [0] * K, ["/pd_controller"])
+    out = tmp_path / "other.json"
+    assert replay_main([str(other), "--rerun-controller", "--json", str(out)]) == exitcodes.CANNOT_TELL
+    res = json.loads(out.read_text())
+    assert res["verdict"] == "cannot tell" and not res["pass"] and res["steps"] == 0
+    assert res["flown_by_others"] == {"/pd_controller": K} and res["provenance"] == "results"
+    assert "CANNOT TELL" in capsys.readouterr().out
+    # the first half flown by the law's node, the rest by another: only the first half is compared, and passes
+    half = _results_beside(path, tmp_path / "b", [0] * (K // 2) + [1] * (K - K // 2), ["/rvd_controller", "/pd"])
+    assert replay_main([str(half), "--rerun-controller", "--json", str(out)]) == exitcodes.OK
+    res = json.loads(out.read_text())
+    assert res["steps"] == K // 2 and res["flown_by_others"] == {"/pd": K - K // 2} and res["verdict"] == "pass"
+    # the same, re-run as another law: the compared steps differ: FAIL, whatever else is unknown
+    assert replay_main([str(half), "--rerun-controller", "--controller", "nominal"]) == exitcodes.FAILURE
+    # a step whose commander is unknown (-1): the law's steps pass, but the run cannot be vouched for
+    unknown = _results_beside(path, tmp_path / "c", [0] * (K - 1) + [-1], ["/rvd_controller"])
+    assert replay_main([str(unknown), "--rerun-controller", "--json", str(out)]) == exitcodes.CANNOT_TELL
+    assert json.loads(out.read_text())["flown_by_others"] == {"unknown": 1}
+    # --node names the law's node; a name that flew nothing: nothing compared
+    assert replay_main([str(path), "--rerun-controller", "--node", "someone_else"]) == exitcodes.CANNOT_TELL
+    assert replay_main([str(path), "--rerun-controller", "--node", "rvd_controller"]) == exitcodes.OK
+
+
+def test_replay_of_a_bag_without_step_statuses_cannot_tell(tmp_path, capsys):
+    cfg = load_scenario(None, timing={"duration_s": 5.0})
+    record(cfg, tmp_path / "bag", seed=3, with_status=False)
+    assert replay_main([str(tmp_path / "bag"), "--rerun-controller"]) == exitcodes.CANNOT_TELL
+    assert "CANNOT TELL" in capsys.readouterr().out
 
 
 def test_replay_with_a_config_file(bags, tmp_path):
@@ -560,7 +607,10 @@ def test_report_and_replay_stop_on_a_damaged_bag(bags, tmp_path, capsys, how):
         assert {"truncated", "metadata_count"} <= set(check_bag(bag).codes())
     assert (out / "metrics.json").exists()
     res_path = tmp_path / "replay.json"
-    assert replay_main([str(bag), "--rerun-controller", "--allow-damaged", "--json", str(res_path)]) == 0
+    # a lost chunk in the middle: the law's state after it is not the live one's (cannot tell, never pass); a bag
+    # cut short lost only its end
+    want = exitcodes.CANNOT_TELL if how == "flipped" else exitcodes.OK
+    assert replay_main([str(bag), "--rerun-controller", "--allow-damaged", "--json", str(res_path)]) == want
     res = json.loads(res_path.read_text())
     assert 0 < res["steps"] < 600
     if how == "flipped":
@@ -570,7 +620,7 @@ def test_report_and_replay_stop_on_a_damaged_bag(bags, tmp_path, capsys, how):
 def test_readers_never_crash_on_flipped_loop_bags(bags, tmp_path, capsys):
     """Random bytes of a loop bag flipped (seeded): load_run either reads or names why not
     (ValueError), rvd-report --allow-damaged and rvd-replay --allow-damaged exit 0 or 1 with
-    no traceback."""
+    no traceback (rvd-replay: or 7, cannot tell)."""
     src = bags["30"][0]
     data = (src / f"{src.name}_0.mcap").read_bytes()
     rng = np.random.default_rng(5)
@@ -586,7 +636,7 @@ def test_readers_never_crash_on_flipped_loop_bags(bags, tmp_path, capsys):
             assert str(exc)
         if i < 2:  # the report draws figures (slow): its reading is load_run's
             assert report_main([str(bag), "--out", str(tmp_path / f"r{i}"), "--allow-damaged"]) in (0, 1)
-        assert replay_main([str(bag), "--rerun-controller", "--allow-damaged"]) in (0, 1)
+        assert replay_main([str(bag), "--rerun-controller", "--allow-damaged"]) in (0, 1, exitcodes.CANNOT_TELL)
         assert "Traceback" not in capsys.readouterr().err
 
 

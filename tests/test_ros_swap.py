@@ -20,6 +20,7 @@ What is validated and why:
 import json
 import subprocess
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -68,6 +69,20 @@ def test_pd_controller_swapped_in_with_one_option(workspace, tmp_path):
         topics = bag_messages(out.bag)
         assert len(topics["/rvd/wrench_cmd"]) >= K and len(topics["/rvd/relative/estimate"]) >= K + 1
         assert "/rvd/controller/status" not in topics
+        # the adaptive law re-run on a run the PD flew: nothing of its own to compare (D80): cannot tell, never pass
+        shares = json.loads(r["controllers_json"])
+        assert [(c["node"], c["steps"]) for c in shares] == [("/pd_controller", K)], shares
+        replay = subprocess.run([str(Path(PY).parent / "rvd-replay"), str(out.bag), "--rerun-controller", "--json",
+                                 str(tmp_path / "replay.json")], capture_output=True, text=True, timeout=120)
+        assert replay.returncode == exitcodes.CANNOT_TELL, replay.stdout + replay.stderr
+        res = json.loads((tmp_path / "replay.json").read_text())
+        assert res["verdict"] == "cannot tell" and res["steps"] == 0 and not res["pass"], res
+        assert res["flown_by_others"] == {"/pd_controller": K} and res["provenance"] == "results", res
+        assert "not compared, flown by: /pd_controller" in replay.stdout and "CANNOT TELL" in replay.stdout
+        # named as the law's node, the PD's steps are compared: another law, far beyond the bound: FAIL
+        replay = subprocess.run([str(Path(PY).parent / "rvd-replay"), str(out.bag), "--rerun-controller", "--node",
+                                 "pd_controller"], capture_output=True, text=True, timeout=120)
+        assert replay.returncode == exitcodes.FAILURE and "FAIL" in replay.stdout, replay.stdout + replay.stderr
 
 
 def test_external_controller_started_by_hand(workspace, tmp_path):

@@ -1,7 +1,7 @@
 """``rvd-replay``: re-run the controller on a recorded bag, or republish the bag onto DDS.
 
-    rvd-replay BAG --rerun-controller [--controller VARIANT] [--config FILE]
-                   [--json PATH] [--tolerance X] [--allow-damaged]
+    rvd-replay BAG --rerun-controller [--controller VARIANT] [--config FILE] [--node NAME ...]
+                   [--results FILE | --no-results] [--json PATH] [--tolerance X] [--allow-damaged]
     rvd-replay BAG [--rate R] [--start-offset S] [--topics T [T ...]] [--loop] [--allow-damaged]
 
 Either way the bag is checked first (``rvd-bag check``): a damaged bag stops with one line and
@@ -14,10 +14,15 @@ order they were received and admitted by the live controller's rules, each with 
 ``/rvd/target/odom`` of its own stamp (the controller's pairing), go through a fresh controller
 (``make_controller(cfg, variant)``, ``compute(t, x, target)`` with t = stamp seconds); its wrench
 is compared with the
-recorded ``/rvd/wrench_cmd`` of the same stamp. Prints the largest absolute
-difference per axis and the number of steps compared; ``--tolerance`` makes the exit code 1 when
-the largest difference exceeds it. The scenario is the bag's ``scenario`` record unless
-``--config`` names a file; ``--controller`` overrides its variant.
+recorded ``/rvd/wrench_cmd`` of the same stamp, for the stamps flown by the node(s) the law
+stands for (``--node``; default: the nodes whose step statuses are the adaptive controller's).
+Who flew each stamp comes from the plant's results beside the bag (``commanded_by``,
+docs/authority.md) or, without them, from the bag's step statuses; the stamps other controllers
+flew are counted by node, not compared (D80). Prints the largest absolute difference per axis,
+the steps compared and a verdict: PASS (exit 0) every compared step within ``--tolerance``
+(default 1e-9 N, N m); FAIL (exit 1) one beyond it; CANNOT TELL (exit 7) no step flown by the
+law's nodes, or a stamp whose commander is unknown or disputed. The scenario is the bag's
+``scenario`` record unless ``--config`` names a file; ``--controller`` overrides its variant.
 
 Without ``--rerun-controller`` the bag is republished by the ROS package's ``bag_player``
 executable (needs the built workspace ``ros2_ws``), which this command execs with the remaining
@@ -49,7 +54,7 @@ from rvd.sim.pairing import Pairing
 from rvd.sim.safety import EstimateAdmission
 from rvd.wire.codec import decode_odometry
 from rvd.wire.fields import relative_state_from_fields, target_from_fields
-from rvd.wire.names import ESTIMATE_TOPIC, TARGET_TOPIC, WRENCH_TOPIC, ns_to_seconds
+from rvd.wire.names import ESTIMATE_TOPIC, STATUS_TOPIC, TARGET_TOPIC, WRENCH_TOPIC, ns_to_seconds, seconds_to_ns
 
 PACKAGE = "rvd_ros"
 PLAYER = "bag_player"
@@ -85,25 +90,113 @@ def bag_guard_config(metadata) -> GuardConfig:
         return GuardConfig()
 
 
-def rerun_controller(bag, cfg, variant: str | None = None, guard: GuardConfig | None = None) -> dict:
-    """Feed the bag's estimates and targets through a fresh controller; compare the wrenches.
+#: The default bound of ``--tolerance`` [N, N m]: the re-run is the same arithmetic on the same numbers
+#: (float64 on the wire), so a step of the law differs by rounding at most (docs/verification.md).
+DEFAULT_TOLERANCE = 1e-9
+#: What the commander of a stamp is, where no node is named.
+UNKNOWN, NOT_TAKEN = "unknown", "not taken"
+
+
+def _results_of(bag, path: Path | None):
+    """The plant's results of the run (``path``, else ``plant_results.npz`` beside the bag), or None."""
+    if path is None:
+        root = Path(getattr(bag, "path", bag))
+        path = (root if root.is_dir() else root.parent) / "plant_results.npz"
+        if not path.is_file():
+            return None
+    with np.load(path, allow_pickle=False) as d:
+        return {k: (d[k].item() if d[k].shape == () else d[k]) for k in d.files}
+
+
+class Commanders:
+    """Who commanded each stamp (D80): the plant's per-step provenance (its results' ``commanded_by``,
+    docs/authority.md), else the bag's step statuses (each names the node that answered the stamp)."""
+
+    def __init__(self, statuses: dict[int, set], results: dict | None, period_ns: int):
+        self.statuses, self.T_ns = statuses, int(period_ns)
+        self.source = "results" if results is not None else ("bag step statuses" if statuses else "none")
+        self.by_step, self.names, self.disputed_from = None, [], -1
+        if results is not None:
+            shares = json.loads(str(results.get("controllers_json", "[]")))
+            self.names = [c["node"] for c in shares if str(c.get("node", "")).startswith("/")]
+            self.by_step = np.asarray(results.get("commanded_by", np.zeros(0)), dtype=int)
+            self.disputed_from = int(results.get("disputed_from_step", -1))
+
+    def of(self, stamp_ns: int) -> str:
+        """The node (``/name``), :data:`UNKNOWN`, or :data:`NOT_TAKEN` (no step the plant took: the
+        final state's stamp, a watchdog step) where no step status names one node either."""
+        k, rem = divmod(int(stamp_ns), self.T_ns)
+        if rem:
+            return UNKNOWN
+        if 0 <= self.disputed_from <= k:
+            return UNKNOWN
+        named = self.statuses.get(int(stamp_ns), set())
+        if self.by_step is not None and k < len(self.by_step):
+            j = int(self.by_step[k])
+            if j >= 0:
+                return self.names[j] if j < len(self.names) else UNKNOWN
+            if j == -1:
+                return UNKNOWN
+        if len(named) == 1:
+            return next(iter(named))
+        if len(named) > 1:
+            return UNKNOWN          # two nodes said they answered it: a second source
+        return NOT_TAKEN if self.by_step is not None else UNKNOWN
+
+
+def _step_statuses(bag, losses: Losses) -> tuple[dict[int, set], set]:
+    """({stamp: names of the step statuses of that stamp}, names whose step statuses are the law's:
+    every diagnostic of the adaptive law, rvd.control.backstepping.DIAG_FIELDS)."""
+    from rvd.control.backstepping import DIAG_FIELDS
+    from rvd.sim.provenance import fqn
+    from rvd.wire.codec import decode_diagnostic
+
+    statuses: dict[int, set] = {}
+    law: set = set()
+    msgs = read_stamped(bag, (STATUS_TOPIC,), losses, decoders={STATUS_TOPIC: lambda d: (
+        (lambda s: (s[0], (s[1], s[2])))(decode_diagnostic(d)))})
+    for s in msgs[STATUS_TOPIC]:
+        name, values = s.value
+        if "h" not in values or not name:
+            continue                # a counters status (no h), or nobody's
+        statuses.setdefault(s.stamp_ns, set()).add(fqn(name))
+        if all(k in values for k in DIAG_FIELDS):
+            law.add(fqn(name))
+    return statuses, law
+
+
+def rerun_controller(bag, cfg, variant: str | None = None, guard: GuardConfig | None = None,
+                     nodes=None, results: dict | None = None, tolerance: float = DEFAULT_TOLERANCE) -> dict:
+    """Feed the bag's estimates and targets through a fresh controller; compare the wrenches of the
+    steps the re-run law flew (D80).
 
     The estimates are taken in the order they were received and admitted by the live
     controller's own rules (:class:`rvd.sim.safety.EstimateAdmission`: the guard with the run's
     ``guard.*``, against the recorder's simulated reception time; repeats, conflicts and older
     stamps refused), so a bag with poison in it replays as the run did. Each admitted estimate is
     answered with the target of its own stamp (:class:`rvd.sim.pairing.Pairing`, the controller
-    node's rule) and its wrench compared with the recorded wrenches of that stamp (the closest
-    one, where another publisher's wrench of that stamp was recorded too).
-    Returns the per-axis maximum absolute difference, the steps compared, the other cases
-    counted, and the skipped messages per topic and reason. ``bag``: a path or an open BagReader.
+    node's rule).
+
+    Who flew each stamp (:class:`Commanders`): the plant's results (``results``, or
+    ``plant_results.npz`` beside the bag), else the bag's step statuses. ``nodes``: the nodes the
+    re-run law stands for (default: every node whose step statuses are the adaptive controller's).
+    Only their stamps are compared (with the recorded wrench of that stamp closest to the re-run's);
+    the stamps another node flew are counted by node and not computed, and the law is reset where
+    the commander changes (an activation resets the adaptive state, docs/authority.md). Verdict:
+    ``fail`` if a compared step differs by more than ``tolerance`` (``cannot tell`` instead when the
+    bag lost estimates or targets: the law's state after the gap is not the live one's); else
+    ``cannot tell`` if no step was compared or a stamp's commander is unknown or disputed; else ``pass``.
     """
     from rvd.control.backstepping import make_controller
+    from rvd.sim.provenance import fqn
 
     losses = Losses()
     # the controller's decoder for estimates (the guard judges frames and numbers), the codec for the rest
     msgs = read_stamped(bag, (ESTIMATE_TOPIC, TARGET_TOPIC, WRENCH_TOPIC), losses,
                         decoders={ESTIMATE_TOPIC: _raw_odometry})
+    statuses, law = _step_statuses(bag, losses)
+    ours = {fqn(n) for n in nodes} if nodes else law
+    who = Commanders(statuses, results, seconds_to_ns(cfg.timing.control_period_s))
     wrenches: dict[int, list] = {}
     for w in msgs[WRENCH_TOPIC]:
         wrenches.setdefault(w.stamp_ns, []).append(w.value)
@@ -114,7 +207,9 @@ def rerun_controller(bag, cfg, variant: str | None = None, guard: GuardConfig | 
     pairing = Pairing()
     max_diff = np.zeros(6)
     worst_t = None
-    steps = unanswered = repeats = 0
+    steps = unanswered = repeats = beyond = resets = 0
+    others: dict[str, int] = {}
+    last = None                     # the commander of the last stamp computed or skipped
     # estimates and targets in the order the recorder received them (as the controller did)
     arrivals = sorted([(s.order, ESTIMATE_TOPIC, s) for s in msgs[ESTIMATE_TOPIC]]
                       + [(s.order, TARGET_TOPIC, s) for s in msgs[TARGET_TOPIC]], key=lambda a: a[0])
@@ -136,10 +231,26 @@ def rerun_controller(bag, cfg, variant: str | None = None, guard: GuardConfig | 
         stamp, (fields, x), target = pair
         pairing.answered(stamp)
         admission.answered(stamp, fields)
+        by = who.of(stamp)
+        if by.startswith("/") and by not in ours:
+            others[by] = others.get(by, 0) + 1      # another controller flew it: not this law's step
+            last = by
+            continue
+        if by in ours and last is not None and last != by:
+            ctrl.reset()                             # a hand-over to this node: its activation reset it
+            resets += 1
+        if by.startswith("/"):
+            last = by
         u = ctrl.compute(ns_to_seconds(stamp), x, target)
         recorded = wrenches.get(stamp)
         if not recorded:
             unanswered += 1
+            continue
+        if by == UNKNOWN:
+            others[UNKNOWN] = others.get(UNKNOWN, 0) + 1
+            continue
+        if by == NOT_TAKEN:
+            beyond += 1
             continue
         diffs = [np.abs(np.asarray(u, float) - w) for w in recorded]
         diff = min(diffs, key=lambda d: float(np.nan_to_num(d, nan=np.inf).max()))
@@ -149,45 +260,78 @@ def rerun_controller(bag, cfg, variant: str | None = None, guard: GuardConfig | 
         max_diff = np.maximum(max_diff, diff)
         steps += 1
     refused = dict(sorted(admission.refusals.counts.items()))
+    biggest = float(max_diff.max()) if steps else math.nan
+    lost = {t: n for t, n in ((t, sum(losses.by_topic().get(t, {}).values())) for t in (ESTIMATE_TOPIC, TARGET_TOPIC))
+            if n}
+    if steps and not biggest <= tolerance and lost:
+        verdict, why = "cannot tell", (f"a compared step differs by {biggest:.3e} > {tolerance:.3e}, but the bag lost "
+                                       + ", ".join(f"{n} {t}" for t, n in lost.items())
+                                       + ": the law's state after the gap is not the live one's")
+    elif steps and not biggest <= tolerance:
+        verdict, why = "fail", f"a compared step differs by {biggest:.3e} > {tolerance:.3e}"
+    elif steps == 0:
+        verdict, why = "cannot tell", (f"no step was flown by {', '.join(sorted(ours))}" if ours else
+                                       "no node of the bag published the re-run law's step statuses "
+                                       "(name it with --node)")
+    elif others.get(UNKNOWN):
+        verdict, why = "cannot tell", f"{others[UNKNOWN]} stamp(s) with a wrench have an unknown or disputed commander"
+    else:
+        verdict, why = "pass", f"every compared step within {tolerance:.3e}"
     return {
         "bag": str(getattr(bag, "path", bag)),
         "controller": ctrl.variant,
+        "nodes": sorted(ours),
+        "provenance": who.source,
         "steps": steps,
+        "flown_by_others": dict(sorted(others.items())),
+        "not_taken": beyond,
+        "resets_at_handover": resets,
         "estimates": len(msgs[ESTIMATE_TOPIC]),
         "estimates_repeated": repeats,
         "estimates_refused": refused,
         "estimates_without_wrench": unanswered,
         "estimates_without_target": pairing.unanswered_no_target + pairing.waiting,
         "max_abs_diff": {a: float(d) for a, d in zip(WRENCH_AXES, max_diff)},
-        "max": float(max_diff.max()) if steps else math.nan,
+        "max": biggest,
         "worst_t_s": worst_t,
+        "tolerance": tolerance,
+        "verdict": verdict,
+        "why": why,
+        "pass": verdict == "pass",
         "skipped": losses.by_topic(),
         "skipped_total": losses.total,
         "skipped_lines": losses.lines(),
     }
 
 
-def _print_result(res: dict, tolerance: float | None) -> None:
+def _print_result(res: dict) -> None:
     print(f"bag:        {res['bag']}")
-    print(f"controller: {res['controller']} (fresh, offline)")
+    print(f"controller: {res['controller']} (fresh, offline), standing for "
+          f"{', '.join(res['nodes']) or 'no node'}; who flew each step: {res['provenance']}")
     print(f"steps compared: {res['steps']} of {res['estimates']} estimates "
           f"({res['estimates_without_wrench']} without a recorded wrench, "
-          f"{res['estimates_without_target']} without the target of their stamp)")
+          f"{res['estimates_without_target']} without the target of their stamp, "
+          f"{res['not_taken']} answered but taken by no step)")
+    if res["flown_by_others"]:
+        print("not compared, flown by: " + ", ".join(f"{n} {c} stamps" for n, c in res["flown_by_others"].items()))
     print("axis  max |u_replay - u_recorded|")
     for axis, unit in zip(WRENCH_AXES, ("N",) * 3 + ("N m",) * 3):
         print(f"{axis:<5} {res['max_abs_diff'][axis]:.3e} {unit}")
     line = f"max   {res['max']:.3e}"
     if res["worst_t_s"] is not None:
         line += f" (at t = {res['worst_t_s']:.9g} s)"
-    if tolerance is not None:
-        line += f"  tolerance {tolerance:.3e}: {'PASS' if res['pass'] else 'FAIL'}"
-    print(line)
+    print(line + f"  tolerance {res['tolerance']:.3e}")
+    print(f"verdict: {res['verdict'].upper()} ({res['why']})")
 
 
 def _cmd_rerun(args, extra: list[str]) -> int:
     if extra:
         print(f"rvd-replay: unrecognized arguments with --rerun-controller: {' '.join(extra)}",
               file=sys.stderr)
+        return exitcodes.USAGE
+    tolerance = DEFAULT_TOLERANCE if args.tolerance is None else args.tolerance
+    if not tolerance >= 0 or not math.isfinite(tolerance):
+        print(f"rvd-replay: --tolerance must be a finite number >= 0, not {args.tolerance}", file=sys.stderr)
         return exitcodes.USAGE
     try:
         reader = open_checked(args.bag, args.allow_damaged, "rvd-replay")
@@ -201,29 +345,25 @@ def _cmd_rerun(args, extra: list[str]) -> int:
                 print(f"rvd-replay: {args.bag} has no 'scenario' metadata record; "
                       "give the scenario with --config FILE", file=sys.stderr)
                 return exitcodes.USAGE
+        results = None if args.no_results else _results_of(args.bag, args.results)
     except ConfigError as exc:
         print(f"rvd-replay: invalid configuration: {exc}", file=sys.stderr)
         return exitcodes.USAGE
-    except (FileNotFoundError, ValueError) as exc:
+    except (FileNotFoundError, ValueError, OSError) as exc:
         print(f"rvd-replay: {exc}", file=sys.stderr)
         return exitcodes.FAILURE
     try:
-        res = rerun_controller(reader, cfg, args.controller, bag_guard_config(reader.metadata()))
-    except (FileNotFoundError, ValueError) as exc:
+        res = rerun_controller(reader, cfg, args.controller, bag_guard_config(reader.metadata()),
+                               nodes=args.node, results=results, tolerance=tolerance)
+    except (FileNotFoundError, ValueError, KeyError, TypeError) as exc:
         print(f"rvd-replay: {exc}", file=sys.stderr)
         return exitcodes.FAILURE
     print_skipped("rvd-replay", args.bag, res["skipped_lines"])
-    res["tolerance"] = args.tolerance
-    res["pass"] = bool(res["steps"] > 0 and (args.tolerance is None or res["max"] <= args.tolerance))
-    _print_result(res, args.tolerance)
+    _print_result(res)
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(res, indent=2) + "\n")
-    if res["steps"] == 0:
-        print("rvd-replay: no estimate has a recorded wrench of the same stamp: nothing compared",
-              file=sys.stderr)
-        return exitcodes.FAILURE
-    return exitcodes.OK if res["pass"] else exitcodes.FAILURE
+    return {"pass": exitcodes.OK, "fail": exitcodes.FAILURE}.get(res["verdict"], exitcodes.CANNOT_TELL)
 
 
 # --------------------------------------------------------------------------- republishing
@@ -281,8 +421,10 @@ def player_arguments(args, extra: list[str]) -> list[str]:
 
 
 def _cmd_play(args, extra: list[str]) -> int:
-    if args.controller or args.config or args.json or args.tolerance is not None:
-        print("rvd-replay: --controller, --config, --json and --tolerance need --rerun-controller",
+    if (args.controller or args.config or args.json or args.tolerance is not None or args.node or args.results
+            or args.no_results):
+        print("rvd-replay: --controller, --config, --json, --tolerance, --node, --results and --no-results need "
+              "--rerun-controller",
               file=sys.stderr)
         return exitcodes.USAGE
     try:
@@ -327,7 +469,14 @@ def _parser() -> argparse.ArgumentParser:
     off.add_argument("--config", type=Path, help="scenario YAML instead of the bag's scenario record")
     off.add_argument("--json", type=Path, help="write the comparison as JSON here")
     off.add_argument("--tolerance", type=float,
-                     help="exit code 1 when the largest absolute difference exceeds this")
+                     help=f"bound of a compared step [N, N m] (default {DEFAULT_TOLERANCE:g}); beyond it: FAIL")
+    off.add_argument("--node", nargs="+", metavar="NAME",
+                     help="the node(s) the re-run law stands for (default: the nodes whose step statuses are the "
+                          "adaptive controller's); only their steps are compared")
+    off.add_argument("--results", type=Path,
+                     help="the plant's results of the run (default: plant_results.npz beside the bag)")
+    off.add_argument("--no-results", action="store_true",
+                     help="ignore the plant's results: who flew each step from the bag's step statuses only")
     p.add_argument("--allow-damaged", action="store_true",
                    help="go on with what is readable of a damaged bag (default: stop, exit 1)")
     play = p.add_argument_group("republishing onto DDS (bag_player of the ROS workspace)")
