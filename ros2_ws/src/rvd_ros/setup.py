@@ -1,5 +1,5 @@
 """ament_python package rvd_ros: plant_sim, state_estimator, adaptive_controller, bag_recorder,
-bag_player, compose, scene_publisher, live_view."""
+bag_player, compose, scene_publisher, live_view, bench."""
 
 import os
 from glob import glob
@@ -44,6 +44,7 @@ setup(
             'compose = rvd_ros.compose:main',
             'scene_publisher = rvd_ros.scene_publisher:main',
             'live_view = rvd_ros.live_view:main',
+            'bench = rvd_ros.bench:main',
         ],
     },
 )

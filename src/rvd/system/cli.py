@@ -3,14 +3,15 @@
     demo.sh [--gains 29|30] [--controller full|robust|nn|nominal|pd|external] [--duration S]
             [--config F.yaml] [--json PATH] [--mode lockstep|realtime] [--speed-factor X]
             [--estimator NAME=VALUE ...] [--estimate-qos reliable|best_effort] [--watchdog-periods N]
-            [--intrusion-policy stop|flag|off] [--controller-node NAME ...]
+            [--intrusion-policy stop|flag|off] [--controller-node NAME ...] [--rig-node NAME ...]
             [--domain-id N] [--out DIR] [--no-record] [--bag-name NAME] [--recorder composed|standalone]
             [--view] [--view-port P] [--view-address A] [--no-scene]
 
 The run is recorded unless --no-record: the output directory (--out, default runs/<timestamp>;
 --bag-name NAME puts it at <--out or runs>/NAME) is also a rosbag2 bag for rvd-bag, rvd-report
 and rvd-replay. Exit codes (rvd.base.exitcodes): 0 a clean run, 1 a failure, 2 an invalid option,
-configuration or parameter, 3 no controller answered, 4 diverged, 5 intruded, 130 interrupted.
+configuration or parameter, 3 no controller answered (or it was lost), 4 diverged, 5 intruded,
+6 altered (handed over, reset or deactivated while it ran), 130 interrupted.
 """
 from __future__ import annotations
 
@@ -55,9 +56,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--intrusion-policy", choices=GUARD_POLICIES, default="stop",
                    help="a publisher outside the run on a loop topic: stop (zero wrench, end the run; the "
                         "default, safe with hardware), flag (go on, marked), off (not watched)")
-    p.add_argument("--controller-node", action="append", metavar="NAME",
-                   help="node(s) allowed to publish /rvd/wrench_cmd (default: the controller started; with "
-                        "--controller external, the one that answers the start-up handshake)")
+    p.add_argument("--controller-node", action="extend", nargs="+", metavar="NAME",
+                   help="node(s) allowed to publish /rvd/wrench_cmd, one or several (default: the controller "
+                        "started; with --controller external, the one that answers the start-up handshake)")
+    p.add_argument("--rig-node", action="extend", nargs="+", metavar="NAME",
+                   help="node(s) of the run's rig (graph_guard.rig): may call its state-changing services, e.g. "
+                        "the operator's `ros2run rvd_ros bench` (node rvd_bench) or a hand-over rig")
     p.add_argument("--domain-id", help="ROS_DOMAIN_ID, 0..232 (default: $ROS_DOMAIN_ID if exported, else a free "
                                          "one of this machine)")
     p.add_argument("--out", type=Path, help="output directory, also the bag (default runs/<timestamp>)")
@@ -139,6 +143,7 @@ def description_from_args(args) -> RunDescription:
                           view=args.view, view_placement=args.view_placement, view_params=view,
                           guard_policy=args.intrusion_policy,
                           controller_nodes=tuple(args.controller_node) if args.controller_node else None,
+                          rig_nodes=tuple(args.rig_node or ()),
                           plant=plant, estimator=estimator, controller_params=ctl, base=base)
     # the run's whole parameter file, checked as the nodes will check it: a bad value is one line, before any build
     from rvd.base.yamlio import loads

@@ -63,6 +63,7 @@ class RunDescription:
     view_params: dict = field(default_factory=dict)   # live_view's parameters (port, address, ...)
     guard_policy: str = "stop"
     controller_nodes: tuple | None = None        # who may publish /rvd/wrench_cmd (None: by the controller)
+    rig_nodes: tuple = ()                        # graph_guard.rig: who may call the state-changing services
     plant: dict = field(default_factory=dict)
     estimator: dict = field(default_factory=dict)
     controller_params: dict = field(default_factory=dict)
@@ -162,6 +163,8 @@ class RunDescription:
         """The run's parameter file (every node's section; the guard's roles in each)."""
         roles = self.role_nodes()
         common = {"graph_guard.policy": self.guard_policy, **{f"graph_guard.{r}": n for r, n in roles.items()}}
+        if self.rig_nodes:
+            common["graph_guard.rig"] = list(self.rig_nodes)
         nodes = {"plant_sim": self.plant_values(), "state_estimator": self.estimator_values(),
                  VARIANT_NODE: self.controller_values()}
         if self.record:

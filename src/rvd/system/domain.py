@@ -11,6 +11,11 @@ A domain is free when nobody on this host has a DDS port of it bound (``/proc/ne
 run holds its lock file. :func:`lease` takes the lock (``fcntl.flock`` on
 ``$TMPDIR/rvd-ros-domains/<d>.lock``, released when the lease closes or the process dies), so
 two runs that start at the same instant can never pick the same domain.
+
+A lease can be held for a shell and every process started from it (``./scripts/ros2run --shell``,
+D82): the lock's file descriptor is inherited by them, and :data:`LEASE_ENV` names the domain, so a
+run started there on that ROS_DOMAIN_ID (``demo.sh``) takes it as its own instead of refusing it
+as held by another run.
 """
 from __future__ import annotations
 
@@ -22,6 +27,7 @@ from pathlib import Path
 
 PORT_BASE, DOMAIN_GAIN = 7400, 250       # RTPS well-known ports (DDSI-RTPS 9.6.1.1)
 MAX_DOMAIN_ID = (65535 - PORT_BASE - 11) // DOMAIN_GAIN       # 232: participant 0's ports 7410/7411 + 250 d fit
+LEASE_ENV = "RVD_DOMAIN_LEASE"       # the domain a parent leased for this process tree (ros2run --shell)
 
 
 class DomainError(ValueError):
@@ -145,10 +151,13 @@ def lease(domain_id: int | None = None, *, require_free: bool = True, candidates
     if domain_id is not None:
         d = validate(domain_id)
         fd = _try_lock(d)
+        ours = os.environ.get(LEASE_ENV) == str(d)      # leased for this process tree: its participants are ours
+        if fd is None and ours:
+            return Lease(d, None)
         if fd is None:
             raise DomainError(f"ROS_DOMAIN_ID {d} is held by another rvd run on this machine; choose another "
                               "(or leave it out: a free one is picked)")
-        if require_free and in_use(d):
+        if require_free and not ours and in_use(d):
             os.close(fd)
             raise DomainError(f"ROS_DOMAIN_ID {d} already has DDS participants on this machine (other ROS 2 "
                               "nodes); choose another, or leave it out: a free one is picked")
