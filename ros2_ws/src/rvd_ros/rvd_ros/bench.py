@@ -4,8 +4,7 @@
     ./scripts/ros2run rvd_ros bench handover FROM TO
     ./scripts/ros2run rvd_ros bench enable NODE | disable NODE | reset NODE
     ./scripts/ros2run rvd_ros bench wait-end [--timeout S]
-    (options, before the command: --name NAME (default rvd_bench), --timeout S (default 20;
-    wait-end: none))
+    (options: --name NAME (default rvd_bench), --timeout S (default 20; wait-end: none))
 
 On the run's ROS_DOMAIN_ID (``ros2run`` gives the exported one). ``nodes``: every node of the
 graph with its lifecycle state (``~/get_state``, where it has one), the state-changing services it
@@ -137,8 +136,21 @@ class Bench:
         print(f'{fqn(node)}/reset: {said}')
         return ok
 
+    def settle(self, quiet_s: float = 1.0, most_s: float = 6.0) -> None:
+        """Spin until the graph's nodes have not changed for ``quiet_s`` (discovery done) and a
+        plant status was heard, or ``most_s`` passed."""
+        start = last_change = time.monotonic()
+        seen = None
+        while time.monotonic() - start < most_s:
+            self.spin_for(0.1)
+            now = self.nodes()
+            if now != seen:
+                seen, last_change = now, time.monotonic()
+            elif time.monotonic() - last_change >= quiet_s and self.plant_status is not None:
+                return
+
     def show(self) -> None:
-        self.spin_for(1.0)          # the graph, and a plant status
+        self.settle()               # the graph, and a plant status
         rows = []
         for n in self.nodes():
             have = self.services_of(n)
@@ -186,23 +198,29 @@ class Bench:
 
 
 def _parser() -> argparse.ArgumentParser:
+    common = argparse.ArgumentParser(add_help=False)     # before or after the command
+    common.add_argument('--name', default=argparse.SUPPRESS,
+                        help=f'this node\'s name (default {NODE_NAME}; list it in the run\'s rig: '
+                        'demo.sh --rig-node NAME)')
+    common.add_argument('--timeout', type=float, default=argparse.SUPPRESS,
+                        help='wall s to wait for a service or an answer (default 20); '
+                        'wait-end: for the end (default: no limit)')
     p = argparse.ArgumentParser(prog='bench', description=__doc__.splitlines()[0],
+                                parents=[common],
                                 formatter_class=argparse.RawDescriptionHelpFormatter,
                                 epilog='\n'.join(__doc__.splitlines()[2:]))
-    p.add_argument('--name', default=NODE_NAME,
-                   help=f'this node\'s name (default {NODE_NAME}; list it in the run\'s rig: '
-                   'demo.sh --rig-node NAME)')
-    p.add_argument('--timeout', type=float,
-                   help='wall s to wait for a service or an answer (default 20); wait-end: for '
-                   'the end (default: no limit)')
+    p.set_defaults(name=NODE_NAME, timeout=None)
     sub = p.add_subparsers(dest='command', required=True)
-    sub.add_parser('nodes', help='the nodes, their lifecycle states and services, the plant')
-    h = sub.add_parser('handover', help='deactivate FROM, then activate TO')
+    sub.add_parser('nodes', parents=[common],
+                   help='the nodes, their lifecycle states and services, the plant')
+    h = sub.add_parser('handover', parents=[common], help='deactivate FROM, then activate TO')
     h.add_argument('source', metavar='FROM')
     h.add_argument('target', metavar='TO')
     for name in ('enable', 'disable', 'reset'):
-        sub.add_parser(name, help=f'{name} NODE').add_argument('node', metavar='NODE')
-    sub.add_parser('wait-end', help='wait for the end of the run; exit with the run\'s code')
+        one = sub.add_parser(name, parents=[common], help=f'{name} NODE')
+        one.add_argument('node', metavar='NODE')
+    sub.add_parser('wait-end', parents=[common],
+                   help='wait for the end of the run; exit with the run\'s code')
     return p
 
 
