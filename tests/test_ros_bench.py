@@ -17,6 +17,7 @@ import os
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pytest
 from ros_harness import PY, cli_env, wait_for
@@ -97,7 +98,7 @@ def _bench(workspace, domain, *args, timeout=90):
 def test_bench_lists_hands_over_and_waits_for_the_end(workspace, tmp_path):
     out_dir = tmp_path / "run"
     cmd = [PY, "-m", "rvd.system.cli", "--mode", "realtime", "--speed-factor", "3", "--duration", "90",
-           "--no-record", "--no-scene", "--out", str(out_dir), "--workspace-base", str(workspace.install.parent),
+           "--no-scene", "--out", str(out_dir), "--workspace-base", str(workspace.install.parent),
            "--timeout", "200", "--controller-node", "adaptive_controller", "adaptive_controller_b",
            "--rig-node", "rvd_bench"]
     demo = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
@@ -151,6 +152,17 @@ def test_bench_lists_hands_over_and_waits_for_the_end(workspace, tmp_path):
     assert "NOT A PLAIN SUCCESS: hand-over" in output and "/adaptive_controller_b" in output, output
     calls = json.loads(r["state_calls_json"])
     assert any(c["node"] == "/adaptive_controller" and "deactivate" in c["last"] for c in calls), calls
+    # the recorded run re-run offline (D80): both controllers are the law's, each reset at its activation: PASS;
+    # standing for the first alone, the second's steps are named and not compared
+    rerun = [str(Path(PY).parent / "rvd-replay"), str(out_dir), "--rerun-controller", "--json",
+             str(tmp_path / "replay.json")]
+    replay = subprocess.run(rerun, capture_output=True, text=True, timeout=180)
+    res = json.loads((tmp_path / "replay.json").read_text())
+    assert replay.returncode == 0 and res["resets_at_handover"] == 1, replay.stdout + replay.stderr
+    assert res["nodes"] == ["/adaptive_controller", "/adaptive_controller_b"] and res["max"] <= 1e-9, res
+    replay = subprocess.run(rerun + ["--node", "adaptive_controller"], capture_output=True, text=True, timeout=180)
+    res = json.loads((tmp_path / "replay.json").read_text())
+    assert replay.returncode == 0 and res["flown_by_others"]["/adaptive_controller_b"] > 0, replay.stdout
     record = json.loads((out_dir / "run.json").read_text())
     assert record["end_reason"] == "completed" and record["domain_id"] == domain
     print(f"\nbench hand-over at step {hand[0]['step']} (t = {hand[0]['t_s']:g} s); "

@@ -241,11 +241,11 @@ def rerun_controller(bag, cfg, variant: str | None = None, guard: GuardConfig | 
             resets += 1
         if by.startswith("/"):
             last = by
-        u = ctrl.compute(ns_to_seconds(stamp), x, target)
         recorded = wrenches.get(stamp)
         if not recorded:
-            unanswered += 1
+            unanswered += 1         # no controller answered it (realtime: missed): the live law never computed it
             continue
+        u = ctrl.compute(ns_to_seconds(stamp), x, target)
         if by == UNKNOWN:
             others[UNKNOWN] = others.get(UNKNOWN, 0) + 1
             continue
