@@ -167,3 +167,32 @@ def test_bench_lists_hands_over_and_waits_for_the_end(workspace, tmp_path):
     assert record["end_reason"] == "completed" and record["domain_id"] == domain
     print(f"\nbench hand-over at step {hand[0]['step']} (t = {hand[0]['t_s']:g} s); "
           f"{json.loads(r['controllers_json'])}", file=sys.stderr)
+
+
+def test_a_run_the_guard_stopped_at_step_0_is_reported_as_such(workspace, tmp_path):
+    """A foreign node holding a client of the controller's ``~/enable`` from before the start: the
+    guard stops the run at step 0, and ``demo.sh`` says so (not "the plant wrote no results"),
+    with exit 5 and a run.json holding every node's exit code. The domain is the test's, leased
+    for the launcher too (``RVD_DOMAIN_LEASE``, D82): the intruder is on it before the run."""
+    from ros_harness import Listener, fresh_domain
+    from std_srvs.srv import SetBool
+
+    domain = fresh_domain()
+    foreign = Listener(domain, clients={"enable": (SetBool, "/adaptive_controller/enable")}, name="foreign_caller")
+    out_dir = tmp_path / "run"
+    try:
+        out = subprocess.run([PY, "-m", "rvd.system.cli", "--duration", "20", "--no-record", "--no-scene", "--out",
+                              str(out_dir), "--workspace-base", str(workspace.install.parent), "--timeout", "150"],
+                             capture_output=True, text=True, timeout=200,
+                             env=cli_env(ROS_DOMAIN_ID=str(domain), **{domains.LEASE_ENV: str(domain)}))
+    finally:
+        foreign.close()
+    assert out.returncode == exitcodes.INTRUDED, out.stdout + out.stderr
+    assert "the run ended at step 0 (intrusion)" in out.stderr and "wrote no results" not in out.stderr, out.stderr
+    assert "INTRUDED: /foreign_caller" in out.stderr, out.stderr
+    r = load_results(out_dir / "plant_results.npz")
+    assert int(r["steps"]) == 0 and r["end_reason"] == "intrusion"
+    record = json.loads((out_dir / "run.json").read_text())
+    assert record["domain_id"] == domain and record["end_reason"] == "intrusion" and record["steps"] == "0 / 200"
+    assert set(record["exit_codes"]) == set(record["pids"]) and record["ended_utc"] >= record["started_utc"]
+    assert record["exit_codes"]["plant_sim"] == exitcodes.INTRUDED and record["command"], record

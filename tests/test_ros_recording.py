@@ -211,6 +211,23 @@ def test_bag_carries_rosbag2_metadata_schemas_and_the_run(recorded):
     assert {ci.compression for ci in summary.chunk_indexes} == {"zstd"}
 
 
+def test_the_summary_shows_every_non_zero_counter_and_repeats_as_repeats(recorded):
+    """Every non-zero counter of the plant is on the console (the issue: late_taken_commands was not);
+    the controller's answers to a repeated stamp (the handshake's step 0 again) are counted as
+    repeated_commands, never as a refusal (the issue: "plant refused: wrench duplicate")."""
+    from rvd.system.launcher import PLANT_COUNTERS
+
+    r, err = recorded["results"], recorded["stderr"]
+    shown = [k for k in PLANT_COUNTERS if k in r and int(r[k])]
+    for k in shown:
+        assert f"{k} {int(r[k])}" in err, (k, err)
+    refused = {k: int(v) for k, v in r.items() if k.startswith("refused_commands_") and int(v)}
+    assert "duplicate" not in err and not refused, refused
+    # each answer the controller gave again to a stamp repeated (the handshake's, a retransmission) is a repeat
+    assert int(r["repeated_commands"]) == recorded["repeated"], (int(r["repeated_commands"]), recorded["repeated"])
+    assert ("repeated_commands" in shown) == (recorded["repeated"] > 0)
+
+
 def test_offline_replay_and_report_reproduce_the_live_run(recorded, tmp_path):
     bag = str(recorded["dir"])
     out = subprocess.run([str(BIN / "rvd-replay"), bag, "--rerun-controller", "--tolerance", "1e-9", "--json",
