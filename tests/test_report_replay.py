@@ -646,3 +646,18 @@ def test_runs_does_not_import_the_controller():
             "print(bad); sys.exit(1 if bad else 0)")
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0, proc.stdout + proc.stderr
+
+
+def test_replay_refuses_a_hostile_results_file_with_one_line(bags, tmp_path, capsys):
+    path = bags["30"][0]
+    copy = tmp_path / "run"
+    shutil.copytree(path, copy)
+    (copy / "plant_results.npz").write_bytes(b"PK\x03\x04 not a zip at all")
+    assert replay_main([str(copy), "--rerun-controller"]) == exitcodes.FAILURE
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
+    np.savez(copy / "plant_results.npz", commanded_by=np.zeros(3, dtype=np.int16), controllers_json="{oops")
+    assert replay_main([str(copy), "--rerun-controller"]) == exitcodes.FAILURE
+    assert "cannot be read" in capsys.readouterr().err
+    # --no-results: who flew each step from the bag's step statuses alone
+    assert replay_main([str(copy), "--rerun-controller", "--no-results"]) == exitcodes.OK

@@ -38,6 +38,7 @@ import json
 import math
 import os
 import sys
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -349,14 +350,14 @@ def _cmd_rerun(args, extra: list[str]) -> int:
     except ConfigError as exc:
         print(f"rvd-replay: invalid configuration: {exc}", file=sys.stderr)
         return exitcodes.USAGE
-    except (FileNotFoundError, ValueError, OSError) as exc:
+    except (FileNotFoundError, ValueError, OSError, zipfile.BadZipFile, EOFError) as exc:
         print(f"rvd-replay: {exc}", file=sys.stderr)
         return exitcodes.FAILURE
     try:
         res = rerun_controller(reader, cfg, args.controller, bag_guard_config(reader.metadata()),
                                nodes=args.node, results=results, tolerance=tolerance)
-    except (FileNotFoundError, ValueError, KeyError, TypeError) as exc:
-        print(f"rvd-replay: {exc}", file=sys.stderr)
+    except (FileNotFoundError, ValueError, KeyError, TypeError, IndexError) as exc:
+        print(f"rvd-replay: the run's records cannot be read: {exc}", file=sys.stderr)
         return exitcodes.FAILURE
     print_skipped("rvd-replay", args.bag, res["skipped_lines"])
     _print_result(res)
