@@ -220,11 +220,14 @@ def test_poison_on_every_input_changes_nothing(workspace, tmp_path):
         assert int(peers["estimator"].get(f"refused_truth_{reason}", 0)) > 0, reason
     for reason in ("malformed", "oversized", "wrong_frame", "non_finite", "stale", "future"):
         assert int(peers["controller"].get(f"refused_{reason}", 0)) > 0, reason
-    # the poisoned bag goes through the offline tools
+    # the poisoned bag goes through the offline tools. The poison's wrench of stamp 0 (another than the
+    # controller's) is evidence of a second source: from step 0 on no step's commander is known (D70), so
+    # a re-run of the controller cannot tell, and says so (exit 7), never "pass"
     bag = out.bag
     rerun = subprocess.run([str(os.path.join(os.path.dirname(PY), "rvd-replay")), str(bag), "--rerun-controller",
                             "--tolerance", "1e-9"], capture_output=True, text=True, timeout=300)
-    assert rerun.returncode == 0, rerun.stdout + rerun.stderr
+    assert int(r["disputed_from_step"]) == 0, r["disputed_from_step"]
+    assert rerun.returncode == exitcodes.CANNOT_TELL and "disputed" in rerun.stdout, rerun.stdout + rerun.stderr
     report = subprocess.run([str(os.path.join(os.path.dirname(PY), "rvd-report")), str(bag), "--out",
                              str(tmp_path / "report")], capture_output=True, text=True, timeout=300)
     assert report.returncode == 0, report.stdout + report.stderr
