@@ -109,6 +109,13 @@ def _results_of(bag, path: Path | None):
         return {k: (d[k].item() if d[k].shape == () else d[k]) for k in d.files}
 
 
+def _unknown(n: int, disputed_from: int) -> str:
+    why = f"{n} stamp(s) with a wrench have an unknown or disputed commander"
+    if disputed_from >= 0:
+        why += f" (disputed from step {disputed_from} on: two sources answered one stamp)"
+    return why
+
+
 class Commanders:
     """Who commanded each stamp (D80): the plant's per-step provenance (its results' ``commanded_by``,
     docs/authority.md), else the bag's step statuses (each names the node that answered the stamp)."""
@@ -274,8 +281,10 @@ def rerun_controller(bag, cfg, variant: str | None = None, guard: GuardConfig | 
         verdict, why = "cannot tell", (f"no step was flown by {', '.join(sorted(ours))}" if ours else
                                        "no node of the bag published the re-run law's step statuses "
                                        "(name it with --node)")
+        if others.get(UNKNOWN):
+            why += f"; {_unknown(others[UNKNOWN], who.disputed_from)}"
     elif others.get(UNKNOWN):
-        verdict, why = "cannot tell", f"{others[UNKNOWN]} stamp(s) with a wrench have an unknown or disputed commander"
+        verdict, why = "cannot tell", _unknown(others[UNKNOWN], who.disputed_from)
     else:
         verdict, why = "pass", f"every compared step within {tolerance:.3e}"
     return {
