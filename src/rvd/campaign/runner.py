@@ -27,6 +27,9 @@ from rvd.sim.arbiter import StepState
 from rvd.sim.compiled import WallTimeExceeded, run_compiled
 
 
+INPROCESS = "inprocess"      # the engine column of the local and Dask engines (the same numbers)
+
+
 @dataclass
 class RunResult:
     index: int
@@ -77,6 +80,28 @@ def _controller(cfg) -> BacksteppingController:
     return BacksteppingController(cfg, network=net)
 
 
+def judged(camp: Campaign, metrics: dict, diverged: str) -> dict:
+    """A run's metric columns, status and reason: ``diverged`` (its reason), else the criteria met or missed."""
+    m = flat_metrics(metrics)
+    if diverged:
+        return {**m, "status": "diverged", "reason": diverged}
+    missed = [c.describe() for c in camp.criteria if not c.met(m.get(c.column))]
+    return {**m, "status": "failed" if missed else "ok", "reason": ("not " + "; not ".join(missed)) if missed else ""}
+
+
+def step_counters(command_state: np.ndarray, dropped: int) -> dict:
+    """The counter columns of a run from the state of each step's command (rvd.sim.arbiter.StepState)."""
+    return {"steps": int(len(command_state)),
+            "held_steps": int(np.count_nonzero(command_state == StepState.HELD)),
+            "watchdog_steps": int(np.count_nonzero(command_state == StepState.WATCHDOG)),
+            "dropped_samples": int(dropped)}
+
+
+def retain_every(camp: Campaign) -> int:
+    """Control steps between retained samples."""
+    return int(round(camp.retain_period_s / camp.scenario["timing"]["control_period_s"]))
+
+
 def run_one(camp: Campaign, index: int) -> RunResult:
     """Run ``index`` of the campaign, never raising: errors become status ``error`` with their text."""
     t0 = time.perf_counter()
@@ -89,22 +114,9 @@ def run_one(camp: Campaign, index: int) -> RunResult:
         run = run_compiled(
             cfg, d.loop if d.loop.active() else None, _controller(cfg), wall_limit_s=camp.wall_limit_s
         )
-        m = flat_metrics(run.metrics())
-        row.update(m)
-        if run.diverged:
-            row["status"], row["reason"] = "diverged", run.diverged
-        else:
-            missed = [c.describe() for c in camp.criteria if not c.met(m.get(c.column))]
-            row["status"] = "failed" if missed else "ok"
-            row["reason"] = ("not " + "; not ".join(missed)) if missed else ""
-        state = run.meta["command_state"]
-        row["steps"] = int(len(run.u))
-        row["held_steps"] = int(np.count_nonzero(state == StepState.HELD))
-        row["watchdog_steps"] = int(np.count_nonzero(state == StepState.WATCHDOG))
-        row["dropped_samples"] = int(run.meta.get("dropped", 0))
-        T = cfg.timing.control_period_s
-        every = int(round(camp.retain_period_s / T))
-        series = retained_series(run, camp.series, every, samples_per_run(camp))
+        row.update(judged(camp, run.metrics(), run.diverged))
+        row.update(step_counters(run.meta["command_state"], int(run.meta.get("dropped", 0))))
+        series = retained_series(run, camp.series, retain_every(camp), samples_per_run(camp))
     except WallTimeExceeded as exc:
         row["status"], row["reason"] = "error", f"wall-time limit: {exc}"
     except Exception as exc:  # noqa: BLE001 - a run's failure is data, not a crash
@@ -113,6 +125,7 @@ def run_one(camp: Campaign, index: int) -> RunResult:
         row["status"], row["reason"] = "error", f"{type(exc).__name__}: {exc}{where}"
     for c in metric_columns():
         row.setdefault(c, None)
+    row.update(engine=INPROCESS, controller_node=None)
     row["wall_s"] = time.perf_counter() - t0
     return RunResult(index, row, series)
 
@@ -121,8 +134,7 @@ def samples_per_run(camp: Campaign) -> int:
     """Retained samples per series: t = 0, period, ..., duration."""
     T = camp.scenario["timing"]["control_period_s"]
     K = int(round(camp.scenario["timing"]["duration_s"] / T))
-    every = int(round(camp.retain_period_s / T))
-    return K // every + 1
+    return K // retain_every(camp) + 1
 
 
 def warm_up() -> None:

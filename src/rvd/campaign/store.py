@@ -35,6 +35,8 @@ from rvd.campaign.spec import Campaign, metric_columns, parse_campaign
 from rvd.params.scenario import ConfigError
 
 COUNTERS = ("steps", "held_steps", "watchdog_steps", "dropped_samples")
+ORIGIN = ("engine", "controller_node")      # which engine and which controller node produced the row
+INPROCESS_ENGINE = {"engine": "inprocess"}  # campaign.yaml's engine of the local and Dask engines
 
 
 def provenance(argv=None) -> dict:
@@ -68,14 +70,18 @@ class CampaignStore:
     def exists(self) -> bool:
         return (self.path / "campaign.yaml").exists()
 
-    def create(self, camp: Campaign, runs: int, argv=None) -> None:
-        """A new campaign directory; ConfigError if DIR already holds something."""
+    def create(self, camp: Campaign, runs: int, argv=None, engine: dict | None = None) -> None:
+        """A new campaign directory; ConfigError if DIR already holds something.
+
+        ``engine``: what produces the rows (``{"engine": "dds", "controller": ...}``; default in process),
+        kept in campaign.yaml so that ``--resume`` goes on with the same one."""
         if self.path.exists() and any(self.path.iterdir()):
             what = "a campaign" if self.exists() else "files"
             raise ConfigError(f"{self.path}: already holds {what} (--resume finishes a campaign; "
                               "give a new --out for a new one)")
         self.path.mkdir(parents=True, exist_ok=True)
-        doc = {"campaign": camp.raw, "runs": runs, "provenance": provenance(argv)}
+        doc = {"campaign": camp.raw, "runs": runs, "engine": dict(engine or INPROCESS_ENGINE),
+               "provenance": provenance(argv)}
         (self.path / "campaign.yaml").write_text(dumps(doc))
         (self.path / "runs.jsonl").write_text("")
         T = camp.scenario["timing"]["control_period_s"]
@@ -150,6 +156,11 @@ class CampaignStore:
         sessions.append({"finished": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "wall_s": wall_s, "runs": runs})
         p.write_text(json.dumps(sessions, indent=1) + "\n")
 
+    def engine(self) -> dict:
+        """The engine the campaign was started with (campaign.yaml; in process for directories from before)."""
+        _, _, doc = self.load()
+        return dict(doc.get("engine") or INPROCESS_ENGINE)
+
     def wall_s(self) -> float:
         p = self.path / "sessions.json"
         return float(sum(s["wall_s"] for s in json.loads(p.read_text()))) if p.exists() else 0.0
@@ -179,7 +190,7 @@ def _jsonable(row: dict) -> dict:
 
 def column_order(camp: Campaign, rows) -> list[str]:
     params = camp.param_columns() + (["estimator.seed"] if camp.seeds_estimator() else [])
-    return ["run", "status", "reason"] + params + metric_columns() + list(COUNTERS) + ["wall_s"]
+    return ["run", "status", "reason"] + params + metric_columns() + list(COUNTERS) + list(ORIGIN) + ["wall_s"]
 
 
 def table_schema(camp: Campaign, rows):
@@ -190,7 +201,7 @@ def table_schema(camp: Campaign, rows):
     for c in column_order(camp, rows):
         if c == "run" or c in COUNTERS or c == "estimator.seed":
             t = pa.int64()
-        elif c in ("status", "reason"):
+        elif c in ("status", "reason") or c in ORIGIN:
             t = pa.string()
         elif c in metric_columns() or c == "wall_s":
             t = pa.float64()

@@ -1,13 +1,16 @@
-"""rvd-mc: dispersion campaigns (Monte Carlo) of the in-process closed loop.
+"""rvd-mc: dispersion campaigns (Monte Carlo) of the in-process closed loop, or of the nodes over DDS.
 
-    rvd-mc run CAMPAIGN.yaml --out DIR [--runs N] [--workers N] [--engine local|dask]
+    rvd-mc run CAMPAIGN.yaml --out DIR [--runs N] [--workers N] [--engine local|dask|dds]
                [--scheduler ADDRESS] [--resume]
+               [--lanes N] [--controller adaptive|pd] [--controller-node NAME] [--lockstep-timeout S]
+               [--keep-runs failed|all|none]
     rvd-mc report DIR [--out HTML_DIR]
     rvd-mc extract DIR --run I -o FILE
     rvd-mc compare DIR_A DIR_B
 
 ``run`` checks the whole campaign (every run's draw and budget) before the first run, then writes each
-run to DIR as it finishes (docs/campaigns.md); ``--resume`` finishes an interrupted campaign. ``extract``
+run to DIR as it finishes (docs/campaigns.md); ``--resume`` finishes an interrupted campaign.
+``--engine dds`` runs each run as a lockstep run of the nodes over DDS (:mod:`rvd.system.lanes`). ``extract``
 writes run I's parameter file: ``rvd-sim --config FILE`` reproduces its row.
 """
 from __future__ import annotations
@@ -65,18 +68,27 @@ def cmd_run(args) -> int:
             n = args.runs if args.runs is not None else camp.runs
             if n < 1:
                 raise ConfigError(f"--runs: must be >= 1, got {n}")
-        if args.engine == "local" and args.scheduler:
+        if args.engine != "dask" and args.scheduler:
             raise ConfigError("--scheduler needs --engine dask")
+        engine_id, dds = _engine(args)
+        if args.resume and store.engine() != engine_id:
+            raise ConfigError(f"{args.out} was started with the engine {store.engine()}, not {engine_id}; "
+                              "resume with the same --engine and --controller")
         workers = args.workers if args.workers is not None else (os.cpu_count() or 1)
         if workers < 1:
             raise ConfigError(f"--workers: must be >= 1, got {workers}")
         _check_draws(camp, n)
+        if dds is not None:
+            from rvd.system.lanes import prepare
+            dds = prepare(dds)                      # the nodes built once, before anything is written
         if not args.resume:
-            store.create(camp, n)
+            store.create(camp, n, engine=engine_id)
     except ConfigError as exc:
         return _err(f"invalid campaign: {exc}")
     except OSError as exc:
         return _err(f"cannot use {args.out}: {exc.strerror or exc}", exitcodes.FAILURE)
+    except RuntimeError as exc:                      # rvd.system.launcher.RunError: colcon failed
+        return _err(f"cannot build the nodes: {exc}", exitcodes.FAILURE)
 
     done = store.done()
     todo = [i for i in range(n) if i not in done]
@@ -84,10 +96,15 @@ def cmd_run(args) -> int:
     for r in done.values():
         if r["status"] in counts:
             counts[r["status"]] += 1
-    engine = (run_local(camp, todo, workers) if args.engine == "local"
-              else run_dask(camp, todo, args.scheduler, workers))
-    print(f"{PROG}: {len(todo)} of {n} runs to do ({len(done)} done) on {args.engine} "
-          f"({args.scheduler or f'{workers} workers'})", file=sys.stderr)
+    if dds is not None:
+        from rvd.system.lanes import run_dds
+        engine = run_dds(camp, todo, args.lanes, dds)
+        where = f"{args.lanes} lane{'s' * (args.lanes > 1)}, controller {dds.controller}"
+    elif args.engine == "local":
+        engine, where = run_local(camp, todo, workers), f"{workers} workers"
+    else:
+        engine, where = run_dask(camp, todo, args.scheduler, workers), args.scheduler or f"{workers} workers"
+    print(f"{PROG}: {len(todo)} of {n} runs to do ({len(done)} done) on {args.engine} ({where})", file=sys.stderr)
     wall0 = time.perf_counter()
     writer = store.writer()
     prog = Progress(n, PROG, "runs", fmt=lambda v: f"{v:.0f}")
@@ -137,6 +154,32 @@ def cmd_run(args) -> int:
         file=sys.stderr,
     )
     return exitcodes.OK
+
+
+def _engine(args):
+    """(campaign.yaml's engine, the DDS engine's options or None); ConfigError for a bad combination."""
+    from rvd.campaign.store import INPROCESS_ENGINE
+    dds_only = [o for o, v in (("--lanes", args.lanes != 1), ("--controller", args.controller != "adaptive"),
+                               ("--controller-node", bool(args.controller_node)),
+                               ("--lockstep-timeout", args.lockstep_timeout is not None),
+                               ("--keep-runs", args.keep_runs != "failed"),
+                               ("--workspace-base", args.workspace_base is not None)) if v]
+    if args.engine != "dds":
+        if dds_only:
+            raise ConfigError(f"{', '.join(dds_only)}: only with --engine dds")
+        return dict(INPROCESS_ENGINE), None
+    from rvd.system.lanes import DdsOptions, check_options
+    from rvd.system.launcher import Workspace
+    if args.lanes < 1:
+        raise ConfigError(f"--lanes: must be >= 1, got {args.lanes}")
+    opts = DdsOptions(controller=args.controller, controller_nodes=tuple(args.controller_node or ()),
+                      lockstep_timeout_s=args.lockstep_timeout, runs_dir=str(args.out / "dds"), keep=args.keep_runs,
+                      workspace=Workspace.under(args.workspace_base) if args.workspace_base else None)
+    try:
+        check_options(opts)
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
+    return opts.identity(), opts
 
 
 def _raise_interrupt(signum, frame):
@@ -236,13 +279,27 @@ def main(argv=None) -> int:
         "--runs", type=int, help="the first N runs of the campaign's draws (default: the file's runs)"
     )
     r.add_argument("--workers", type=int, help="worker processes (default: all cores)")
-    r.add_argument("--engine", choices=("local", "dask"), default="local")
+    r.add_argument("--engine", choices=("local", "dask", "dds"), default="local",
+                   help="local, dask: the in-process loop; dds: the nodes over DDS")
     r.add_argument(
         "--scheduler",
         metavar="ADDRESS",
         help="Dask scheduler, e.g. tcp://host:8786 (default: a local cluster of --workers processes)",
     )
     r.add_argument("--resume", action="store_true", help="finish the campaign in DIR")
+    d = r.add_argument_group("--engine dds (each run the nodes over DDS, as demo.sh --config runs it)")
+    d.add_argument("--lanes", type=int, default=1, help="runs in parallel, each lane on a leased domain (default 1)")
+    d.add_argument("--controller", choices=("adaptive", "pd"), default="adaptive",
+                   help="adaptive: adaptive_controller with the campaign's variant; pd: rvd_example_pd's node")
+    d.add_argument("--controller-node", action="append", metavar="NAME",
+                   help="node(s) allowed to publish /rvd/wrench_cmd (default: the controller started)")
+    d.add_argument("--lockstep-timeout", type=float, metavar="S",
+                   help="plant: wall s to wait for each wrench (default: the plant's, 1 s)")
+    d.add_argument("--keep-runs", choices=("failed", "all", "none"), default="failed",
+                   help="which runs keep their directory DIR/dds/run_<i> (logs, run.yaml, results): default "
+                        "the runs that are not ok")
+    d.add_argument("--workspace-base", type=Path,
+                   help="colcon build/install/log below this directory instead of ros2_ws/ (as demo.sh's)")
     r.set_defaults(fn=cmd_run)
     s = sub.add_parser("report", help="summary.json and report.html of a campaign")
     s.add_argument("dir", type=Path, metavar="DIR")

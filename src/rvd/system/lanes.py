@@ -1,0 +1,201 @@
+"""The DDS engine of ``rvd-mc run --engine dds``: each campaign run a lockstep run of the nodes over DDS.
+
+A *lane* is one worker process that holds one leased ROS_DOMAIN_ID (:mod:`rvd.system.domain`) for the
+whole campaign and runs its share of the runs one after the other; lanes run in parallel
+(``--lanes N``, a :class:`concurrent.futures.ProcessPoolExecutor` of N processes). A run is exactly
+what ``rvd-mc extract`` writes and ``demo.sh --config FILE`` runs: the run's drawn parameter file
+(:meth:`rvd.campaign.draws.RunDraw.parameter_file`: scenario, estimator and plant sections) is written
+to the run's directory and read by demo.sh's own parser (:func:`rvd.system.cli.description_from_args`);
+the launcher (:func:`rvd.system.launcher.run`) starts plant_sim, state_estimator and the controller
+node on the lane's domain and stops them when the plant ends (docs/campaigns.md, "The DDS engine";
+docs/decisions.md D61-D64).
+
+The row is made by the in-process engine's own rules (:func:`rvd.campaign.runner.judged`,
+:func:`~rvd.campaign.runner.step_counters`, :func:`~rvd.campaign.runner.retained_series`) from the
+plant's results; a run the launcher could not finish (a node died, the plant ended without its
+controller, an intruder, the wall-time limit) is status ``error`` with the launcher's reason and the
+plant's end reason and exit code. Nothing of a run survives in the lane but its domain.
+"""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import sys
+import time
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from dataclasses import dataclass
+from pathlib import Path
+from types import SimpleNamespace
+
+from rvd.base import exitcodes
+from rvd.campaign.draws import draw_run
+from rvd.campaign.runner import RunResult, judged, retain_every, retained_series, samples_per_run, step_counters
+from rvd.campaign.spec import Campaign, metric_columns
+from rvd.system.description import CONTROLLERS
+
+ENGINE = "dds"
+KEEP = ("failed", "all", "none")        # which runs' directories (logs, parameter file, run.json, results) stay
+
+
+@dataclass(frozen=True)
+class DdsOptions:
+    """What a DDS campaign runs against: the controller (``adaptive``: the file's variant of adaptive_controller;
+    ``pd``: rvd_example_pd), the nodes allowed to command, the lockstep timeout, where the runs go."""
+    controller: str = "adaptive"
+    controller_nodes: tuple = ()
+    lockstep_timeout_s: float | None = None     # None: the plant's (rvd.params.nodes, 1 s)
+    runs_dir: str = "dds"                       # the runs' directories: <runs_dir>/run_<index>
+    keep: str = "failed"
+    workspace: object = None                    # rvd.system.launcher.Workspace (None: the repository's)
+
+    def identity(self) -> dict:
+        """What makes the rows (campaign.yaml's engine; --resume must go on with the same)."""
+        return {"engine": ENGINE, "controller": self.controller, "controller_nodes": list(self.controller_nodes)}
+
+    def demo_arguments(self, config: Path) -> list[str]:
+        """The demo.sh command line of one run (no bag, no scene: the campaign keeps the table)."""
+        args = ["--config", str(config), "--no-record", "--no-scene"]
+        if self.controller != "adaptive":
+            args += ["--controller", self.controller]
+        for n in self.controller_nodes:
+            args += ["--controller-node", n]
+        if self.lockstep_timeout_s is not None:
+            args += ["--lockstep-timeout", repr(float(self.lockstep_timeout_s))]
+        return args
+
+
+def check_options(opts: DdsOptions) -> None:
+    """ValueError naming a bad option."""
+    if opts.controller not in CONTROLLERS or opts.controller == "external":
+        raise ValueError(f"--controller {opts.controller}: adaptive or pd with --engine dds")
+    if opts.keep not in KEEP:
+        raise ValueError(f"--keep-runs {opts.keep}: one of {', '.join(KEEP)}")
+    if opts.lockstep_timeout_s is not None and not opts.lockstep_timeout_s > 0:
+        raise ValueError("--lockstep-timeout must be > 0")
+
+
+# --- one run in a lane ------------------------------------------------------------------------------
+
+_LANE: dict = {}                 # the lane's lease (one per worker process, held for the campaign)
+
+
+def _lane_init() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)      # between runs; a run takes Ctrl-C itself (the launcher's)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    from rvd.system import domain
+    _LANE["lease"] = domain.lease()
+
+
+def run_one_dds(camp: Campaign, index: int, opts: DdsOptions, lease=None) -> RunResult:
+    """Run ``index`` of the campaign over DDS on the lane's domain; never raises but KeyboardInterrupt."""
+    from rvd.system.cli import build_parser, description_from_args
+    from rvd.system.launcher import RunError, Workspace, interrupts_recorded, run
+
+    t0 = time.perf_counter()
+    lease = lease or _LANE["lease"]
+    row: dict = {"run": index, "engine": ENGINE, "controller_node": None}
+    series = None
+    out = Path(opts.runs_dir) / f"run_{index:06d}"
+    shutil.rmtree(out, ignore_errors=True)           # a run cut short by Ctrl-C is run again whole
+    out.mkdir(parents=True)
+    try:
+        d = draw_run(camp, index)
+        row.update(d.columns())
+        config = out / "run.yaml"
+        config.write_text(f"# run {index} of campaign {camp.name} (seed {camp.seed}), as rvd-mc extract writes it\n"
+                          + d.parameter_file())
+        desc = description_from_args(build_parser().parse_args(opts.demo_arguments(config)))
+        with interrupts_recorded():
+            outcome = run(desc, out_dir=out, domain_id=lease, ws=opts.workspace or Workspace(),
+                          timeout_s=camp.wall_limit_s, log=_log_to(out / "launcher.log"), echo=False)
+        if outcome.interrupted:
+            raise KeyboardInterrupt
+        row.update(_row_of(camp, outcome))
+        r = outcome.results
+        if r is not None and row["status"] != "error":
+            series = retained_series(SimpleNamespace(x=r["x"], u=r["u"], h=r["h"]), camp.series,
+                                     retain_every(camp), samples_per_run(camp))
+    except RunError as exc:
+        first = str(exc).splitlines()[0]
+        row["status"] = "error"
+        row["reason"] = (f"wall-time limit: {first}" if "did not finish within" in first else first)
+    except (ValueError, OSError) as exc:                # a parameter the nodes refuse, a full disk
+        row["status"], row["reason"] = "error", f"{type(exc).__name__}: {exc}"
+    for c in metric_columns():
+        row.setdefault(c, None)
+    row["wall_s"] = time.perf_counter() - t0
+    if opts.keep == "none" or (opts.keep == "failed" and row["status"] == "ok"):
+        shutil.rmtree(out, ignore_errors=True)
+    return RunResult(index, row, series)
+
+
+def _log_to(path: Path):
+    def log(line: str) -> None:
+        with open(path, "a", encoding="utf-8") as f:
+            f.write(line + "\n")
+    return log
+
+
+def _row_of(camp: Campaign, outcome) -> dict:
+    """The row of a run the launcher finished: the in-process rules on the plant's results."""
+    r = outcome.results
+    code = outcome.exit_code()
+    flown = [c["node"] for c in json.loads(str((r or {}).get("controllers_json", "[]"))) if c["steps"]]
+    row = {"controller_node": "+".join(flown) or None}
+    if r is None or outcome.metrics is None:
+        end = (r or {}).get("end_reason", "no results")
+        return {**row, "status": "error",
+                "reason": f"the plant ended at step 0: {end} (exit {code} {exitcodes.NAMES.get(code, '')})"}
+    row.update(step_counters(r["command_state"][: int(r["steps"])], _dropped(r)))
+    if code not in (exitcodes.OK, exitcodes.DIVERGED):
+        why = "; ".join(f"{i['node']}: {i['why']}" for i in outcome.intrusions) or str(r.get("end_reason", ""))
+        return {**row, **judged(camp, outcome.metrics, ""), "status": "error",
+                "reason": f"{why} at step {int(r['steps'])} of {int(r['steps_planned'])} "
+                          f"(exit {code} {exitcodes.NAMES.get(code, '')})"}
+    return {**row, **judged(camp, outcome.metrics, outcome.diverged)}
+
+
+def _dropped(r: dict) -> int:
+    """Samples the estimator dropped (its last status; rvd.sim.estimator.EstimatorModel's count)."""
+    peers = json.loads(str(r.get("peers_by_node_json", "{}")))
+    return int(next((v.get("dropped", 0) for n, v in peers.items() if n.endswith("state_estimator")), 0))
+
+
+# --- the lanes ----------------------------------------------------------------------------------------
+
+def prepare(opts: DdsOptions, log=None) -> DdsOptions:
+    """The options with their workspace built (once, before the lanes start); RunError if colcon fails."""
+    from rvd.system.launcher import Workspace
+
+    ws = opts.workspace or Workspace()
+    ws.ensure_built(log or (lambda s: print(s, file=sys.stderr, flush=True)))
+    return DdsOptions(**{**opts.__dict__, "workspace": ws})
+
+
+def run_dds(camp: Campaign, indices, lanes: int, opts: DdsOptions):
+    """Yield :class:`RunResult` as runs finish, on ``lanes`` lanes (worker processes, a leased domain each)."""
+    import multiprocessing as mp
+
+    opts = prepare(opts)
+    indices = list(indices)
+    ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
+    pool = ProcessPoolExecutor(max_workers=lanes, mp_context=ctx, initializer=_lane_init)
+    try:
+        it = iter(indices)
+        pending = {pool.submit(run_one_dds, camp, i, opts) for i in [next(it) for _ in range(min(lanes, len(indices)))]}
+        while pending:
+            done, pending = wait(pending, return_when=FIRST_COMPLETED)
+            for f in done:
+                nxt = next(it, None)
+                if nxt is not None:
+                    pending.add(pool.submit(run_one_dds, camp, nxt, opts))
+                yield f.result()
+    finally:
+        for p in list(getattr(pool, "_processes", {}).values()):   # stop the runs in flight (each its nodes)
+            try:
+                os.kill(p.pid, signal.SIGINT)
+            except (ProcessLookupError, OSError):
+                pass
+        pool.shutdown(wait=True, cancel_futures=True)
