@@ -128,7 +128,16 @@ def run_one_dds(camp: Campaign, index: int, opts: DdsOptions, lease=None) -> Run
     row["wall_s"] = time.perf_counter() - t0
     if opts.keep == "none" or (opts.keep == "failed" and row["status"] == "ok"):
         shutil.rmtree(out, ignore_errors=True)
+    if row["status"] == "error" and _LANE.get("lease") is lease:
+        _new_domain()                   # no trace of a failed run (a killed node's endpoints) meets the next
     return RunResult(index, row, series)
+
+
+def _new_domain() -> None:
+    from rvd.system import domain
+    old = _LANE["lease"]
+    _LANE["lease"] = domain.lease()
+    old.release()
 
 
 def _log_to(path: Path):
@@ -142,7 +151,8 @@ def _row_of(camp: Campaign, outcome) -> dict:
     """The row of a run the launcher finished: the in-process rules on the plant's results."""
     r = outcome.results
     code = outcome.exit_code()
-    flown = [c["node"] for c in json.loads(str((r or {}).get("controllers_json", "[]"))) if c["steps"]]
+    flown = [c["node"] for c in json.loads(str((r or {}).get("controllers_json", "[]")))
+             if c["steps"] and c["node"].startswith("/")]          # not the command lag's steps of no wrench
     row = {"controller_node": "+".join(flown) or None}
     if r is None or outcome.metrics is None:
         end = (r or {}).get("end_reason", "no results")

@@ -1,0 +1,129 @@
+"""``rvd-mc run --engine dds``: campaigns through the flight code path (the nodes over DDS), as a user runs it.
+
+What is validated and why (one campaign, to keep the suite's cost down):
+
+* determinism at campaign scale: 13 runs of the adaptive controller (the variant drawn per run, sensor
+  noise with a new seed per run, a 0.1 s transport delay and so a command lag) on 2 lanes; every row
+  of the DDS engine equals the in-process engine's row on the same campaign (every metric <= 1e-9
+  relative, status, parameters and counters equal; the retained series too), except the one run whose
+  controller the test kills;
+* faults are data: the controller of run 2 is killed with SIGKILL while its run is going on; that
+  run is one ``error`` row naming the node and its exit, and the campaign goes on;
+* Ctrl-C: SIGINT to ``rvd-mc`` mid-campaign stops it with exit 130, leaving no node of its runs
+  alive; ``--resume`` finishes it, and the result is the uninterrupted campaign's (the in-process
+  table, run for run);
+* the table says which engine and which controller node produced each row.
+"""
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+import yaml
+
+pytestmark = pytest.mark.ros
+
+MC = str(Path(sys.executable).parent / "rvd-mc")
+KILLED = 2
+CAMPAIGN = {
+    "runs": 13,
+    "seed": 11,
+    "base": {"/**": {"ros__parameters": {"scenario": {"timing": {"duration_s": 2.0}}}},
+             "state_estimator": {"ros__parameters": {"estimator": {
+                 "position_noise_m": 0.005, "attitude_noise_rad": 0.002, "delay_s": 0.1}}}},
+    "dispersions": {
+        "scenario.initial_state.r_m": {"dist": "box", "half_width": 5.0, "mode": "offset"},
+        "scenario.spacecraft.mass_kg": {"dist": "normal", "mean": 60.0, "std": 3.0, "low": 50.0, "high": 70.0},
+        "scenario.controller.variant": {"dist": "choice", "values": ["full", "robust", "nn", "nominal"]},
+    },
+    "criteria": {"final_position_error_m": {"lt": 23.0}},       # 2 s runs: both outcomes occur
+    "retain": {"period_s": 0.5},
+}
+
+
+def env():
+    e = {k: v for k, v in os.environ.items() if k != "ROS_DOMAIN_ID"}   # the lanes lease their own
+    e["RVD_PROGRESS"] = "lines"
+    return e
+
+
+def rows(d: Path) -> list[dict]:
+    return [json.loads(line) for line in (d / "runs.jsonl").read_text().splitlines() if line.strip()]
+
+
+def alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    return True
+
+
+def test_dds_campaign_equals_in_process_with_a_killed_controller_and_a_resume(workspace, tmp_path):
+    c = tmp_path / "c.yaml"
+    c.write_text(yaml.safe_dump(CAMPAIGN, sort_keys=False))
+    ref = subprocess.run([MC, "run", c, "--out", tmp_path / "inproc", "--workers", "1"], capture_output=True,
+                         text=True, timeout=300, env=env())
+    assert ref.returncode == 0, ref.stderr
+    d = tmp_path / "dds"
+    cmd = [MC, "run", str(c), "--out", str(d), "--engine", "dds", "--lanes", "2", "--lockstep-timeout", "30",
+           "--workspace-base", str(workspace.install.parent)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env())
+    killed = None
+    try:
+        deadline = time.monotonic() + 240
+        while True:
+            assert proc.poll() is None, proc.communicate()
+            assert time.monotonic() < deadline, "the campaign did not get far enough"
+            record = d / "dds" / f"run_{KILLED:06d}" / "run.json"
+            if killed is None and record.exists():
+                pid = json.loads(record.read_text())["pids"]["adaptive_controller"]
+                os.kill(pid, signal.SIGKILL)
+                killed = pid
+            if killed is not None and (d / "runs.jsonl").exists() and len(rows(d)) >= 6:
+                break
+            time.sleep(0.05)
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 130, err
+    assert "--resume" in err
+    done = {r["run"] for r in rows(d)}
+    assert 6 <= len(done) < 13
+    for record in (d / "dds").glob("run_*/run.json"):      # every node of every run it started is gone
+        pids = json.loads(record.read_text())["pids"]
+        assert not [n for n, p in pids.items() if alive(p)], record
+    res = subprocess.run(cmd + ["--resume"], capture_output=True, text=True, timeout=300, env=env())
+    assert res.returncode == 0, res.stderr
+    assert f"{13 - len(done)} of 13 runs to do" in res.stderr
+
+    a = pq.read_table(d / "runs.parquet").to_pydict()
+    b = pq.read_table(tmp_path / "inproc" / "runs.parquet").to_pydict()
+    assert a["run"] == b["run"] == list(range(13)) and set(a) == set(b)
+    assert a["status"][KILLED] == "error" and "adaptive_controller exited with code -9" in a["reason"][KILLED]
+    assert set(a["engine"]) == {"dds"} and set(b["engine"]) == {"inprocess"}
+    same = [i for i in range(13) if i != KILLED]
+    assert all(a["controller_node"][i] == "/adaptive_controller" for i in same)
+    assert {b["status"][i] for i in same} >= {"ok", "failed"}            # the comparison covers both
+    for k in a:
+        if k in ("wall_s", "engine", "controller_node"):
+            continue
+        for i in same:
+            x, y = a[k][i], b[k][i]
+            if isinstance(y, float) and isinstance(x, float) and math.isfinite(y):
+                assert abs(x - y) <= 1e-9 * abs(y), (k, i, x, y)
+            else:
+                assert x == y, (k, i, x, y)
+    sa, sb = np.load(d / "series.npy"), np.load(tmp_path / "inproc" / "series.npy")
+    np.testing.assert_allclose(sa[same], sb[same], rtol=1e-9, atol=1e-12)
+    assert np.isnan(sa[KILLED]).all()
