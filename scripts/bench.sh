@@ -1,11 +1,11 @@
 #!/usr/bin/env bash
 # Benchmarks, run on purpose (not part of the test suite). Prints one JSON object merging
 # the codec, DDS, recorder and campaign and view benchmarks (docs/benchmarks.md).
-# Usage: ./scripts/bench.sh [codec|dds|recorder|recorder_dds|mc|view ...]
+# Usage: ./scripts/bench.sh [codec|dds|recorder|recorder_dds|mc|dds_mc|view ...]
 set -euo pipefail
 source "$(dirname "$0")/_env.sh"
 cd "$ROOT"
-parts=("$@"); [ ${#parts[@]} -gt 0 ] || parts=(codec dds recorder recorder_dds mc view)
+parts=("$@"); [ ${#parts[@]} -gt 0 ] || parts=(codec dds recorder recorder_dds mc dds_mc view)
 tmp=$(mktemp -d); trap 'rm -rf "$tmp"' EXIT
 for p in "${parts[@]}"; do
     script="scripts/bench_${p}.py"

@@ -370,9 +370,26 @@ def test_compare_pairs_campaigns_on_the_same_draws(tmp_path):
 @pytest.mark.parametrize("extra,message", [(["--workers", "0"], "--workers: must be >= 1"),
                                            (["--runs", "0"], "--runs: must be >= 1"),
                                            (["--scheduler", "tcp://127.0.0.1:1"], "--scheduler needs --engine dask"),
-                                           (["--resume"], "not a campaign directory")])
+                                           (["--resume"], "not a campaign directory"),
+                                           (["--lanes", "2"], "--lanes: only with --engine dds"),
+                                           (["--controller", "pd"], "--controller: only with --engine dds"),
+                                           (["--engine", "dds", "--lanes", "0"], "--lanes: must be >= 1"),
+                                           (["--engine", "dds", "--lockstep-timeout", "-1"],
+                                            "--lockstep-timeout must be > 0")])
 def test_bad_command_lines_are_refused(tmp_path, capsys, extra, message):
     from rvd.cli.mc import main
     assert main(["run", str(campaign(tmp_path)), "--out", str(tmp_path / "d"), *extra]) == 2
     err = capsys.readouterr().err
     assert message in err and len(err.strip().splitlines()) == 1 and not (tmp_path / "d").exists()
+
+
+def test_resume_goes_on_with_the_engine_the_campaign_was_started_with(tmp_path, capsys):
+    """A table of two engines (or two controllers) is no campaign: --resume refuses another engine."""
+    from rvd.cli.mc import main
+    c = campaign(tmp_path, runs=2)
+    mc("run", c, "--out", tmp_path / "d", "--workers", 1, "--runs", 1)
+    assert yaml.safe_load((tmp_path / "d" / "campaign.yaml").read_text())["engine"] == {"engine": "inprocess"}
+    assert main(["run", str(c), "--out", str(tmp_path / "d"), "--resume", "--engine", "dds"]) == 2
+    err = capsys.readouterr().err
+    assert "was started with the engine {'engine': 'inprocess'}" in err and len(err.strip().splitlines()) == 1
+    assert table(tmp_path / "d")["engine"] == ["inprocess"]
