@@ -12,7 +12,9 @@ What is validated and why (one campaign, to keep the suite's cost down):
 * Ctrl-C: SIGINT to ``rvd-mc`` mid-campaign stops it with exit 130, leaving no node of its runs
   alive; ``--resume`` finishes it, and the result is the uninterrupted campaign's (the in-process
   table, run for run);
-* the table says which engine and which controller node produced each row.
+* the table says which engine and which controller node produced each row;
+* an ``extract``ed run re-run alone with ``demo.sh --config`` (its module, ``rvd.system.cli``) gives
+  its row's metrics.
 """
 import json
 import math
@@ -75,7 +77,9 @@ def test_dds_campaign_equals_in_process_with_a_killed_controller_and_a_resume(wo
     d = tmp_path / "dds"
     cmd = [MC, "run", str(c), "--out", str(d), "--engine", "dds", "--lanes", "2", "--lockstep-timeout", "30",
            "--workspace-base", str(workspace.install.parent)]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env())
+    # SIGINT as a terminal gives it, also when this test runs in a background job (SIGINT ignored, inherited)
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env(),
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     killed = None
     try:
         deadline = time.monotonic() + 240
@@ -127,3 +131,14 @@ def test_dds_campaign_equals_in_process_with_a_killed_controller_and_a_resume(wo
     sa, sb = np.load(d / "series.npy"), np.load(tmp_path / "inproc" / "series.npy")
     np.testing.assert_allclose(sa[same], sb[same], rtol=1e-9, atol=1e-12)
     assert np.isnan(sa[KILLED]).all()
+
+    f = tmp_path / "run5.yaml"
+    assert subprocess.run([MC, "extract", d, "--run", "5", "-o", f], capture_output=True, timeout=60).returncode == 0
+    demo = subprocess.run([sys.executable, "-m", "rvd.system.cli", "--config", str(f), "--no-record",
+                           "--no-scene", "--lockstep-timeout", "30", "--json", str(tmp_path / "m.json"),
+                           "--out", str(tmp_path / "r5"), "--workspace-base", str(workspace.install.parent)],
+                          capture_output=True, text=True, timeout=180, env=env())
+    assert demo.returncode == 0, demo.stderr
+    m = json.loads((tmp_path / "m.json").read_text())
+    for k in ("final_position_error_m", "final_attitude_error_mrp", "force_impulse_Ns", "torque_impulse_Nms"):
+        assert abs(m[k] - a[k][5]) <= 1e-9 * abs(a[k][5]), (k, m[k], a[k][5])
