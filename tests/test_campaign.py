@@ -374,6 +374,7 @@ def test_compare_pairs_campaigns_on_the_same_draws(tmp_path):
                                            (["--lanes", "2"], "--lanes: only with --engine dds"),
                                            (["--controller", "pd"], "--controller: only with --engine dds"),
                                            (["--engine", "dds", "--lanes", "0"], "--lanes: must be >= 1"),
+                                           (["--engine", "dds", "--workers", "2"], "--workers: not with --engine dds"),
                                            (["--engine", "dds", "--lockstep-timeout", "-1"],
                                             "--lockstep-timeout must be > 0")])
 def test_bad_command_lines_are_refused(tmp_path, capsys, extra, message):

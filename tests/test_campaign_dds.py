@@ -132,6 +132,13 @@ def test_dds_campaign_equals_in_process_with_a_killed_controller_and_a_resume(wo
     np.testing.assert_allclose(sa[same], sb[same], rtol=1e-9, atol=1e-12)
     assert np.isnan(sa[KILLED]).all()
 
+    rep = subprocess.run([MC, "report", d], capture_output=True, text=True, timeout=120, env=env())
+    assert rep.returncode == 0, rep.stderr
+    summ = json.loads((d / "summary.json").read_text())
+    assert summ["engine"]["engine"] == "dds" and summ["controller_nodes"] == ["/adaptive_controller"]
+    assert "engine dds (the nodes over DDS), controller adaptive: /adaptive_controller" in (
+        d / "report.html").read_text()
+
     f = tmp_path / "run5.yaml"
     assert subprocess.run([MC, "extract", d, "--run", "5", "-o", f], capture_output=True, timeout=60).returncode == 0
     demo = subprocess.run([sys.executable, "-m", "rvd.system.cli", "--config", str(f), "--no-record",

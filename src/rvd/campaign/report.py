@@ -44,6 +44,9 @@ def summarize(store: CampaignStore) -> tuple[dict, dict]:
     table = stats.read_table(store.path / "runs.parquet")
     params = [c for c in camp.param_columns() if c in table]
     summ = stats.summary(table, params, store.wall_s(), store.path)
+    summ["engine"] = store.engine()          # what produced the rows (D64)
+    nodes = sorted({n for n in table["controller_node"] if n}) if "controller_node" in table else []
+    summ["controller_nodes"] = nodes
     (store.path / "summary.json").write_text(json.dumps(summ, indent=2) + "\n")
     return summ, table
 
@@ -125,6 +128,14 @@ def _fmt(v) -> str:
     return str(v)
 
 
+def _engine_text(summ: dict) -> str:
+    e = summ.get("engine", {})
+    if e.get("engine") != "dds":
+        return "in process"
+    return (f"dds (the nodes over DDS), controller {e.get('controller')}"
+            + (f": {', '.join(summ['controller_nodes'])}" if summ.get("controller_nodes") else ""))
+
+
 def render(store: CampaignStore, summ: dict, table: dict) -> str:
     camp, runs, doc = store.load()
     params = [c for c in camp.param_columns() if c in table]
@@ -135,7 +146,7 @@ def render(store: CampaignStore, summ: dict, table: dict) -> str:
         page_html.generated_line(
             "rvd-mc", __version__,
             f"from <code>{esc(str(store.path))}</code>: {summ['runs']} of {runs} runs, seed {camp.seed}, "
-            f"git {esc(str(prov.get('git_commit', '?'))[:12])}."),
+            f"git {esc(str(prov.get('git_commit', '?'))[:12])}; engine {esc(_engine_text(summ))}."),
         "<h2>Outcome</h2>",
         page_html.table(
             ["runs", "succeeded", "success rate", "95 % interval (Clopper-Pearson)", "wall time [s]"],

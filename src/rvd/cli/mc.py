@@ -170,6 +170,8 @@ def _engine(args):
         return dict(INPROCESS_ENGINE), None
     from rvd.system.lanes import DdsOptions, check_options
     from rvd.system.launcher import Workspace
+    if args.workers is not None:
+        raise ConfigError("--workers: not with --engine dds (its runs go on --lanes lanes)")
     if args.lanes < 1:
         raise ConfigError(f"--lanes: must be >= 1, got {args.lanes}")
     opts = DdsOptions(controller=args.controller, controller_nodes=tuple(args.controller_node or ()),
