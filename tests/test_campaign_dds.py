@@ -149,3 +149,49 @@ def test_dds_campaign_equals_in_process_with_a_killed_controller_and_a_resume(wo
     m = json.loads((tmp_path / "m.json").read_text())
     for k in ("final_position_error_m", "final_attitude_error_mrp", "force_impulse_Ns", "torque_impulse_Nms"):
         assert abs(m[k] - a[k][5]) <= 1e-9 * abs(a[k][5]), (k, m[k], a[k][5])
+
+
+def test_external_controller_started_outside_the_campaign(workspace, tmp_path):
+    """A controller the user started (here adaptive_controller, its rig naming the lane's caller) runs a whole
+    campaign: each run announced through its ~/reset; the table equals the in-process one."""
+    from ros_harness import start_node, write_params
+
+    from rvd.params.scenario import ScenarioConfig
+    from rvd.system import domain
+    from rvd.system.launcher import stop_processes
+
+    base = {"/**": {"ros__parameters": {"scenario": {"timing": {"duration_s": 2.0}}}},
+            "state_estimator": {"ros__parameters": {"estimator": {"position_noise_m": 0.005}}}}
+    doc = {"runs": 3, "seed": 5, "base": base, "criteria": {"final_position_error_m": {"lt": 23.0}},
+           "dispersions": {k: v for k, v in CAMPAIGN["dispersions"].items() if k != "scenario.controller.variant"}}
+    c = tmp_path / "c.yaml"
+    c.write_text(yaml.safe_dump(doc, sort_keys=False))
+    lease = domain.lease()
+    params = write_params(tmp_path / "ctl.yaml", ScenarioConfig().with_overrides(timing={"duration_s": 2.0}),
+                          common={"graph_guard.rig": ["rvd_mc_lane"]})
+    ctl = start_node(workspace, "adaptive_controller", params, workspace.environment(lease.domain_id), tmp_path)
+    lease.release()                           # the campaign's lane takes the domain of the running controller
+    try:
+        res = subprocess.run([MC, "run", c, "--out", tmp_path / "dds", "--engine", "dds", "--controller", "external",
+                              "--controller-node", "adaptive_controller", "--domain-id", str(lease.domain_id),
+                              "--lockstep-timeout", "30", "--workspace-base", str(workspace.install.parent)],
+                             capture_output=True, text=True, timeout=300, env=env())
+        assert ctl.poll() is None, (tmp_path / "adaptive_controller.log").read_text()
+    finally:
+        code = stop_processes({"ctl": ctl})["ctl"]
+    assert res.returncode == 0, res.stderr
+    ref = subprocess.run([MC, "run", c, "--out", tmp_path / "inproc", "--workers", "1"], capture_output=True,
+                         text=True, timeout=300, env=env())
+    assert ref.returncode == 0, ref.stderr
+    a = pq.read_table(tmp_path / "dds" / "runs.parquet").to_pydict()
+    b = pq.read_table(tmp_path / "inproc" / "runs.parquet").to_pydict()
+    assert a["controller_node"] == ["/adaptive_controller"] * 3, a["reason"]
+    for k in a:
+        if k not in ("wall_s", "engine", "controller_node"):
+            for x, y in zip(a[k], b[k]):
+                if isinstance(y, float) and isinstance(x, float) and math.isfinite(y):
+                    assert abs(x - y) <= 1e-9 * abs(y), (k, x, y)
+                else:
+                    assert x == y, (k, x, y)
+    assert code == 0
+    assert (tmp_path / "adaptive_controller.log").read_text().count("~/reset at t = ") == 3

@@ -44,6 +44,7 @@ setup(
             'compose = rvd_ros.compose:main',
             'scene_publisher = rvd_ros.scene_publisher:main',
             'live_view = rvd_ros.live_view:main',
+            'run_reset = rvd_ros.run_reset:main',
         ],
     },
 )

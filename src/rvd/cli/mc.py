@@ -2,7 +2,8 @@
 
     rvd-mc run CAMPAIGN.yaml --out DIR [--runs N] [--workers N] [--engine local|dask|dds]
                [--scheduler ADDRESS] [--resume]
-               [--lanes N] [--controller adaptive|pd] [--controller-node NAME] [--lockstep-timeout S]
+               [--lanes N] [--controller adaptive|pd|external] [--controller-node NAME] [--domain-id N]
+               [--lockstep-timeout S]
                [--keep-runs failed|all|none]
     rvd-mc report DIR [--out HTML_DIR]
     rvd-mc extract DIR --run I -o FILE
@@ -163,7 +164,8 @@ def _engine(args):
                                ("--controller-node", bool(args.controller_node)),
                                ("--lockstep-timeout", args.lockstep_timeout is not None),
                                ("--keep-runs", args.keep_runs != "failed"),
-                               ("--workspace-base", args.workspace_base is not None)) if v]
+                               ("--workspace-base", args.workspace_base is not None),
+                               ("--domain-id", args.domain_id is not None)) if v]
     if args.engine != "dds":
         if dds_only:
             raise ConfigError(f"{', '.join(dds_only)}: only with --engine dds")
@@ -176,9 +178,10 @@ def _engine(args):
         raise ConfigError(f"--lanes: must be >= 1, got {args.lanes}")
     opts = DdsOptions(controller=args.controller, controller_nodes=tuple(args.controller_node or ()),
                       lockstep_timeout_s=args.lockstep_timeout, runs_dir=str(args.out / "dds"), keep=args.keep_runs,
-                      workspace=Workspace.under(args.workspace_base) if args.workspace_base else None)
+                      workspace=Workspace.under(args.workspace_base) if args.workspace_base else None,
+                      domain_id=args.domain_id)
     try:
-        check_options(opts)
+        check_options(opts, args.lanes)
     except ValueError as exc:
         raise ConfigError(str(exc)) from None
     return opts.identity(), opts
@@ -291,8 +294,12 @@ def main(argv=None) -> int:
     r.add_argument("--resume", action="store_true", help="finish the campaign in DIR")
     d = r.add_argument_group("--engine dds (each run the nodes over DDS, as demo.sh --config runs it)")
     d.add_argument("--lanes", type=int, default=1, help="runs in parallel, each lane on a leased domain (default 1)")
-    d.add_argument("--controller", choices=("adaptive", "pd"), default="adaptive",
-                   help="adaptive: adaptive_controller with the campaign's variant; pd: rvd_example_pd's node")
+    d.add_argument("--controller", choices=("adaptive", "pd", "external"), default="adaptive",
+                   help="adaptive: adaptive_controller with the campaign's variant; pd: rvd_example_pd's node; "
+                        "external: a running node (--controller-node, --domain-id), given each run through "
+                        "its ~/reset")
+    d.add_argument("--domain-id", type=int, metavar="N",
+                   help="--controller external: the ROS_DOMAIN_ID the controller runs on (one lane)")
     d.add_argument("--controller-node", action="append", metavar="NAME",
                    help="node(s) allowed to publish /rvd/wrench_cmd (default: the controller started)")
     d.add_argument("--lockstep-timeout", type=float, metavar="S",

@@ -98,6 +98,7 @@ NODE_CLOCKS = {
     "scene_publisher": "wall",
     "live_view": "wall",
     "bag_player": "wall",
+    "run_reset": "wall",
     "pd_controller": "sim",
 }
 

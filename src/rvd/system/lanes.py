@@ -49,6 +49,8 @@ class DdsOptions:
     runs_dir: str = "dds"                       # the runs' directories: <runs_dir>/run_<index>
     keep: str = "failed"
     workspace: object = None                    # rvd.system.launcher.Workspace (None: the repository's)
+    domain_id: int | None = None                # external: the domain of the user's controller (one lane)
+    reset_timeout_s: float = 30.0               # external: wait for its ~/reset
 
     def identity(self) -> dict:
         """What makes the rows (campaign.yaml's engine; --resume must go on with the same)."""
@@ -63,13 +65,21 @@ class DdsOptions:
             args += ["--controller-node", n]
         if self.lockstep_timeout_s is not None:
             args += ["--lockstep-timeout", repr(float(self.lockstep_timeout_s))]
+        if self.controller == "external":
+            args += ["--startup-timeout", repr(self.reset_timeout_s + 60.0)]   # it is up: it answers soon
         return args
 
 
-def check_options(opts: DdsOptions) -> None:
+def check_options(opts: DdsOptions, lanes: int = 1) -> None:
     """ValueError naming a bad option."""
-    if opts.controller not in CONTROLLERS or opts.controller == "external":
-        raise ValueError(f"--controller {opts.controller}: adaptive or pd with --engine dds")
+    if opts.controller not in CONTROLLERS:
+        raise ValueError(f"--controller {opts.controller}: one of {', '.join(CONTROLLERS)}")
+    if opts.controller == "external":
+        if not opts.controller_nodes or opts.domain_id is None or lanes != 1:
+            raise ValueError("--controller external: give --controller-node NAME (the running node, called "
+                             "through NAME/reset before each run) and --domain-id N (its domain), one lane")
+    elif opts.domain_id is not None:
+        raise ValueError("--domain-id: only with --controller external (the lanes lease their own)")
     if opts.keep not in KEEP:
         raise ValueError(f"--keep-runs {opts.keep}: one of {', '.join(KEEP)}")
     if opts.lockstep_timeout_s is not None and not opts.lockstep_timeout_s > 0:
@@ -81,11 +91,38 @@ def check_options(opts: DdsOptions) -> None:
 _LANE: dict = {}                 # the lane's lease (one per worker process, held for the campaign)
 
 
-def _lane_init() -> None:
+def _lane_init(domain_id=None) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)      # between runs; a run takes Ctrl-C itself (the launcher's)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
     from rvd.system import domain
-    _LANE["lease"] = domain.lease()
+    _LANE["lease"] = domain.lease(domain_id, require_free=False) if domain_id is not None else domain.lease()
+    _LANE["fixed"] = domain_id is not None
+
+
+def _announce_run(opts: DdsOptions, lease, out: Path) -> str:
+    """external: ``run_reset NAME/reset ...`` on the lane's domain before a run; '' or why it failed."""
+    import subprocess
+
+    from rvd.system.description import PACKAGE
+    from rvd.system.launcher import spawn
+
+    ws = opts.workspace
+    services = [f"/{n.strip('/')}/reset" for n in opts.controller_nodes]
+    cmd = [str(ws.executable(PACKAGE, "run_reset")), *services, "--timeout", repr(opts.reset_timeout_s)]
+    with open(out / "run_reset.log", "wb") as log:
+        p = spawn(cmd, env=ws.environment(lease.domain_id), stdin=subprocess.DEVNULL, stdout=log,
+                  stderr=subprocess.STDOUT, start_new_session=True, die_with_parent=True)
+        try:
+            code = p.wait(timeout=opts.reset_timeout_s * (len(services) + 1) + 30)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+            return f"run_reset {' '.join(services)} did not end"
+    if code == 0:
+        return ""
+    text = (out / "run_reset.log").read_text(errors="replace").strip().splitlines()
+    why = {3: "offers no ~/reset"}.get(code, "")
+    return f"the controller {why or 'was not reset'}: {text[-1] if text else f'run_reset exit {code}'}"
 
 
 def run_one_dds(camp: Campaign, index: int, opts: DdsOptions, lease=None) -> RunResult:
@@ -107,6 +144,10 @@ def run_one_dds(camp: Campaign, index: int, opts: DdsOptions, lease=None) -> Run
         config.write_text(f"# run {index} of campaign {camp.name} (seed {camp.seed}), as rvd-mc extract writes it\n"
                           + d.parameter_file())
         desc = description_from_args(build_parser().parse_args(opts.demo_arguments(config)))
+        if opts.controller == "external":
+            failed = _announce_run(opts, lease, out)
+            if failed:
+                raise RunError(failed)
         with interrupts_recorded():
             outcome = run(desc, out_dir=out, domain_id=lease, ws=opts.workspace or Workspace(),
                           timeout_s=camp.wall_limit_s, log=_log_to(out / "launcher.log"), echo=False)
@@ -128,7 +169,7 @@ def run_one_dds(camp: Campaign, index: int, opts: DdsOptions, lease=None) -> Run
     row["wall_s"] = time.perf_counter() - t0
     if opts.keep == "none" or (opts.keep == "failed" and row["status"] == "ok"):
         shutil.rmtree(out, ignore_errors=True)
-    if row["status"] == "error" and _LANE.get("lease") is lease:
+    if row["status"] == "error" and _LANE.get("lease") is lease and not _LANE.get("fixed"):
         _new_domain()                   # no trace of a failed run (a killed node's endpoints) meets the next
     return RunResult(index, row, series)
 
@@ -191,7 +232,7 @@ def run_dds(camp: Campaign, indices, lanes: int, opts: DdsOptions):
     opts = prepare(opts)
     indices = list(indices)
     ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
-    pool = ProcessPoolExecutor(max_workers=lanes, mp_context=ctx, initializer=_lane_init)
+    pool = ProcessPoolExecutor(max_workers=lanes, mp_context=ctx, initializer=_lane_init, initargs=(opts.domain_id,))
     try:
         it = iter(indices)
         pending = {pool.submit(run_one_dds, camp, i, opts) for i in [next(it) for _ in range(min(lanes, len(indices)))]}

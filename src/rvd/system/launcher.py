@@ -41,7 +41,7 @@ REPO = Path(__file__).resolve().parents[3]          # src/rvd/system/launcher.py
 STOP_GRACE_S = (5.0, 2.0)        # wait after SIGINT, then after SIGTERM, before SIGKILL
 PACKAGES = (PACKAGE, PD_PACKAGE)
 EXECUTABLES = {PACKAGE: ("plant_sim", "state_estimator", "adaptive_controller", RECORDER, "bag_player", "compose",
-                         "scene_publisher", "live_view"),
+                         "scene_publisher", "live_view", "run_reset"),
                PD_PACKAGE: ("pd_controller",)}
 _CONSOLE_LEVELS = re.compile(r"^\[(WARN|ERROR|FATAL)\]")
 
