@@ -162,8 +162,9 @@ def run_one_dds(camp: Campaign, index: int, opts: DdsOptions, lease=None) -> Run
         first = str(exc).splitlines()[0]
         row["status"] = "error"
         row["reason"] = (f"wall-time limit: {first}" if "did not finish within" in first else first)
-    except (ValueError, OSError) as exc:                # a parameter the nodes refuse, a full disk
-        row["status"], row["reason"] = "error", f"{type(exc).__name__}: {exc}"
+    except Exception as exc:  # noqa: BLE001 - a parameter the nodes refuse, a full disk: the run's data
+        where = str(exc).splitlines()[0] if str(exc) else ""
+        row["status"], row["reason"] = "error", f"{type(exc).__name__}: {where}"
     for c in metric_columns():
         row.setdefault(c, None)
     row["wall_s"] = time.perf_counter() - t0
