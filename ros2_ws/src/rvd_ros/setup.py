@@ -45,6 +45,7 @@ setup(
             'scene_publisher = rvd_ros.scene_publisher:main',
             'live_view = rvd_ros.live_view:main',
             'bench = rvd_ros.bench:main',
+            'run_reset = rvd_ros.run_reset:main',
         ],
     },
 )
