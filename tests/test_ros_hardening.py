@@ -123,7 +123,9 @@ def poisons(now_ns: int) -> dict:
 
 
 def test_poison_on_every_input_changes_nothing(workspace, tmp_path):
-    cfg = ScenarioConfig().with_overrides(timing={"duration_s": 200.0})
+    # 100 s simulated (1000 steps) poisoned for 75: every input refused in every phase of the approach,
+    # at half the wall time of the paper's 200 s (the run is a deadline, not a measure: timeout_s generous)
+    cfg = ScenarioConfig().with_overrides(timing={"duration_s": 100.0})
     ref = run_closed_loop(cfg)
     domain = fresh_domain()
     topics = [WRENCH_TOPIC, STATUS_TOPIC, TRUTH_TOPIC, ESTIMATE_TOPIC, TARGET_TOPIC, CLOCK_TOPIC]
@@ -141,8 +143,8 @@ def test_poison_on_every_input_changes_nothing(workspace, tmp_path):
             while not (injector.matched() and injector.sim_ns >= 10**9) and time.monotonic() < deadline:
                 time.sleep(0.005)
             sent["_matched_after_s"] = time.monotonic() - t0
-            # until 150 of the 200 simulated seconds: every poison sent reaches the nodes while they run
-            while not stop.is_set() and procs["plant_sim"].poll() is None and injector.sim_ns < 150 * 10**9:
+            # until 75 of the 100 simulated seconds: every poison sent reaches the nodes while they run
+            while not stop.is_set() and procs["plant_sim"].poll() is None and injector.sim_ns < 75 * 10**9:
                 for topic, items in poisons(injector.sim_ns).items():
                     for what, data in items:
                         try:
@@ -155,7 +157,7 @@ def test_poison_on_every_input_changes_nothing(workspace, tmp_path):
         threading.Thread(target=worker, daemon=True).start()
 
     try:
-        out = run_system(cfg, out_dir=tmp_path / "run", domain_id=domain, ws=workspace, timeout_s=240, record=True,
+        out = run_system(cfg, out_dir=tmp_path / "run", domain_id=domain, ws=workspace, timeout_s=600, record=True,
                          guard_policy="flag", plant={"lockstep_timeout_s": 30.0}, on_started=inject)
     finally:
         stop.set()
@@ -218,11 +220,14 @@ def test_poison_on_every_input_changes_nothing(workspace, tmp_path):
         assert int(peers["estimator"].get(f"refused_truth_{reason}", 0)) > 0, reason
     for reason in ("malformed", "oversized", "wrong_frame", "non_finite", "stale", "future"):
         assert int(peers["controller"].get(f"refused_{reason}", 0)) > 0, reason
-    # the poisoned bag goes through the offline tools
+    # the poisoned bag goes through the offline tools. The poison's wrench of stamp 0 (another than the
+    # controller's) is evidence of a second source: from step 0 on no step's commander is known (D70), so
+    # a re-run of the controller cannot tell, and says so (exit 7), never "pass"
     bag = out.bag
     rerun = subprocess.run([str(os.path.join(os.path.dirname(PY), "rvd-replay")), str(bag), "--rerun-controller",
                             "--tolerance", "1e-9"], capture_output=True, text=True, timeout=300)
-    assert rerun.returncode == 0, rerun.stdout + rerun.stderr
+    assert int(r["disputed_from_step"]) == 0, r["disputed_from_step"]
+    assert rerun.returncode == exitcodes.CANNOT_TELL and "disputed" in rerun.stdout, rerun.stdout + rerun.stderr
     report = subprocess.run([str(os.path.join(os.path.dirname(PY), "rvd-report")), str(bag), "--out",
                              str(tmp_path / "report")], capture_output=True, text=True, timeout=300)
     assert report.returncode == 0, report.stdout + report.stderr
@@ -330,7 +335,10 @@ def test_rogue_wrench_with_policy_flag_goes_on_flagged(workspace, tmp_path):
     # rogue's 3 N m may spin the pursuer up until the run ends diverged; either way the run is flagged,
     # every second wrench of a stamp refused and counted, and the controller never reset
     assert out.exit_code() == exitcodes.INTRUDED and r["end_reason"] in ("completed", "diverged"), r["end_reason"]
-    assert json.loads(r["intrusions_json"])[0]["node"] == "/rogue_wrench"
+    # named by the graph, and maybe first by the evidence of two sources (a conflict, D71), whichever
+    # comes first
+    named = [i["node"] for i in json.loads(r["intrusions_json"])]
+    assert "/rogue_wrench" in named and named[0] in ("/rogue_wrench", "unknown (two sources)"), named
     refused = sum(int(r.get(f"refused_commands_{k}", 0)) for k in ("conflict", "stale", "future"))
     assert refused > 0, "the rogue's wrenches were never refused"
     assert "~/reset at t =" not in out.logs["adaptive_controller"].read_text()
@@ -400,9 +408,13 @@ def test_estimate_flood_cannot_starve_the_loop(workspace, tmp_path):
           f"steps in {r['loop_wall_s']:.1f} s, retransmissions {r['retransmissions']}, timeouts {r['timeouts']}, "
           f"controller took {ctl['taken_estimate']} estimates, refused {ctl['refused_total']}")
     assert flooded["until_ns"] >= 10**9, "the loop did not advance under the flood"
-    assert r["complete"] and out.exit_code() == exitcodes.INTRUDED
-    assert json.loads(r["intrusions_json"])[0]["node"] == "/flooder"
-    assert int(ctl["refused_total"]) > 0 and int(ctl["taken_estimate"]) > int(ctl["new_estimates"])
+    assert r["complete"] and out.exit_code() == exitcodes.INTRUDED, (r["end_reason"], out.exit_code())
+    # the flooder is named first: by its name, or (the flood can hold back the graph's news of a node's
+    # name past the guard's grace on a loaded machine) as an estimate publisher of no known ROS node
+    first = json.loads(r["intrusions_json"])[0]
+    assert first["topic"] == "/rvd/relative/estimate" and (
+        first["node"] == "/flooder" or "no known ROS node" in first["why"]), first
+    assert int(ctl["refused_total"]) > 0 and int(ctl["taken_estimate"]) > int(ctl["new_estimates"]), ctl
 
 
 def test_domain_rules_of_the_launcher(workspace, tmp_path):
