@@ -1,6 +1,14 @@
 """Shared fixtures. DDS stays on this host for every test process; each DDS test leases a domain of its own."""
 import os
+import signal
 from pathlib import Path
+
+# A suite started in the background of a non-interactive shell (`cmd &`, nohup, some CI runners)
+# inherits SIGINT ignored, and so would every process it starts: the Ctrl-C tests (a campaign's
+# --resume, the launcher's exit 130, ros2run) would test nothing. Python's own handler here makes
+# every child start with SIGINT at its default again (exec resets handled signals).
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 os.environ.setdefault("RVD_PROGRESS", "0")
