@@ -186,8 +186,12 @@ def test_external_controller_started_outside_the_campaign(workspace, tmp_path):
     a = pq.read_table(tmp_path / "dds" / "runs.parquet").to_pydict()
     b = pq.read_table(tmp_path / "inproc" / "runs.parquet").to_pydict()
     assert a["controller_node"] == ["/adaptive_controller"] * 3, a["reason"]
+    # the network's coverage is computed by the campaign from its own controller's network: an external
+    # node's network is not known to it, so those metrics are none (docs/plant.md)
+    coverage = ("coverage_exit_s", "uncovered_fraction", "coverage_min")
+    assert all(v is None for k in coverage for v in a[k]), {k: a[k] for k in coverage}
     for k in a:
-        if k not in ("wall_s", "engine", "controller_node"):
+        if k not in ("wall_s", "engine", "controller_node") + coverage:
             for x, y in zip(a[k], b[k]):
                 if isinstance(y, float) and isinstance(x, float) and math.isfinite(y):
                     assert abs(x - y) <= 1e-9 * abs(y), (k, x, y)

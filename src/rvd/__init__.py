@@ -6,6 +6,10 @@ on first use: ``rvd.ScenarioConfig``, ``rvd.load_scenario``, ``rvd.run_closed_lo
 """
 __version__ = "0.1.0"
 
+from rvd.base import numba_cache as _numba_cache  # noqa: E402 - before any kernel is compiled or loaded
+
+_numba_cache.configure()
+
 _PUBLIC = {
     "ScenarioConfig": "rvd.params.scenario",
     "load_scenario": "rvd.params.scenario",

@@ -32,7 +32,7 @@ from rvd.params.scenario import ConfigError, ScenarioConfig
 from rvd.recording.runs import bag_name, load_run
 from rvd.report import html as page_html
 from rvd.report.html import esc
-from rvd.sim.metrics import METRIC_KEYS, compute_metrics, format_table, format_value
+from rvd.sim.metrics import METRIC_KEYS, compute_metrics, format_table, format_value, network_coverage
 from rvd.wire.names import STATE_TOPICS
 
 
@@ -161,7 +161,11 @@ def main(argv=None) -> int:
         runs.append(run)
         cfgs.append(cfg)
         infos.append(info)
-    metrics = {lb: compute_metrics(r.t, r.x, r.u, r.h) for lb, r in zip(labels, runs)}
+    # the network's coverage, as the launcher computes it: of the recorded truth, with the bag's own scenario,
+    # for a run flown by the adaptive law (its step statuses carry the law's diagnostics); none otherwise
+    metrics = {lb: compute_metrics(r.t, r.x, r.u, r.h, coverage=network_coverage(cfg, r.t, r.x)
+                                   if cfg is not None and r.diag is not None and r.diag.size else None)
+               for lb, r, cfg in zip(labels, runs, cfgs)}
     table = format_table(metrics)
     print(table)
     out = args.out

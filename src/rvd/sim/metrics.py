@@ -50,7 +50,9 @@ METRIC_DEFINITIONS = {
                          "without h",
     "coverage_exit_s": _EXIT.format(f"the coverage c_k ≥ {COVERAGE_THRESHOLD:g}", "; c_k = max_i φ_i(y_k), the "
                                     "largest activation of any centre at the network's input y_k of the true "
-                                    "state x_k and the target at t_k (§2.2, (17)); none without a network"),
+                                    "state x_k and the target at t_k (§2.2, (17)); none without a network "
+                                    "(the nominal law) or where the run's network is not known (a controller "
+                                    "node the run did not start as adaptive_controller: pd, external)"),
     "uncovered_fraction": f"the fraction of samples with c_k < {COVERAGE_THRESHOLD:g}; none without a network",
     "coverage_min": "the smallest c_k over the samples; none without a network",
     "diverged_at_s": "when the run was ended as diverged (or its first non-finite sample); none otherwise",
