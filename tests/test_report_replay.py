@@ -40,7 +40,7 @@ from rvd.recording.runs import load_run
 from rvd.wire.fields import relative_state_fields
 from rvd.wire.names import seconds_to_ns
 from rvd.sim.closed_loop import run_closed_loop
-from rvd.sim.metrics import METRIC_KEYS, compute_metrics, format_table, format_value
+from rvd.sim.metrics import METRIC_KEYS, compute_metrics, format_table, format_value, network_coverage
 from rvd.wire.names import CLOCK_TOPIC as TOPIC_CLOCK
 from rvd.wire.names import ESTIMATE_TOPIC as TOPIC_ESTIMATE
 from rvd.wire.names import STATUS_TOPIC as TOPIC_STATUS
@@ -269,7 +269,9 @@ def test_report_one_bag(bags, tmp_path, capsys):
     assert report_main([str(path), "--out", str(out)]) == 0
     printed = capsys.readouterr().out
     metrics = json.loads((out / "metrics.json").read_text())
-    _same_metrics(metrics, compute_metrics(run.t, run.x, run.u, run.h))
+    # the adaptive law's run: with the coverage of its network, from the bag's scenario (as the launcher's)
+    _same_metrics(metrics, compute_metrics(run.t, run.x, run.u, run.h, coverage=network_coverage(cfg, run.t, run.x)))
+    assert metrics["coverage_min"] is not None
     table = format_table({"gains_29": metrics})
     assert table in printed
     assert printed.splitlines()[0].split() == ["metric", "gains_29"]
@@ -289,7 +291,7 @@ def test_report_one_bag(bags, tmp_path, capsys):
 
 
 def test_report_overlays_two_bags(bags, tmp_path, capsys):
-    (p29, _, r29, _), (p30, _, r30, _) = bags["29"][0:4], bags["30"][0:4]
+    (p29, c29, r29, _), (p30, c30, r30, _) = bags["29"][0:4], bags["30"][0:4]
     out = tmp_path / "both"
     assert report_main([str(p29), str(p30), "--out", str(out),
                         "--labels", "gains (29)", "gains (30)"]) == 0
@@ -297,8 +299,8 @@ def test_report_overlays_two_bags(bags, tmp_path, capsys):
     assert "gains (29)" in header and "gains (30)" in header
     metrics = json.loads((out / "metrics.json").read_text())
     assert list(metrics) == ["gains (29)", "gains (30)"]
-    _same_metrics(metrics["gains (29)"], compute_metrics(r29.t, r29.x, r29.u, r29.h))
-    _same_metrics(metrics["gains (30)"], compute_metrics(r30.t, r30.x, r30.u, r30.h))
+    for label, c, r in (("gains (29)", c29, r29), ("gains (30)", c30, r30)):
+        _same_metrics(metrics[label], compute_metrics(r.t, r.x, r.u, r.h, coverage=network_coverage(c, r.t, r.x)))
     assert max(metrics["gains (30)"]["peak_force_N"]) > max(metrics["gains (29)"]["peak_force_N"])
     pngs = {p.name for p in out.glob("*.png")}
     per_run = {n.replace(".png", f"_{i}.png") for n in FIGS_ONE if n[:4] in ("fig2", "fig3", "fig4")
