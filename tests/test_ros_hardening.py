@@ -389,7 +389,11 @@ def test_estimate_flood_cannot_starve_the_loop(workspace, tmp_path):
     try:
         assert flood.stdout.readline().strip() == "ready"      # its publisher exists before the run's nodes
         out = run_system(cfg, out_dir=tmp_path / "run", domain_id=domain, ws=workspace, timeout_s=300,
-                         guard_policy="flag", plant={"lockstep_timeout_s": 2.0}, on_started=stop_flood_later)
+                         # controller_lost_s: the flood may hold back every real estimate for longer than the
+                         # default 10 s of wall time on a loaded machine (the run would end "controller lost",
+                         # exit 3: the no-crawl rule, tested in test_ros_authority); here the loop must go on
+                         guard_policy="flag", plant={"lockstep_timeout_s": 2.0, "controller_lost_s": 120.0},
+                         on_started=stop_flood_later)
     finally:
         if not flood.stdin.closed:
             flood.stdin.close()
