@@ -92,3 +92,17 @@ def test_a_new_process_of_a_peers_name_is_a_restart_and_alters_the_run():
     p.counters("adaptive_controller", {"state_calls": "2", "instance": "bench:200"}, 3, 0.3, True)
     assert [c["last"] for c in p.calls] == ["restarted (process bench:200, was bench:100)"]
     assert p.altered(p.commanders(5, np.zeros(5, bool))[0])
+
+
+def test_an_endpoint_the_graph_cannot_name_yet_tells_no_steps_commander():
+    """During discovery the graph may show a publisher before its node's name (the guard records it as ""):
+    such a step is unknown, never credited to a placeholder name, and no hand-over follows from it."""
+    p = Provenance(4, 100_000_000)
+    p.decided(0, [""])
+    p.decided(1, ["/pd_controller", ""])
+    p.decided(2, ["/pd_controller"])
+    p.decided(3, ["/pd_controller"])
+    by, src = p.commanders(4, np.ones(4, bool))
+    assert list(by[:2]) == [UNKNOWN_NODE, UNKNOWN_NODE] and list(src[:2]) == [UNKNOWN, UNKNOWN]
+    assert [p.names[j] for j in by[2:]] == ["/pd_controller"] * 2
+    assert p.handovers(by) == [] and p.names == ["/pd_controller"]
