@@ -35,3 +35,13 @@ def test_every_process_of_the_library_uses_the_digest_and_the_user_wins(tmp_path
     out = subprocess.run([sys.executable, "-c", "import rvd, os; print(os.environ['NUMBA_CACHE_DIR'])"], env=env,
                          capture_output=True, text=True, check=True)
     assert out.stdout.strip() == str(tmp_path / "mine")
+
+
+def test_an_unwritable_cache_home_leaves_numba_its_default(tmp_path):
+    home = tmp_path / "ro"
+    home.write_text("a file, not a directory")           # nothing can be made under it, even as root
+    env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
+    env["XDG_CACHE_HOME"] = str(home)
+    out = subprocess.run([sys.executable, "-c", "import rvd, os; print(os.environ.get('NUMBA_CACHE_DIR', 'unset'))"],
+                         env=env, capture_output=True, text=True)
+    assert out.returncode == 0 and out.stdout.strip() == "unset", out.stderr

@@ -34,8 +34,14 @@ def configure() -> None:
     """Set ``NUMBA_CACHE_DIR`` for this process and its children, unless the user set it."""
     if os.environ.get("NUMBA_CACHE_DIR"):
         return
-    base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "rvd" / "numba"
-    os.environ["NUMBA_CACHE_DIR"] = str(base / source_digest())
+    path = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "rvd" / "numba" / source_digest()
+    try:                                                # a read-only or full home: numba's own default, never a
+        path.mkdir(parents=True, exist_ok=True)         # traceback at the first kernel
+        if not os.access(path, os.W_OK):
+            return
+    except OSError:
+        return
+    os.environ["NUMBA_CACHE_DIR"] = str(path)
     config = sys.modules.get("numba.core.config")
     if config is not None:                              # numba imported before rvd: read the variable again
         config.reload_config()
