@@ -190,7 +190,9 @@ class GraphGuard:
                 "" if i.node_name == _UNKNOWN else _fqn(i.node_namespace, i.node_name)
                 for i in infos
             ]
-            if topic == WRENCH_TOPIC and len(infos) == 1 and not silent:
+            named = [n for n in self.publishers[topic] if n]
+            if topic == WRENCH_TOPIC and named and len(set(named)) == len(named) and not silent:
+                # one endpoint per name (a rig's two controllers too)
                 self._silent_since_single = False
         new += self._service_clients(now, look)
         for i in new:
