@@ -19,8 +19,9 @@ intruder of unknown name if it stays unknown for ``UNKNOWN_GRACE_S`` (a bare DDS
 publishing on a ROS topic has no ROS node name at all). A second publisher of an allowed node
 name is an impostor once both have been there ``DUPLICATE_GRACE_S`` (a node killed and started
 again is in the graph twice until its old participant's lease ends), on the command topic at
-once unless the plant's controller had fallen silent at a look since the last one that showed a
-single publisher there (a restart: the new process may answer before the graph names it).
+once unless the plant's controller had fallen silent at a look since the last one that showed
+one named publisher per name there (a restart: the new process may answer before the graph
+names it, so a look with an endpoint not yet named never ends the restart's grace).
 Services are part of the guard: a node outside the run's roles and its rig (``graph_guard.rig``)
 that holds a client of a state-changing service of a node of the run
 (``rvd.params.nodes.STATE_SERVICES``) is an intruder too
@@ -190,9 +191,11 @@ class GraphGuard:
                 "" if i.node_name == _UNKNOWN else _fqn(i.node_namespace, i.node_name)
                 for i in infos
             ]
-            named = [n for n in self.publishers[topic] if n]
-            if topic == WRENCH_TOPIC and named and len(set(named)) == len(named) and not silent:
-                # one endpoint per name (a rig's two controllers too)
+            named = self.publishers[topic]
+            if (topic == WRENCH_TOPIC and named and all(named) and len(set(named)) == len(named)
+                    and not silent):
+                # one endpoint per name (a rig's two controllers too), every one named: an
+                # endpoint not yet named may be the restart that is answering already
                 self._silent_since_single = False
         new += self._service_clients(now, look)
         for i in new:
