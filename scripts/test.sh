@@ -4,7 +4,10 @@
 #   ./scripts/test.sh                       the suite
 #   ./scripts/test.sh --load 2              the suite with two CPU-bound processes busy for its whole length
 #   ./scripts/test.sh --load 2 tests/test_ros_faults.py -k watchdog    any test, under the same load
+#   ./scripts/test.sh -n 0                  one process (no pytest-xdist workers)
 #
+# Two pytest-xdist workers (-n 2 --dist loadgroup; a later -n wins): the DDS tests run on one of them, one
+# after another and first (tests/conftest.py groups them), the other tests on the other one.
 # --load N starts N busy loops (one core each) before pytest and stops them when it ends, whatever
 # happens: on success, failure, Ctrl-C or SIGTERM (trap), and each loop also ends by itself as soon as
 # this script's process is gone (even after a SIGKILL). See docs/verification.md, "The suite under load".
@@ -21,8 +24,9 @@ if [ "${1:-}" = "--load" ]; then
     [ "$load" -le 64 ] || { echo "test.sh: --load $load: at most 64 busy processes" >&2; exit 2; }
     shift 2
 fi
+workers=(-n 2 --dist loadgroup)
 if [ "$load" -eq 0 ]; then
-    exec "$PY" -m pytest -q "$@"
+    exec "$PY" -m pytest -q "${workers[@]}" "$@"
 fi
 
 burners=()
@@ -43,7 +47,7 @@ for _ in $(seq "$load"); do
 done
 echo "[rvd] load: $load busy processes (pids ${burners[*]}) for the length of the run" >&2
 rc=0
-"$PY" -m pytest -q "$@" || rc=$?
+"$PY" -m pytest -q "${workers[@]}" "$@" || rc=$?
 stop_load
 echo "[rvd] load stopped; pytest exit $rc" >&2
 exit "$rc"

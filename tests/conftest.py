@@ -25,6 +25,19 @@ settings.register_profile("rvd", deadline=None, max_examples=100)
 settings.load_profile("rvd")
 
 
+def pytest_collection_modifyitems(config, items):
+    """Under pytest-xdist (``scripts/test.sh``: ``-n 2 --dist loadgroup``) the DDS tests are one unit of
+    work, run first and one after another on one worker, as in a serial run; the other tests (no DDS
+    participant of their own: library, CLIs, files) share the other workers. docs/verification.md,
+    "The suite under load"."""
+    if getattr(config.option, "dist", "no") == "no":
+        return
+    dds = [item for item in items if item.get_closest_marker("ros")]
+    for item in dds:
+        item.add_marker(pytest.mark.xdist_group("dds"))
+    items[:] = dds + [item for item in items if not item.get_closest_marker("ros")]
+
+
 @pytest.fixture(scope="session", autouse=True)
 def _session_domain():
     """A leased ROS_DOMAIN_ID for anything in this test process that does not lease its own."""
