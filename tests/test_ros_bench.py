@@ -173,7 +173,10 @@ def test_a_run_the_guard_stopped_at_step_0_is_reported_as_such(workspace, tmp_pa
     """A foreign node holding a client of the controller's ``~/enable`` from before the start: the
     guard stops the run at step 0, and ``demo.sh`` says so (not "the plant wrote no results"),
     with exit 5 and a run.json holding every node's exit code. The domain is the test's, leased
-    for the launcher too (``RVD_DOMAIN_LEASE``, D82): the intruder is on it before the run."""
+    for the launcher too (``RVD_DOMAIN_LEASE``, D82): the intruder is on it before the run.
+    The controller is external and never started (its node named), so the loop cannot begin
+    before the plant's graph shows the intruder: how soon discovery tells it is the machine's
+    (under load it came after 25 lockstep steps with a controller running)."""
     from ros_harness import Listener, fresh_domain
     from std_srvs.srv import SetBool
 
@@ -182,7 +185,9 @@ def test_a_run_the_guard_stopped_at_step_0_is_reported_as_such(workspace, tmp_pa
     out_dir = tmp_path / "run"
     try:
         out = subprocess.run([PY, "-m", "rvd.system.cli", "--duration", "20", "--no-record", "--no-scene", "--out",
-                              str(out_dir), "--workspace-base", str(workspace.install.parent), "--timeout", "150"],
+                              str(out_dir), "--workspace-base", str(workspace.install.parent), "--timeout", "150",
+                              "--controller", "external", "--controller-node", "adaptive_controller",
+                              "--startup-timeout", "120"],
                              capture_output=True, text=True, timeout=200,
                              env=cli_env(ROS_DOMAIN_ID=str(domain), **{domains.LEASE_ENV: str(domain)}))
     finally:
