@@ -141,8 +141,10 @@ def clock(t_ns: int) -> Clock:
     return msg
 
 
-def record(cfg, bag_dir: Path, seed: int, *, with_status: bool = True, close: bool = True):
-    """Run the closed loop of ``cfg`` and write it as the recorder would; (run, seen, writer)."""
+def record(cfg, bag_dir: Path, seed: int, *, with_status: bool = True, close: bool = True,
+           estimate_late_ns=None):
+    """Run the closed loop of ``cfg`` and write it as the recorder would; (run, seen, writer).
+    ``estimate_late_ns(k)``: how much later than its stamp the recorder took estimate k."""
     ctrl = NoisyEstimate(make_controller(cfg), seed)
     run = run_closed_loop(cfg, controller=ctrl)
     orbit = KeplerOrbit.from_config(cfg.orbit)
@@ -167,7 +169,8 @@ def record(cfg, bag_dir: Path, seed: int, *, with_status: bool = True, close: bo
             break
         r_eci, v_eci = orbit.eci_state(run.t[k])
         put(TOPIC_TARGET, target_odom(t_ns, r_eci, v_eci), t_ns)
-        put(TOPIC_ESTIMATE, relative_odom(t_ns, ctrl.seen[k][1]), t_ns)
+        put(TOPIC_ESTIMATE, relative_odom(t_ns, ctrl.seen[k][1]),
+            t_ns + (estimate_late_ns(k) if estimate_late_ns else 0))
         put(TOPIC_WRENCH, wrench(t_ns, run.u[k]), t_ns + LATENCY_NS)
         if with_status:
             put(TOPIC_STATUS, status(t_ns, run.diag[k], cfg.controller.variant), t_ns + LATENCY_NS)
@@ -367,6 +370,23 @@ def test_replay_reproduces_the_recorded_wrench(bags, tmp_path, capsys):
     for axis in ("fx", "fy", "fz", "tx", "ty", "tz"):
         assert any(line.split()[:1] == [axis] for line in printed.splitlines())
     assert f"steps compared: {len(run.u)}" in printed
+
+
+def test_replay_judges_freshness_by_the_live_controller_for_the_stamps_it_answered(tmp_path, capsys):
+    # a loaded recorder stalled from t = 10 s and took estimates 100-110 together at t = 11.1 s, six
+    # of them older than the guard's 0.5 s by then: the controller had answered them (their wrenches
+    # are in the bag), so they were fresh by its clock, and the re-run admits them as it did (the
+    # recorder's clock had turned them into "stale" refusals and the re-run's law state away from
+    # the live one: a FAIL, seen in a loaded test run)
+    cfg = load_scenario(None, timing={"duration_s": 20.0})
+    path = tmp_path / "late"
+    drained_ns = 11_100_000_000
+    run, _, _ = record(cfg, path, seed=3, estimate_late_ns=lambda k: (
+        drained_ns - k * 100_000_000 if 100 <= k <= 110 else 0))
+    out = tmp_path / "replay.json"
+    assert replay_main([str(path), "--rerun-controller", "--json", str(out), "--tolerance", "1e-9"]) == 0
+    res = json.loads(out.read_text())
+    assert res["steps"] == len(run.u) and res["estimates_refused"] == {} and res["max"] < 1e-9, res
 
 
 def test_replay_with_another_controller_differs(bags, tmp_path, capsys):

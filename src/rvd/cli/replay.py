@@ -180,8 +180,11 @@ def rerun_controller(bag, cfg, variant: str | None = None, guard: GuardConfig | 
 
     The estimates are taken in the order they were received and admitted by the live
     controller's own rules (:class:`rvd.sim.safety.EstimateAdmission`: the guard with the run's
-    ``guard.*``, against the recorder's simulated reception time; repeats, conflicts and older
-    stamps refused), so a bag with poison in it replays as the run did. Each admitted estimate is
+    ``guard.*``; repeats, conflicts and older stamps refused), so a bag with poison in it replays
+    as the run did. Freshness is judged against the recorder's simulated reception time only for
+    a stamp nobody answered: a stamp with a recorded wrench or step status was fresh by the live
+    controller's clock, whatever the recorder's says (under load a recorder takes an estimate
+    later than the controller did, and its clock has moved on). Each admitted estimate is
     answered with the target of its own stamp (:class:`rvd.sim.pairing.Pairing`, the controller
     node's rule).
 
@@ -208,6 +211,7 @@ def rerun_controller(bag, cfg, variant: str | None = None, guard: GuardConfig | 
     wrenches: dict[int, list] = {}
     for w in msgs[WRENCH_TOPIC]:
         wrenches.setdefault(w.stamp_ns, []).append(w.value)
+    answered_live = set(wrenches) | set(statuses)   # admitted by the live controller, by its own clock
     mu = cfg.orbit.mu_m3ps2
     ctrl = make_controller(cfg, variant)
     ctrl.reset()
@@ -227,7 +231,8 @@ def rerun_controller(bag, cfg, variant: str | None = None, guard: GuardConfig | 
             _, pair = pairing.target(s.stamp_ns, tuple(v), target_from_fields(v[0:3], v[7:10], v[10:13], mu))
         else:
             frame, child, fields = s.value
-            verdict = admission.admit(s.stamp_ns, frame, child, fields, s.log_time_ns)
+            received = None if s.stamp_ns in answered_live else s.log_time_ns
+            verdict = admission.admit(s.stamp_ns, frame, child, fields, received)
             if verdict == "repeat":
                 repeats += 1
             if verdict != "new":
