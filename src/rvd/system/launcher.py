@@ -23,6 +23,7 @@ import sys
 import tempfile
 import threading
 import time
+from collections import deque
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from datetime import datetime
@@ -266,48 +267,76 @@ def stop_processes(procs: dict[str, subprocess.Popen], grace=STOP_GRACE_S) -> di
     return {n: p.wait() for n, p in procs.items()}
 
 
+class NodeOutput:
+    """One process's output through a pipe: each line is appended to its log file and handed to
+    ``on_line(name, line)`` at once. The console does not depend on the log file: when the disk of
+    the output directory is full, the file's copy of a line is lost (counted in ``unwritten``),
+    never the line (a full disk had swallowed the recorder's own "RECORDING STOPPED")."""
+
+    def __init__(self, name: str, proc: subprocess.Popen, log_path: Path, on_line):
+        self.name, self.proc, self.on_line = name, proc, on_line
+        self.tail: deque[bytes] = deque(maxlen=100)    # the last lines, for a failure's message
+        self.unwritten = 0
+        try:
+            self._file = open(log_path, "ab", buffering=0)
+        except OSError:
+            self._file = None
+        self._thread = threading.Thread(target=self._pump, name=f"rvd-log-{name}", daemon=True)
+        self._thread.start()
+
+    def _pump(self) -> None:
+        for raw in iter(self.proc.stdout.readline, b""):
+            self.tail.append(raw)
+            try:
+                if self._file is None:
+                    raise OSError
+                self._file.write(raw)
+            except OSError:
+                self.unwritten += 1
+            self.on_line(self.name, raw.decode("utf-8", "replace").rstrip("\r\n"))
+        if self._file is not None:
+            try:
+                self._file.close()
+            except OSError:
+                pass
+
+    def join(self, timeout: float = 2.0) -> None:
+        self._thread.join(timeout)
+
+    def text(self, limit: int = 1500) -> str:
+        return b"".join(self.tail).decode("utf-8", "replace")[-limit:]
+
+
+def start_piped(name: str, cmd: list[str], env: dict, log_path: Path, on_line) -> tuple[subprocess.Popen, NodeOutput]:
+    """:func:`start_process`, its output taken by a :class:`NodeOutput`."""
+    log_path.parent.mkdir(parents=True, exist_ok=True)
+    log_path.touch()
+    proc = spawn(cmd, env=env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                 start_new_session=True, die_with_parent=True)
+    return proc, NodeOutput(name, proc, log_path, on_line)
+
+
 class LogEcho:
-    """Echo the WARN/ERROR/FATAL lines of the nodes' log files on the console while they run.
+    """Echo the WARN/ERROR/FATAL lines of the nodes on the console while they run (given by their
+    :class:`NodeOutput`, from several threads).
 
     ``progress`` (optional) is given every other line of the plant's log (its progress lines:
     :class:`rvd.system.run_progress.RunProgress`).
     """
 
-    def __init__(self, logs: dict[str, Path], out=None, period_s: float = 0.2, progress=None):
-        self.logs, self.out, self.period_s = logs, out or (lambda s: print(s, file=sys.stderr, flush=True)), period_s
+    def __init__(self, out=None, progress=None):
+        self.out = out or (lambda s: print(s, file=sys.stderr, flush=True))
         self.progress = progress
-        self._pos = dict.fromkeys(logs, 0)
-        self._stop = threading.Event()
         self.lines: list[str] = []
-        self._thread = threading.Thread(target=self._loop, name="rvd-log-echo", daemon=True)
-        self._thread.start()
+        self._lock = threading.Lock()
 
-    def _loop(self) -> None:
-        while not self._stop.wait(self.period_s):
-            self.poll()
-
-    def poll(self) -> None:
-        for name, path in self.logs.items():
-            try:
-                with open(path, "rb") as f:
-                    f.seek(self._pos[name])
-                    chunk = f.read()
-            except OSError:
-                continue
-            end = chunk.rfind(b"\n") + 1
-            self._pos[name] += end
-            for raw in chunk[:end].splitlines():
-                line = raw.decode("utf-8", "replace")
-                if _CONSOLE_LEVELS.match(line):
-                    self.lines.append(line)
-                    self.out(f"[{name}] {line}")
-                elif self.progress is not None and name == "plant_sim":
-                    self.progress(line)
-
-    def close(self) -> None:
-        self._stop.set()
-        self._thread.join(timeout=2)
-        self.poll()
+    def line(self, name: str, line: str) -> None:
+        with self._lock:
+            if _CONSOLE_LEVELS.match(line):
+                self.lines.append(line)
+                self.out(f"[{name}] {line}")
+            elif self.progress is not None and name == "plant_sim":
+                self.progress(line)
 
 
 # --- one run ----------------------------------------------------------------------------------
@@ -486,18 +515,20 @@ def run(desc: RunDescription, *, out_dir: Path | None = None, domain_id: int | d
     recorder_died = False
     echoer = shown = None
     t0 = time.monotonic()
+    outputs: dict[str, NodeOutput] = {}
     try:
+        if echo:
+            shown = RunProgress(desc.cfg.timing.duration_s, "run") if (echo if progress is None else progress) else None
+            echoer = LogEcho(log, progress=shown.line if shown else None)
+        on_line = echoer.line if echoer is not None else (lambda name, line: None)
         commands = {}
         for spec in desc.processes():
             pfile = pd_params if spec.own_params_file else params
             cmd = command(ws, spec.package, spec.executable, pfile, args=spec.args, sim_time=spec.sim_time)
             commands[spec.name] = cmd
             logs[spec.name] = out_dir / "logs" / f"{spec.name}.log"
-            procs[spec.name] = start_process(cmd, env, logs[spec.name])
+            procs[spec.name], outputs[spec.name] = start_piped(spec.name, cmd, env, logs[spec.name], on_line)
             interrupt_point()
-        if echo:
-            shown = RunProgress(desc.cfg.timing.duration_s, "run") if (echo if progress is None else progress) else None
-            echoer = LogEcho(logs, log, progress=shown.line if shown else None)
         if desc.controller == "external":
             log(f"[rvd] no controller started: the plant waits up to {desc.plant_values()['startup_timeout_s']:g} s "
                 f"for one node publishing /rvd/wrench_cmd on ROS_DOMAIN_ID={lease.domain_id}, e.g.:\n"
@@ -540,21 +571,25 @@ def run(desc: RunDescription, *, out_dir: Path | None = None, domain_id: int | d
             codes = stop_processes({n: p for n, p in procs.items() if n != RECORDER})
             if RECORDER in procs:         # last, so that it records the other nodes' final messages
                 codes.update(stop_processes({RECORDER: procs[RECORDER]}))
-            if echoer is not None:
-                echoer.close()
-                if shown is not None:
-                    shown.close()
+            for output in outputs.values():   # every line the nodes wrote is handed on before the end
+                output.join()
+            if shown is not None:
+                shown.close()
         finally:
             for s, h in previous.items():
                 signal.signal(s, h)
             if own_lease:
                 lease.release()
+    unwritten = {n: o.unwritten for n, o in outputs.items() if o.unwritten}
+    if unwritten:
+        log(f"[rvd] the log files in {out_dir / 'logs'} could not take {sum(unwritten.values())} lines "
+            f"({', '.join(f'{n} {k}' for n, k in unwritten.items())}): the disk is full; their warnings and "
+            "errors are above")
     found = results_path if results_path.exists() else next(iter(sorted(fallback.glob("*.npz"))), None)
     if found is None or found == results_path:
         _remove_empty(fallback)
     if failure is not None and not interrupted:
-        tails = "\n".join(f"--- {n}.log\n" + p.read_text(errors="replace")[-1500:] for n, p in logs.items()
-                          if p.exists())
+        tails = "\n".join(f"--- {n}.log\n" + o.text() for n, o in outputs.items())
         failure.args = (f"{failure}\n{tails}",)
         raise failure
     results = load_results(found) if found is not None else None
