@@ -248,7 +248,8 @@ RECORDER_PARAMETERS = {
                                            "subscribe last_topics anyway after this wall time [s] (0: wait as long "
                                            "as it takes: the bag then holds every message from step 0)"),
     "launch_command": NodeParameter("", Text(), "command line of the launcher, recorded in the bag"),
-    "status_period_s": NodeParameter(1.0, POSITIVE, "wall time [s] between /rvd/recorder/status messages"),
+    "status_period_s": NodeParameter(1.0, POSITIVE, "wall time [s] between /rvd/recorder/status messages "
+                                                 "(and one at the first messages written)"),
     "nice": NodeParameter(0, _COUNT, "nice increment of the thread that writes the bag (DDS reception keeps its "
                                      "priority): > 0 lets the loop nodes go first when CPUs are short, at the risk "
                                      "of losing messages when the recorder then falls queue_depth behind"),

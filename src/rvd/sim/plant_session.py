@@ -81,6 +81,8 @@ PLANT_STATUS_KEYS = KeyTable("/rvd/plant/status", keys(
     ("intruders", "who, and on which topic"),
     ("commanded_by", "the node that commanded the latest step someone commanded (docs/authority.md)"),
     ("handovers", "changes of commander so far"),
+    ("run_nodes", "the nodes of the run's roles (plant, estimator, controllers once known, recorder), "
+                  "comma-separated: what `bench nodes` waits to see in the graph"),
     ("altered", "why the run is no plain success so far (hand-overs, state-changing calls); absent if none"),
 ) + _NODE_KEYS + _REALTIME)
 #: The keys of the plant's results file (docs/plant.md, generated from this table).

@@ -204,11 +204,15 @@ class BagRecorder(Node):
         the process)."""
         if self.state != 'recording':
             return 0
+        first = self.written == 0
         try:
-            return self._write_batch()
+            n = self._write_batch()
         except OSError as exc:
             self._stop_recording(exc)
             return 0
+        if first and n:   # at once when the run's messages begin (a run can be shorter than
+            self._publish_status()          # status_period_s), then every status_period_s
+        return n
 
     def _stop_recording(self, exc: OSError) -> None:
         """The disk refused: drop the subscriptions, say so on the console and the status, keep

@@ -136,17 +136,24 @@ class Bench:
         print(f'{fqn(node)}/reset: {said}')
         return ok
 
-    def settle(self, quiet_s: float = 1.0, most_s: float = 6.0) -> None:
-        """Spin until the graph's nodes have not changed for ``quiet_s`` (discovery done) and a
-        plant status was heard, or ``most_s`` passed."""
+    def missing(self) -> list[str]:
+        """The nodes of the run (the plant status's ``run_nodes``) the graph does not show yet."""
+        want = [n for n in (self.plant_status or {}).get('run_nodes', '').split(',') if n]
+        have = set(self.nodes())
+        return [fqn(n) for n in want if fqn(n) not in have]
+
+    def settle(self, quiet_s: float = 1.0) -> None:
+        """Spin until a plant status was heard, every node of the run it names is in the graph and
+        the graph's nodes have not changed for ``quiet_s``; at most the bench's timeout."""
         start = last_change = time.monotonic()
         seen = None
-        while time.monotonic() - start < most_s:
+        while time.monotonic() - start < self.timeout_s:
             self.spin_for(0.1)
             now = self.nodes()
             if now != seen:
                 seen, last_change = now, time.monotonic()
-            elif time.monotonic() - last_change >= quiet_s and self.plant_status is not None:
+            elif (time.monotonic() - last_change >= quiet_s and self.plant_status is not None
+                  and not self.missing()):
                 return
 
     def show(self) -> None:
@@ -168,6 +175,9 @@ class Bench:
                   + (f", end reason {st['end_reason']}" if st.get('end_reason') else ''))
         else:
             print('plant: no status heard (no run on this ROS_DOMAIN_ID?)')
+        late = self.missing()
+        if late:
+            print(f"not in the graph after {self.timeout_s:g} s: {', '.join(late)}")
 
     def wait_end(self, timeout_s: float | None) -> int:
         deadline = None if timeout_s is None else time.monotonic() + timeout_s

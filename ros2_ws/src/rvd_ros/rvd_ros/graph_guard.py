@@ -210,7 +210,7 @@ class GraphGuard:
     def _service_clients(self, now: float, look: int) -> list:
         """Nodes outside the run's roles and its rig holding a client of a state-changing service
         of a node of the run (``~/enable``, ``~/change_state``, ``~/reset``, ...)."""
-        ours = [n for names in self.roles.values() for n in names]
+        ours = self.run_nodes()
         if not ours:
             return []
         wanted = {f'/{n.lstrip("/")}/{s}' for n in ours for s in STATE_SERVICES}
@@ -233,6 +233,10 @@ class GraphGuard:
                     new.append(Intrusion(service, fqn, "", ",".join(types), now, why,
                                          look - first))
         return new
+
+    def run_nodes(self) -> list[str]:
+        """The nodes of the run's roles as named so far (the controller once adopted)."""
+        return [n for names in self.roles.values() for n in names]
 
     def status_values(self) -> dict:
         """For the node's status: how many, and the first few by name."""

@@ -129,7 +129,8 @@ class PlantSim(Node):
         self._watch_transitions(self.guard.roles['controller'])  # one adopted since
         waiting = self._waiting_for() if self.s.phase is Phase.DISCOVERY else []
         level, text, values = self.s.status(waiting, self.guard.status_values(),
-                                            self._node_values())
+                                            dict(self._node_values(),
+                                                 run_nodes=','.join(self.guard.run_nodes())))
         self._pub_status.publish(
             status_message(self.s.k * self.s.T_ns, level, 'plant_sim', 'plant', text, values))
 
