@@ -97,7 +97,9 @@ def _bench(workspace, domain, *args, timeout=90):
 
 def test_bench_lists_hands_over_and_waits_for_the_end(workspace, tmp_path):
     out_dir = tmp_path / "run"
-    cmd = [PY, "-m", "rvd.system.cli", "--mode", "realtime", "--speed-factor", "3", "--duration", "90",
+    # 150 s at 3x real time: 50 s of wall time for the second controller's start, the listing and the
+    # hand-over (a loaded machine took 30 s for them: with 90 s the hand-over came 0.3 s before the end)
+    cmd = [PY, "-m", "rvd.system.cli", "--mode", "realtime", "--speed-factor", "3", "--duration", "150",
            "--no-scene", "--out", str(out_dir), "--workspace-base", str(workspace.install.parent),
            "--timeout", "200", "--controller-node", "adaptive_controller", "adaptive_controller_b",
            "--rig-node", "rvd_bench"]
