@@ -394,3 +394,22 @@ def test_resume_goes_on_with_the_engine_the_campaign_was_started_with(tmp_path, 
     err = capsys.readouterr().err
     assert "was started with the engine {'engine': 'inprocess'}" in err and len(err.strip().splitlines()) == 1
     assert table(tmp_path / "d")["engine"] == ["inprocess"]
+
+
+def test_cdf_tick_labels_of_a_narrow_range_never_overlap():
+    """A robust-law campaign's final attitude errors span 0.0031232 ... 0.0031246: its CDF's x labels ran
+    into each other (issue 18); with the offset and fewer ticks, no two labels of any panel overlap."""
+    from rvd.campaign import report
+
+    rng = np.random.default_rng(1)
+    table = {c: rng.uniform(1.0, 2.0, 200) for c in report.KEY_METRICS}
+    table["final_attitude_error_mrp"] = 3.1234e-3 + 1e-6 * rng.uniform(size=200)
+    table["force_impulse_Ns"] = 123.456 + 1e-4 * rng.uniform(size=200)
+    table["settle_time_position_0p1m_s"][:20] = np.nan          # never settled
+    fig = report.cdf_figure(table)
+    fig.canvas.draw()
+    renderer = fig.canvas.get_renderer()
+    for ax in fig.axes:
+        boxes = [t.get_window_extent(renderer) for t in ax.get_xticklabels() if t.get_text()]
+        assert len(boxes) >= 2, ax.get_title()
+        assert not any(a.overlaps(b) for a, b in zip(boxes, boxes[1:])), ax.get_title()

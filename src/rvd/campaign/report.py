@@ -10,6 +10,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.ticker import MaxNLocator, ScalarFormatter  # noqa: E402
 
 from rvd import __version__  # noqa: E402
 from rvd.campaign import stats  # noqa: E402
@@ -77,7 +78,8 @@ def fig_envelopes(store: CampaignStore) -> str | None:
     return _png(fig)
 
 
-def fig_cdfs(table: dict) -> str:
+def cdf_figure(table: dict):
+    """The figure of the key metrics' empirical CDFs (its x tick labels never overlap: :func:`_spaced_ticks`)."""
     fig, axs = plt.subplots(2, 3, figsize=(10, 5.5))
     for ax, c in zip(axs.ravel(), KEY_METRICS):
         v = np.sort(table[c][np.isfinite(table[c])])
@@ -91,7 +93,34 @@ def fig_cdfs(table: dict) -> str:
     axs[0, 0].set_ylabel("fraction of runs")
     fig.suptitle("empirical CDFs (of all runs; an undefined value, e.g. a diverged run, never reaches 1)")
     fig.tight_layout()
-    return _png(fig)
+    for ax in axs.ravel():
+        _spaced_ticks(fig, ax)
+    return fig
+
+
+def _spaced_ticks(fig, ax) -> None:
+    """A linear x axis of a narrow range (e.g. 0.0031232 ... 0.0031246) gets a common offset and scale in
+    the axis corner and fewer ticks until no two labels overlap on the rendered page."""
+    if ax.get_xscale() != "linear":
+        return
+    fmt = ScalarFormatter(useOffset=True, useMathText=True)
+    fmt.set_powerlimits((-2, 3))
+    ax.xaxis.set_major_formatter(fmt)
+    for nbins in (6, 4, 3, 2, 1):
+        ax.xaxis.set_major_locator(MaxNLocator(nbins=nbins))
+        if not _overlapping(fig, ax):
+            return
+
+
+def _overlapping(fig, ax) -> bool:
+    fig.canvas.draw()
+    r = fig.canvas.get_renderer()
+    boxes = [t.get_window_extent(r) for t in ax.get_xticklabels() if t.get_text()]
+    return any(a.overlaps(b) for a, b in zip(boxes, boxes[1:]))
+
+
+def fig_cdfs(table: dict) -> str:
+    return _png(cdf_figure(table))
 
 
 def fig_outcome(table: dict, params: list[str]) -> str | None:
