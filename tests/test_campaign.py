@@ -292,6 +292,7 @@ def test_diverging_raising_and_overlong_runs_are_recorded_and_the_campaign_compl
         ({"dispersions": {"scenario.spacecraft.mass_kg": {"dist": "gamma"}}}, "unknown dist 'gamma'"),
         ({"criteria": {"final_error": {"lt": 1}}}, "criteria: final_error: not a metric column"),
         ({"runz": 3}, "runz: unknown key (did you mean 'runs'?)"),
+        ({"retain": {"bags": "some"}}, "retain.bags: one of none, failed, all, got 'some'"),
         ({"runs": -3}, "runs: must be an integer in [1,"),
         ({"base": "missing.yaml"}, "missing.yaml: no such file"),
         (

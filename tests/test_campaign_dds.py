@@ -13,6 +13,9 @@ What is validated and why (one campaign, to keep the suite's cost down):
   alive; ``--resume`` finishes it, and the result is the uninterrupted campaign's (the in-process
   table, run for run);
 * the table says which engine and which controller node produced each row;
+* ``retain: {bags: failed}``: every run not ``ok`` keeps its directory, a bag that rosbags reads (the
+  killed run's only if the plant had opened its recorder), every ``ok`` run leaves nothing; the
+  in-process engine says it records none;
 * an ``extract``ed run re-run alone with ``demo.sh --config`` (its module, ``rvd.system.cli``) gives
   its row's metrics.
 """
@@ -29,6 +32,7 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 import yaml
+from rosbags.highlevel import AnyReader
 
 pytestmark = pytest.mark.ros
 
@@ -46,7 +50,7 @@ CAMPAIGN = {
         "scenario.controller.variant": {"dist": "choice", "values": ["full", "robust", "nn", "nominal"]},
     },
     "criteria": {"final_position_error_m": {"lt": 23.0}},       # 2 s runs: both outcomes occur
-    "retain": {"period_s": 0.5},
+    "retain": {"period_s": 0.5, "bags": "failed"},
 }
 
 
@@ -74,6 +78,7 @@ def test_dds_campaign_equals_in_process_with_a_killed_controller_and_a_resume(wo
     ref = subprocess.run([MC, "run", c, "--out", tmp_path / "inproc", "--workers", "1"], capture_output=True,
                          text=True, timeout=300, env=env())
     assert ref.returncode == 0, ref.stderr
+    assert "retain.bags: failed: the in-process engine records no bags" in ref.stderr
     d = tmp_path / "dds"
     cmd = [MC, "run", str(c), "--out", str(d), "--engine", "dds", "--lanes", "2", "--lockstep-timeout", "30",
            "--workspace-base", str(workspace.install.parent)]
@@ -128,6 +133,22 @@ def test_dds_campaign_equals_in_process_with_a_killed_controller_and_a_resume(wo
                 assert abs(x - y) <= 1e-9 * abs(y), (k, i, x, y)
             else:
                 assert x == y, (k, i, x, y)
+    bags = 0
+    for i in range(9):                        # retain: {bags: failed}
+        run_dir = d / "dds" / f"run_{i:06d}"
+        if a["status"][i] == "ok":
+            assert not run_dir.exists(), i
+            continue
+        assert (run_dir / "run.json").exists(), i
+        if i == KILLED and not (run_dir / "metadata.yaml").exists():
+            assert not list(run_dir.glob("*.mcap")), i     # killed before the plant's recorder opened
+            continue
+        with AnyReader([run_dir]) as reader:
+            topics = {c.topic: c.msgcount for c in reader.connections}
+        assert topics.get("/rvd/relative/truth", 0) > 0, (i, topics)
+        assert i == KILLED or topics.get("/rvd/wrench_cmd", 0) > 0, (i, topics)
+        bags += 1
+    assert bags >= sum(s != "ok" for s in a["status"]) - 1 >= 4, a["status"]    # every failed run that flew
     sa, sb = np.load(d / "series.npy"), np.load(tmp_path / "inproc" / "series.npy")
     np.testing.assert_allclose(sa[same], sb[same], rtol=1e-9, atol=1e-12)
     assert np.isnan(sa[KILLED]).all()

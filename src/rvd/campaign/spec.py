@@ -40,6 +40,8 @@ from rvd.params.scenario import ConfigError, ScenarioConfig
 from rvd.params.rules import POSITIVE, Integer, Number
 from rvd.sim.metrics import METRIC_KEYS
 
+#: retain.bags: which runs of a DDS campaign keep their bag (every run is recorded unless none).
+RETAIN_BAGS = ("none", "failed", "all")
 KEYS = ("runs", "seed", "base", "dispersions", "criteria", "retain", "wall_limit_s", "csv", "name")
 DEFAULT_CRITERIA = {
     "final_position_error_m": {"lt": 0.01},
@@ -105,6 +107,7 @@ class Campaign:
     criteria: list[Criterion]
     series: tuple[str, ...] = DEFAULT_SERIES
     retain_period_s: float = 1.0
+    retain_bags: str = "none"  # over DDS: whose bags stay (none, failed, all; RETAIN_BAGS)
     wall_limit_s: float | None = None
     csv: bool = False
     name: str = "campaign"
@@ -271,8 +274,11 @@ def _criteria(doc, name) -> list[Criterion]:
 def _retain(doc, camp: Campaign, name) -> None:
     if doc is None:
         return
-    if not isinstance(doc, dict) or set(doc) - {"series", "period_s"}:
-        raise ConfigError(f"{name}: retain: expected {{series: [...], period_s: 1.0}}")
+    if not isinstance(doc, dict) or set(doc) - {"series", "period_s", "bags"}:
+        raise ConfigError(f"{name}: retain: expected {{series: [...], period_s: 1.0, bags: none}}")
+    bags = doc.get("bags", "none")
+    if bags not in RETAIN_BAGS:
+        raise ConfigError(f"{name}: retain.bags: one of {', '.join(RETAIN_BAGS)}, got {bags!r}")
     series = doc.get("series", list(DEFAULT_SERIES))
     if (
         not isinstance(series, list)
@@ -289,7 +295,7 @@ def _retain(doc, camp: Campaign, name) -> None:
         raise ConfigError(
             f"{name}: retain.period_s: {period:g} s is not a whole number of control periods of {T:g} s"
         )
-    camp.series, camp.retain_period_s = tuple(series), float(period)
+    camp.series, camp.retain_period_s, camp.retain_bags = tuple(series), float(period), bags
 
 
 def _check_support(d: Dispersion, camp: Campaign, name: str) -> None:

@@ -97,6 +97,10 @@ def cmd_run(args) -> int:
     for r in done.values():
         if r["status"] in counts:
             counts[r["status"]] += 1
+    if dds is None and camp.retain_bags != "none":
+        print(f"{PROG}: retain.bags: {camp.retain_bags}: the in-process engine records no bags (over DDS, "
+              "--engine dds, each kept run's directory is its bag; one run's bag: rvd-mc extract, then "
+              "demo.sh --config)", file=sys.stderr)
     if dds is not None:
         from rvd.system.lanes import run_dds
         engine = run_dds(camp, todo, args.lanes, dds)

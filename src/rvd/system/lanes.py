@@ -56,9 +56,10 @@ class DdsOptions:
         """What makes the rows (campaign.yaml's engine; --resume must go on with the same)."""
         return {"engine": ENGINE, "controller": self.controller, "controller_nodes": list(self.controller_nodes)}
 
-    def demo_arguments(self, config: Path) -> list[str]:
-        """The demo.sh command line of one run (no bag, no scene: the campaign keeps the table)."""
-        args = ["--config", str(config), "--no-record", "--no-scene"]
+    def demo_arguments(self, config: Path, record: bool = False) -> list[str]:
+        """The demo.sh command line of one run (no scene; a bag only when the campaign's ``retain.bags`` keeps
+        some: the run's directory is then its bag, the recorder composed into the plant's process)."""
+        args = ["--config", str(config), "--no-scene"] + ([] if record else ["--no-record"])
         if self.controller != "adaptive":
             args += ["--controller", self.controller]
         for n in self.controller_nodes:
@@ -143,7 +144,7 @@ def run_one_dds(camp: Campaign, index: int, opts: DdsOptions, lease=None) -> Run
         config = out / "run.yaml"
         config.write_text(f"# run {index} of campaign {camp.name} (seed {camp.seed}), as rvd-mc extract writes it\n"
                           + d.parameter_file())
-        desc = description_from_args(build_parser().parse_args(opts.demo_arguments(config)))
+        desc = description_from_args(build_parser().parse_args(opts.demo_arguments(config, camp.retain_bags != "none")))
         if opts.controller == "external":
             failed = _announce_run(opts, lease, out)
             if failed:
@@ -168,11 +169,22 @@ def run_one_dds(camp: Campaign, index: int, opts: DdsOptions, lease=None) -> Run
     for c in metric_columns():
         row.setdefault(c, None)
     row["wall_s"] = time.perf_counter() - t0
-    if opts.keep == "none" or (opts.keep == "failed" and row["status"] == "ok"):
-        shutil.rmtree(out, ignore_errors=True)
+    _keep_what_stays(out, opts.keep, camp.retain_bags, row["status"] != "ok")
     if row["status"] == "error" and _LANE.get("lease") is lease and not _LANE.get("fixed"):
         _new_domain()                   # no trace of a failed run (a killed node's endpoints) meets the next
     return RunResult(index, row, series)
+
+
+def _keep_what_stays(out: Path, keep_runs: str, bags: str, failed: bool) -> None:
+    """The run's directory stays by ``--keep-runs`` or because its bag stays (``retain.bags``: a failed run's
+    or every run's); a directory kept for its logs alone loses its bag files."""
+    bag = bags == "all" or (bags == "failed" and failed)
+    if bag or keep_runs == "all" or (keep_runs == "failed" and failed):
+        if not bag:
+            for f in [*out.glob("*.mcap"), out / "metadata.yaml"]:
+                f.unlink(missing_ok=True)
+        return
+    shutil.rmtree(out, ignore_errors=True)
 
 
 def _new_domain() -> None:
