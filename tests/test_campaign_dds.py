@@ -220,3 +220,72 @@ def test_external_controller_started_outside_the_campaign(workspace, tmp_path):
                     assert x == y, (k, x, y)
     assert code == 0
     assert (tmp_path / "adaptive_controller.log").read_text().count("~/reset at t = ") == 3
+
+
+def test_dask_lanes_equal_one_lane(workspace, tmp_path):
+    """``--engine dds --scheduler ADDR``: a Dask cluster of two worker processes (a scheduler and two workers,
+    as on a rack of bench machines, here on this one) runs the campaign's runs as lanes, each run on a domain
+    leased by its worker; the table equals one lane's, run for run. Refused before anything is written: --lanes
+    or an external controller with --scheduler, a scheduler that does not answer."""
+    doc = {**CAMPAIGN, "runs": 4, "seed": 7, "retain": {"period_s": 0.5}}
+    c = tmp_path / "c.yaml"
+    c.write_text(yaml.safe_dump(doc, sort_keys=False))
+    common = ["--engine", "dds", "--lockstep-timeout", "30", "--workspace-base", str(workspace.install.parent)]
+    lane = subprocess.Popen([MC, "run", c, "--out", tmp_path / "lane", *common], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, env=env())
+    sched_file = tmp_path / "scheduler.json"
+    py_m = [sys.executable, "-m"]
+    procs = [subprocess.Popen([*py_m, "distributed.cli.dask_scheduler", "--host", "127.0.0.1", "--port", "0",
+                               "--no-dashboard", "--scheduler-file", str(sched_file)],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env(), start_new_session=True)]
+    try:
+        deadline = time.monotonic() + 60
+        while not (sched_file.exists() and sched_file.read_text().rstrip().endswith("}")):
+            assert procs[0].poll() is None and time.monotonic() < deadline, "the Dask scheduler did not start"
+            time.sleep(0.1)
+        for k in range(2):
+            procs.append(subprocess.Popen(
+                [*py_m, "distributed.cli.dask_worker", "--scheduler-file", str(sched_file), "--nthreads", "1",
+                 "--no-dashboard", "--local-directory", str(tmp_path / f"w{k}"), "--name", f"bench{k}"],
+                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env(), start_new_session=True))
+        address = json.loads(sched_file.read_text())["address"]
+        for extra, message in ((["--lanes", "2"], "--lanes: not with --scheduler"),
+                               (["--controller", "external", "--controller-node", "x", "--domain-id", "5"],
+                                "--controller external: one lane on the controller's domain")):
+            bad = subprocess.run([MC, "run", c, "--out", tmp_path / "bad", *common, "--scheduler", address, *extra],
+                                 capture_output=True, text=True, timeout=120, env=env())
+            assert bad.returncode == 2 and message in bad.stderr, bad.stderr
+        from distributed import Client
+        with Client(address, timeout="60s") as client:
+            client.wait_for_workers(2, timeout=60)
+        res = subprocess.run([MC, "run", c, "--out", tmp_path / "dask", *common, "--scheduler", address],
+                             capture_output=True, text=True, timeout=300, env=env())
+        assert res.returncode == 0, res.stderr
+        assert f"2 lanes: the worker threads of {address}" in res.stderr
+    finally:
+        for p in reversed(procs):
+            os.killpg(p.pid, signal.SIGTERM)
+        for p in procs:
+            try:
+                p.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                os.killpg(p.pid, signal.SIGKILL)
+                p.wait()
+        out, err = lane.communicate(timeout=300)
+    assert lane.returncode == 0, err
+    gone = subprocess.run([MC, "run", c, "--out", tmp_path / "gone", *common, "--scheduler", "nope://127.0.0.1:1"],
+                          capture_output=True, text=True, timeout=120, env=env())
+    assert gone.returncode == 1 and "no Dask scheduler answers" in gone.stderr, gone.stderr
+    assert not (tmp_path / "gone" / "campaign.yaml").exists()
+    assert "Traceback" not in gone.stderr
+    a = pq.read_table(tmp_path / "dask" / "runs.parquet").to_pydict()
+    b = pq.read_table(tmp_path / "lane" / "runs.parquet").to_pydict()
+    assert a["run"] == b["run"] == list(range(4)) and set(a) == set(b)
+    assert set(a["engine"]) == {"dds"} and a["controller_node"] == ["/adaptive_controller"] * 4, a["reason"]
+    for k in a:
+        if k != "wall_s":
+            for i, (x, y) in enumerate(zip(a[k], b[k])):
+                if isinstance(y, float) and isinstance(x, float) and math.isfinite(y):
+                    assert abs(x - y) <= 1e-9 * abs(y), (k, i, x, y)
+                else:
+                    assert x == y, (k, i, x, y)

@@ -69,8 +69,8 @@ def cmd_run(args) -> int:
             n = args.runs if args.runs is not None else camp.runs
             if n < 1:
                 raise ConfigError(f"--runs: must be >= 1, got {n}")
-        if args.engine != "dask" and args.scheduler:
-            raise ConfigError("--scheduler needs --engine dask")
+        if args.engine == "local" and args.scheduler:
+            raise ConfigError("--scheduler needs --engine dask (or dds: DDS lanes on the cluster's workers)")
         engine_id, dds = _engine(args)
         if args.resume and store.engine() != engine_id:
             raise ConfigError(f"{args.out} was started with the engine {store.engine()}, not {engine_id}; "
@@ -82,14 +82,17 @@ def cmd_run(args) -> int:
         if dds is not None:
             from rvd.system.lanes import prepare
             dds = prepare(dds)                      # the nodes built once, before anything is written
+            if args.scheduler:
+                from rvd.system.dask_lanes import connect
+                cluster = connect(args.scheduler, dds)  # its workers have those nodes, or nothing runs
         if not args.resume:
             store.create(camp, n, engine=engine_id)
     except ConfigError as exc:
         return _err(f"invalid campaign: {exc}")
     except OSError as exc:
         return _err(f"cannot use {args.out}: {exc.strerror or exc}", exitcodes.FAILURE)
-    except RuntimeError as exc:                      # rvd.system.launcher.RunError: colcon failed
-        return _err(f"cannot build the nodes: {exc}", exitcodes.FAILURE)
+    except RuntimeError as exc:          # rvd.system.launcher.RunError: colcon failed; a worker without the nodes
+        return _err(f"cannot run the nodes: {exc}", exitcodes.FAILURE)
 
     done = store.done()
     todo = [i for i in range(n) if i not in done]
@@ -101,7 +104,11 @@ def cmd_run(args) -> int:
         print(f"{PROG}: retain.bags: {camp.retain_bags}: the in-process engine records no bags (over DDS, "
               "--engine dds, each kept run's directory is its bag; one run's bag: rvd-mc extract, then "
               "demo.sh --config)", file=sys.stderr)
-    if dds is not None:
+    if dds is not None and args.scheduler:
+        from rvd.system.dask_lanes import run_dds_dask
+        engine = run_dds_dask(cluster[0], camp, todo, dds)
+        where = f"{cluster[1]} lanes: the worker threads of {args.scheduler}, controller {dds.controller}"
+    elif dds is not None:
         from rvd.system.lanes import run_dds
         engine = run_dds(camp, todo, args.lanes, dds)
         where = f"{args.lanes} lane{'s' * (args.lanes > 1)}, controller {dds.controller}"
@@ -180,6 +187,10 @@ def _engine(args):
         raise ConfigError("--workers: not with --engine dds (its runs go on --lanes lanes)")
     if args.lanes < 1:
         raise ConfigError(f"--lanes: must be >= 1, got {args.lanes}")
+    if args.scheduler and args.lanes != 1:
+        raise ConfigError("--lanes: not with --scheduler (the threads of the cluster's workers are the lanes)")
+    if args.scheduler and args.controller == "external":
+        raise ConfigError("--controller external: one lane on the controller's domain, not with --scheduler")
     opts = DdsOptions(controller=args.controller, controller_nodes=tuple(args.controller_node or ()),
                       lockstep_timeout_s=args.lockstep_timeout, runs_dir=str(args.out / "dds"), keep=args.keep_runs,
                       workspace=Workspace.under(args.workspace_base) if args.workspace_base else None,
@@ -293,7 +304,8 @@ def main(argv=None) -> int:
     r.add_argument(
         "--scheduler",
         metavar="ADDRESS",
-        help="Dask scheduler, e.g. tcp://host:8786 (default: a local cluster of --workers processes)",
+        help="Dask scheduler, e.g. tcp://host:8786 (--engine dask default: a local cluster of --workers "
+             "processes; --engine dds: the DDS lanes run on its workers, a lane per worker thread)",
     )
     r.add_argument("--resume", action="store_true", help="finish the campaign in DIR")
     d = r.add_argument_group("--engine dds (each run the nodes over DDS, as demo.sh --config runs it)")

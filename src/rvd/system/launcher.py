@@ -66,15 +66,20 @@ def interrupts_recorded():
     so no Ctrl-C is lost.
     """
     _SIGNALLED.clear()
-    try:
-        previous = {s: signal.signal(s, _interrupt) for s in (signal.SIGINT, signal.SIGTERM)}
-    except ValueError:                       # not the main thread: signals stay as they are
-        previous = {}
+    previous = _handle_signals(_interrupt)
     try:
         yield
     finally:
         for s, h in previous.items():
             signal.signal(s, h)
+
+
+def _handle_signals(handler) -> dict:
+    """SIGINT and SIGTERM to ``handler``; the previous handlers, or {} off the main thread (a Dask worker's
+    thread, rvd.system.dask_lanes), where signals are not this code's to take and stay as they are."""
+    if threading.current_thread() is not threading.main_thread():
+        return {}
+    return {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
 
 
 def interrupt_point() -> None:
@@ -566,7 +571,7 @@ def run(desc: RunDescription, *, out_dir: Path | None = None, domain_id: int | d
         interrupted = True
     finally:
         # a second Ctrl-C (or a SIGTERM) must not cut the cleanup short
-        previous = {s: signal.signal(s, signal.SIG_IGN) for s in (signal.SIGINT, signal.SIGTERM)}
+        previous = _handle_signals(signal.SIG_IGN)
         try:
             codes = stop_processes({n: p for n, p in procs.items() if n != RECORDER})
             if RECORDER in procs:         # last, so that it records the other nodes' final messages
