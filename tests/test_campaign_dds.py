@@ -2,7 +2,7 @@
 
 What is validated and why (one campaign, to keep the suite's cost down):
 
-* determinism at campaign scale: 9 runs of the adaptive controller (the variant drawn per run, sensor
+* determinism at campaign scale: 13 runs of the adaptive controller (the variant drawn per run, sensor
   noise with a new seed per run, a 0.1 s transport delay and so a command lag) on 2 lanes; every row
   of the DDS engine equals the in-process engine's row on the same campaign (every metric <= 1e-9
   relative, status, parameters and counters equal; the retained series too), except the one run whose
@@ -38,8 +38,9 @@ pytestmark = pytest.mark.ros
 
 MC = str(Path(sys.executable).parent / "rvd-mc")
 KILLED = 2
+RUNS = 13                               # 12 compared with the in-process rows, and the killed one
 CAMPAIGN = {
-    "runs": 9,
+    "runs": RUNS,
     "seed": 11,
     "base": {"/**": {"ros__parameters": {"scenario": {"timing": {"duration_s": 2.0}}}},
              "state_estimator": {"ros__parameters": {"estimator": {
@@ -108,20 +109,20 @@ def test_dds_campaign_equals_in_process_with_a_killed_controller_and_a_resume(wo
     assert proc.returncode == 130, err
     assert "--resume" in err
     done = {r["run"] for r in rows(d)}
-    assert 4 <= len(done) < 9
+    assert 4 <= len(done) < RUNS
     for record in (d / "dds").glob("run_*/run.json"):      # every node of every run it started is gone
         pids = json.loads(record.read_text())["pids"]
         assert not [n for n, p in pids.items() if alive(p)], record
     res = subprocess.run(cmd + ["--resume"], capture_output=True, text=True, timeout=300, env=env())
     assert res.returncode == 0, res.stderr
-    assert f"{9 - len(done)} of 9 runs to do" in res.stderr
+    assert f"{RUNS - len(done)} of {RUNS} runs to do" in res.stderr
 
     a = pq.read_table(d / "runs.parquet").to_pydict()
     b = pq.read_table(tmp_path / "inproc" / "runs.parquet").to_pydict()
-    assert a["run"] == b["run"] == list(range(9)) and set(a) == set(b)
+    assert a["run"] == b["run"] == list(range(RUNS)) and set(a) == set(b)
     assert a["status"][KILLED] == "error" and "adaptive_controller exited with code -9" in a["reason"][KILLED]
     assert set(a["engine"]) == {"dds"} and set(b["engine"]) == {"inprocess"}
-    same = [i for i in range(9) if i != KILLED]
+    same = [i for i in range(RUNS) if i != KILLED]
     assert all(a["controller_node"][i] == "/adaptive_controller" for i in same)
     assert {b["status"][i] for i in same} >= {"ok", "failed"}            # the comparison covers both
     for k in a:
@@ -134,7 +135,7 @@ def test_dds_campaign_equals_in_process_with_a_killed_controller_and_a_resume(wo
             else:
                 assert x == y, (k, i, x, y)
     bags = 0
-    for i in range(9):                        # retain: {bags: failed}
+    for i in range(RUNS):                     # retain: {bags: failed}
         run_dir = d / "dds" / f"run_{i:06d}"
         if a["status"][i] == "ok":
             assert not run_dir.exists(), i
