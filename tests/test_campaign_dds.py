@@ -17,7 +17,10 @@ What is validated and why (one campaign, to keep the suite's cost down):
   killed run's only if the plant had opened its recorder), every ``ok`` run leaves nothing; the
   in-process engine says it records none;
 * an ``extract``ed run re-run alone with ``demo.sh --config`` (its module, ``rvd.system.cli``) gives
-  its row's metrics.
+  its row's metrics;
+* a controller the user runs (``--controller external``): a node started outside the campaign, given
+  each run through its ``~/reset``, and a command that starts one per run (``--controller-command``);
+* lanes on a Dask cluster (a scheduler and two worker processes) give one lane's table.
 """
 import json
 import math
@@ -63,6 +66,26 @@ def env():
 
 def rows(d: Path) -> list[dict]:
     return [json.loads(line) for line in (d / "runs.jsonl").read_text().splitlines() if line.strip()]
+
+
+def assert_same_rows(a: dict, b: dict, runs, skip=("wall_s",)) -> None:
+    """Two tables' rows ``runs`` agree: every metric within 1e-9 relative, everything else equal."""
+    for k in a:
+        if k in skip:
+            continue
+        for i in runs:
+            x, y = a[k][i], b[k][i]
+            if isinstance(y, float) and isinstance(x, float) and math.isfinite(y):
+                assert abs(x - y) <= 1e-9 * abs(y), (k, i, x, y)
+            else:
+                assert x == y, (k, i, x, y)
+
+
+def cmdline(p: Path) -> bytes:
+    try:
+        return p.read_bytes()
+    except OSError:                              # the process ended meanwhile
+        return b""
 
 
 def alive(pid: int) -> bool:
@@ -125,15 +148,7 @@ def test_dds_campaign_equals_in_process_with_a_killed_controller_and_a_resume(wo
     same = [i for i in range(RUNS) if i != KILLED]
     assert all(a["controller_node"][i] == "/adaptive_controller" for i in same)
     assert {b["status"][i] for i in same} >= {"ok", "failed"}            # the comparison covers both
-    for k in a:
-        if k in ("wall_s", "engine", "controller_node"):
-            continue
-        for i in same:
-            x, y = a[k][i], b[k][i]
-            if isinstance(y, float) and isinstance(x, float) and math.isfinite(y):
-                assert abs(x - y) <= 1e-9 * abs(y), (k, i, x, y)
-            else:
-                assert x == y, (k, i, x, y)
+    assert_same_rows(a, b, same, skip=("wall_s", "engine", "controller_node"))
     bags = 0
     for i in range(RUNS):                     # retain: {bags: failed}
         run_dir = d / "dds" / f"run_{i:06d}"
@@ -212,13 +227,7 @@ def test_external_controller_started_outside_the_campaign(workspace, tmp_path):
     # node's network is not known to it, so those metrics are none (docs/plant.md)
     coverage = ("coverage_exit_s", "uncovered_fraction", "coverage_min")
     assert all(v is None for k in coverage for v in a[k]), {k: a[k] for k in coverage}
-    for k in a:
-        if k not in ("wall_s", "engine", "controller_node") + coverage:
-            for x, y in zip(a[k], b[k]):
-                if isinstance(y, float) and isinstance(x, float) and math.isfinite(y):
-                    assert abs(x - y) <= 1e-9 * abs(y), (k, x, y)
-                else:
-                    assert x == y, (k, x, y)
+    assert_same_rows(a, b, range(3), skip=("wall_s", "engine", "controller_node") + coverage)
     assert code == 0
     assert (tmp_path / "adaptive_controller.log").read_text().count("~/reset at t = ") == 3
 
@@ -283,10 +292,46 @@ def test_dask_lanes_equal_one_lane(workspace, tmp_path):
     b = pq.read_table(tmp_path / "lane" / "runs.parquet").to_pydict()
     assert a["run"] == b["run"] == list(range(4)) and set(a) == set(b)
     assert set(a["engine"]) == {"dds"} and a["controller_node"] == ["/adaptive_controller"] * 4, a["reason"]
-    for k in a:
-        if k != "wall_s":
-            for i, (x, y) in enumerate(zip(a[k], b[k])):
-                if isinstance(y, float) and isinstance(x, float) and math.isfinite(y):
-                    assert abs(x - y) <= 1e-9 * abs(y), (k, i, x, y)
-                else:
-                    assert x == y, (k, i, x, y)
+    assert_same_rows(a, b, range(4))
+
+
+def test_controller_command_started_per_run(workspace, tmp_path):
+    """``--controller external --controller-command CMD``: the user's command (here rvd_example_pd's executable
+    with its parameter file) is started for each run on the run's domain, on 2 lanes, and stopped at its end;
+    the table equals the one of the same node started by the campaign (``--controller pd``). Refused: an
+    unclosed quote; a command that cannot start is that run's error row."""
+    doc = {"runs": 3, "seed": 3, "base": {"/**": {"ros__parameters": {"scenario": {"timing": {"duration_s": 2.0}}}}},
+           "criteria": {"final_position_error_m": {"lt": 23.0}},
+           "dispersions": {"scenario.initial_state.r_m": CAMPAIGN["dispersions"]["scenario.initial_state.r_m"]}}
+    c = tmp_path / "c.yaml"
+    c.write_text(yaml.safe_dump(doc, sort_keys=False))
+    common = ["--engine", "dds", "--lockstep-timeout", "30", "--workspace-base", str(workspace.install.parent)]
+    pd_params = workspace.share("rvd_example_pd", "config", "pd.yaml")
+    command = (f"'{workspace.executable('rvd_example_pd', 'pd_controller')}' --ros-args --params-file "
+               f"'{pd_params}' -p use_sim_time:=true")
+    user = [MC, "run", c, "--out", tmp_path / "cmd", *common, "--lanes", "2", "--keep-runs", "all",
+            "--controller", "external", "--controller-node", "pd_controller", "--controller-command", command]
+    res = subprocess.run(user, capture_output=True, text=True, timeout=300, env=env())
+    assert res.returncode == 0, res.stderr
+    ref = subprocess.run([MC, "run", c, "--out", tmp_path / "pd", *common, "--lanes", "2", "--controller", "pd"],
+                         capture_output=True, text=True, timeout=300, env=env())
+    assert ref.returncode == 0, ref.stderr
+    a = pq.read_table(tmp_path / "cmd" / "runs.parquet").to_pydict()
+    b = pq.read_table(tmp_path / "pd" / "runs.parquet").to_pydict()
+    assert a["controller_node"] == ["/pd_controller"] * 3, a["reason"]
+    assert_same_rows(a, b, range(3))
+    domains = set()
+    for i in range(3):
+        run_dir = tmp_path / "cmd" / "dds" / f"run_{i:06d}"
+        assert "pd_controller" in (run_dir / "controller_command.log").read_text(), i
+        domains.add(json.loads((run_dir / "run.json").read_text())["domain_id"])
+    assert len(domains) >= 2                         # two lanes, each its own domain
+    assert not [p for p in Path("/proc").glob("[0-9]*/cmdline") if str(pd_params).encode() in cmdline(p)]
+
+    bad = subprocess.run([*user[:-1], '"unclosed'], capture_output=True, text=True, timeout=120, env=env())
+    assert bad.returncode == 2 and "--controller-command: No closing quotation" in bad.stderr, bad.stderr
+    gone = subprocess.run([*user[:4], tmp_path / "gone", *user[5:-1], str(tmp_path / "no_such_node"), "--runs", "1"],
+                          capture_output=True, text=True, timeout=120, env=env())
+    assert gone.returncode == 0, gone.stderr
+    row = rows(tmp_path / "gone")[0]
+    assert row["status"] == "error" and "cannot start it" in row["reason"], row

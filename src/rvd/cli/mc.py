@@ -3,7 +3,7 @@
     rvd-mc run CAMPAIGN.yaml --out DIR [--runs N] [--workers N] [--engine local|dask|dds]
                [--scheduler ADDRESS] [--resume]
                [--lanes N] [--controller adaptive|pd|external] [--controller-node NAME] [--domain-id N]
-               [--lockstep-timeout S]
+               [--controller-command CMD] [--lockstep-timeout S]
                [--keep-runs failed|all|none]
     rvd-mc report DIR [--out HTML_DIR]
     rvd-mc extract DIR --run I -o FILE
@@ -11,7 +11,8 @@
 
 ``run`` checks the whole campaign (every run's draw and budget) before the first run, then writes each
 run to DIR as it finishes (docs/campaigns.md); ``--resume`` finishes an interrupted campaign.
-``--engine dds`` runs each run as a lockstep run of the nodes over DDS (:mod:`rvd.system.lanes`). ``extract``
+``--engine dds`` runs each run as a lockstep run of the nodes over DDS (:mod:`rvd.system.lanes`; with
+``--scheduler`` on a Dask cluster's workers, :mod:`rvd.system.dask_lanes`). ``extract``
 writes run I's parameter file: ``rvd-sim --config FILE`` reproduces its row.
 """
 from __future__ import annotations
@@ -19,6 +20,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shlex
 import signal
 import sys
 import time
@@ -176,7 +178,8 @@ def _engine(args):
                                ("--lockstep-timeout", args.lockstep_timeout is not None),
                                ("--keep-runs", args.keep_runs != "failed"),
                                ("--workspace-base", args.workspace_base is not None),
-                               ("--domain-id", args.domain_id is not None)) if v]
+                               ("--domain-id", args.domain_id is not None),
+                               ("--controller-command", args.controller_command is not None)) if v]
     if args.engine != "dds":
         if dds_only:
             raise ConfigError(f"{', '.join(dds_only)}: only with --engine dds")
@@ -189,17 +192,32 @@ def _engine(args):
         raise ConfigError(f"--lanes: must be >= 1, got {args.lanes}")
     if args.scheduler and args.lanes != 1:
         raise ConfigError("--lanes: not with --scheduler (the threads of the cluster's workers are the lanes)")
-    if args.scheduler and args.controller == "external":
-        raise ConfigError("--controller external: one lane on the controller's domain, not with --scheduler")
+    command = _command(args.controller_command)
+    if args.scheduler and args.controller == "external" and not command:
+        raise ConfigError("--controller external: one lane on the controller's domain, not with --scheduler "
+                          "(or give --controller-command: a controller started per run on each run's domain)")
     opts = DdsOptions(controller=args.controller, controller_nodes=tuple(args.controller_node or ()),
                       lockstep_timeout_s=args.lockstep_timeout, runs_dir=str(args.out / "dds"), keep=args.keep_runs,
                       workspace=Workspace.under(args.workspace_base) if args.workspace_base else None,
-                      domain_id=args.domain_id)
+                      domain_id=args.domain_id, controller_command=command)
     try:
         check_options(opts, args.lanes)
     except ValueError as exc:
         raise ConfigError(str(exc)) from None
     return opts.identity(), opts
+
+
+def _command(text):
+    """--controller-command's argument list (shell words, no shell); ConfigError for an empty or unclosed one."""
+    if text is None:
+        return ()
+    try:
+        words = tuple(shlex.split(text))
+    except ValueError as exc:
+        raise ConfigError(f"--controller-command: {exc} in {text!r}") from None
+    if not words:
+        raise ConfigError("--controller-command: empty")
+    return words
 
 
 def _raise_interrupt(signum, frame):
@@ -316,6 +334,10 @@ def main(argv=None) -> int:
                         "its ~/reset")
     d.add_argument("--domain-id", type=int, metavar="N",
                    help="--controller external: the ROS_DOMAIN_ID the controller runs on (one lane)")
+    d.add_argument("--controller-command", metavar="CMD",
+                   help="--controller external: the command starting the controller node (shell words, no "
+                        "shell), run for each run on its lane's domain and stopped when the run ends; e.g. "
+                        "'ros2 run my_pkg my_node --ros-args -p use_sim_time:=true'")
     d.add_argument("--controller-node", action="append", metavar="NAME",
                    help="node(s) allowed to publish /rvd/wrench_cmd (default: the controller started)")
     d.add_argument("--lockstep-timeout", type=float, metavar="S",

@@ -34,6 +34,7 @@ from rvd.campaign.draws import draw_run
 from rvd.campaign.runner import RunResult, judged, retain_every, retained_series, samples_per_run, step_counters
 from rvd.campaign.spec import Campaign, metric_columns
 from rvd.system.description import CONTROLLERS
+from rvd.system.external_controller import announce_run, user_controller
 
 ENGINE = "dds"
 KEEP = ("failed", "all", "none")        # which runs' directories (logs, parameter file, run.json, results) stay
@@ -51,10 +52,12 @@ class DdsOptions:
     workspace: object = None                    # rvd.system.launcher.Workspace (None: the repository's)
     domain_id: int | None = None                # external: the domain of the user's controller (one lane)
     reset_timeout_s: float = 30.0               # external: wait for its ~/reset
+    controller_command: tuple = ()              # external: the user's command starting the node, per run
 
     def identity(self) -> dict:
         """What makes the rows (campaign.yaml's engine; --resume must go on with the same)."""
-        return {"engine": ENGINE, "controller": self.controller, "controller_nodes": list(self.controller_nodes)}
+        ident = {"engine": ENGINE, "controller": self.controller, "controller_nodes": list(self.controller_nodes)}
+        return {**ident, "controller_command": list(self.controller_command)} if self.controller_command else ident
 
     def demo_arguments(self, config: Path, record: bool = False) -> list[str]:
         """The demo.sh command line of one run (no scene; a bag only when the campaign's ``retain.bags`` keeps
@@ -76,11 +79,14 @@ def check_options(opts: DdsOptions, lanes: int = 1) -> None:
     if opts.controller not in CONTROLLERS:
         raise ValueError(f"--controller {opts.controller}: one of {', '.join(CONTROLLERS)}")
     if opts.controller == "external":
-        if not opts.controller_nodes or opts.domain_id is None or lanes != 1:
-            raise ValueError("--controller external: give --controller-node NAME (the running node, called "
-                             "through NAME/reset before each run) and --domain-id N (its domain), one lane")
-    elif opts.domain_id is not None:
-        raise ValueError("--domain-id: only with --controller external (the lanes lease their own)")
+        running = opts.domain_id is not None and lanes == 1 and not opts.controller_command
+        if not opts.controller_nodes or not (running or (opts.controller_command and opts.domain_id is None)):
+            raise ValueError("--controller external: give --controller-node NAME and either --domain-id N (a "
+                             "running node on domain N, called through NAME/reset before each run; one lane) "
+                             "or --controller-command CMD (the command starting the node, run per run on the "
+                             "lane's domain)")
+    elif opts.domain_id is not None or opts.controller_command:
+        raise ValueError("--domain-id, --controller-command: only with --controller external")
     if opts.keep not in KEEP:
         raise ValueError(f"--keep-runs {opts.keep}: one of {', '.join(KEEP)}")
     if opts.lockstep_timeout_s is not None and not opts.lockstep_timeout_s > 0:
@@ -98,32 +104,6 @@ def _lane_init(domain_id=None) -> None:
     from rvd.system import domain
     _LANE["lease"] = domain.lease(domain_id, require_free=False) if domain_id is not None else domain.lease()
     _LANE["fixed"] = domain_id is not None
-
-
-def _announce_run(opts: DdsOptions, lease, out: Path) -> str:
-    """external: ``run_reset NAME/reset ...`` on the lane's domain before a run; '' or why it failed."""
-    import subprocess
-
-    from rvd.system.description import PACKAGE
-    from rvd.system.launcher import spawn
-
-    ws = opts.workspace
-    services = [f"/{n.strip('/')}/reset" for n in opts.controller_nodes]
-    cmd = [str(ws.executable(PACKAGE, "run_reset")), *services, "--timeout", repr(opts.reset_timeout_s)]
-    with open(out / "run_reset.log", "wb") as log:
-        p = spawn(cmd, env=ws.environment(lease.domain_id), stdin=subprocess.DEVNULL, stdout=log,
-                  stderr=subprocess.STDOUT, start_new_session=True, die_with_parent=True)
-        try:
-            code = p.wait(timeout=opts.reset_timeout_s * (len(services) + 1) + 30)
-        except subprocess.TimeoutExpired:
-            p.kill()
-            p.wait()
-            return f"run_reset {' '.join(services)} did not end"
-    if code == 0:
-        return ""
-    text = (out / "run_reset.log").read_text(errors="replace").strip().splitlines()
-    why = {3: "offers no ~/reset"}.get(code, "")
-    return f"the controller {why or 'was not reset'}: {text[-1] if text else f'run_reset exit {code}'}"
 
 
 def run_one_dds(camp: Campaign, index: int, opts: DdsOptions, lease=None) -> RunResult:
@@ -145,16 +125,18 @@ def run_one_dds(camp: Campaign, index: int, opts: DdsOptions, lease=None) -> Run
         config.write_text(f"# run {index} of campaign {camp.name} (seed {camp.seed}), as rvd-mc extract writes it\n"
                           + d.parameter_file())
         desc = description_from_args(build_parser().parse_args(opts.demo_arguments(config, camp.retain_bags != "none")))
-        if opts.controller == "external":
-            failed = _announce_run(opts, lease, out)
+        if opts.controller == "external" and not opts.controller_command:
+            failed = announce_run(opts.workspace, opts.controller_nodes, opts.reset_timeout_s, lease, out)
             if failed:
                 raise RunError(failed)
-        with interrupts_recorded():
+        with interrupts_recorded(), user_controller(opts.controller_command, opts.workspace, lease, out) as ctl:
             outcome = run(desc, out_dir=out, domain_id=lease, ws=opts.workspace or Workspace(),
                           timeout_s=camp.wall_limit_s, log=_log_to(out / "launcher.log"), echo=False)
         if outcome.interrupted:
             raise KeyboardInterrupt
         row.update(_row_of(camp, outcome))
+        if ctl.exited is not None and row["status"] == "error":
+            row["reason"] += f"; the controller command exited with code {ctl.exited} before the run ended"
         r = outcome.results
         if r is not None and row["status"] != "error":
             series = retained_series(SimpleNamespace(x=r["x"], u=r["u"], h=r["h"]), camp.series,
