@@ -2,6 +2,8 @@
 
 Scripts can rely on them: ``demo.sh && next`` goes on only after a clean run.
 """
+import signal
+
 OK = 0              # the run ended normally, or the command did what it was asked
 FAILURE = 1         # something failed (a node crashed, a file could not be written, a check failed)
 USAGE = 2           # invalid command line, configuration or parameter (the message names it)
@@ -30,3 +32,9 @@ MEANINGS = {
                  "it re-ran, or steps whose commander is unknown or disputed (D80)",
     INTERRUPTED: "stopped by Ctrl-C / SIGINT or SIGTERM (128 + SIGINT)",
 }
+
+#: A node whose middleware teardown hangs after its work is done (a DDS entity's destruction stuck in C
+#: with the GIL held, which no Python watchdog can interrupt) is ended by the kernel's alarm it set
+#: (rvd_ros.runtime, D87): it exits by this signal, code -TEARDOWN_SIGNAL, which the launcher names.
+TEARDOWN_SIGNAL = signal.SIGALRM
+

@@ -131,7 +131,7 @@ def run_one_dds(camp: Campaign, index: int, opts: DdsOptions, lease=None) -> Run
                 raise RunError(failed)
         with interrupts_recorded(), user_controller(opts.controller_command, opts.workspace, lease, out) as ctl:
             outcome = run(desc, out_dir=out, domain_id=lease, ws=opts.workspace or Workspace(),
-                          timeout_s=camp.wall_limit_s, log=_log_to(out / "launcher.log"), echo=False)
+                          timeout_s=camp.wall_limit_s, log=_log_to(out / "launcher.log"), echo=False, build=False)
         if outcome.interrupted:
             raise KeyboardInterrupt
         row.update(_row_of(camp, outcome))
@@ -200,7 +200,11 @@ def _row_of(camp: Campaign, outcome) -> dict:
         return {**row, **judged(camp, outcome.metrics, ""), "status": "error",
                 "reason": f"{why} at step {int(r['steps'])} of {int(r['steps_planned'])} "
                           f"(exit {code} {exitcodes.NAMES.get(code, '')})"}
-    return {**row, **judged(camp, outcome.metrics, outcome.diverged)}
+    judged_row = judged(camp, outcome.metrics, outcome.diverged)
+    if outcome.stuck_teardowns:                  # the run is whole; the row says what else happened (D87)
+        note = f"{', '.join(outcome.stuck_teardowns)}: teardown hung after the run, ended by its alarm"
+        judged_row["reason"] = "; ".join(t for t in (judged_row["reason"], note) if t)
+    return {**row, **judged_row}
 
 
 def _dropped(r: dict) -> int:

@@ -427,6 +427,11 @@ class RunOutcome:
         return json.loads(str(text)) if text is not None else []
 
     @property
+    def stuck_teardowns(self) -> list:
+        """Nodes whose teardown hung after their work was done, ended by their own alarm (D87)."""
+        return [n for n, c in self.exit_codes.items() if c == -exitcodes.TEARDOWN_SIGNAL]
+
+    @property
     def diverged(self) -> str:
         return str((self.results or {}).get("diverged", "") or "")
 
@@ -442,11 +447,12 @@ class RunOutcome:
             return exitcodes.DIVERGED
         if str(self.results.get("end_reason", "")) in ("no controller", "controller lost"):
             return exitcodes.NO_CONTROLLER
-        if any(c != 0 for n, c in self.exit_codes.items() if n != "plant_sim"):
+        stuck = self.stuck_teardowns           # their work done and written: named, not a failed run
+        if any(c != 0 for n, c in self.exit_codes.items() if n != "plant_sim" and n not in stuck):
             return exitcodes.FAILURE
         if self.altered:
             return exitcodes.ALTERED
-        if any(c != 0 for c in self.exit_codes.values()):
+        if any(c != 0 for n, c in self.exit_codes.items() if n not in stuck):
             return exitcodes.FAILURE
         return exitcodes.OK
 
@@ -463,8 +469,11 @@ def _bag_written(out_dir: Path) -> bool:
 def run(desc: RunDescription, *, out_dir: Path | None = None, domain_id: int | domains.Lease | None = None,
         ws: Workspace | None = None, timeout_s: float | None = None, log=print, on_started=None,
         launch_command: str = "", pd_params_file: Path | None = None, echo: bool = True,
-        progress: bool | None = None) -> RunOutcome:
+        progress: bool | None = None, build: bool = True) -> RunOutcome:
     """Run ``desc`` over DDS to its end; returns the outcome.
+
+    ``build`` False: the caller built ``ws`` (a campaign's lanes: every run on the nodes built at its
+    start, never a colcon build racing another lane's nodes when a source changes mid-campaign).
 
     ``domain_id``: the DDS domain: None for a free one (leased for the run), an id (it must be
     free: DomainError otherwise), or a :class:`rvd.system.domain.Lease` the caller holds (a test
@@ -478,7 +487,8 @@ def run(desc: RunDescription, *, out_dir: Path | None = None, domain_id: int | d
     from rvd.sim.metrics import compute_metrics, network_coverage
 
     ws = ws or Workspace()
-    ws.ensure_built(log)
+    if build:
+        ws.ensure_built(log)
     out_dir = Path(out_dir or Path.cwd() / "runs" / datetime.now().strftime("%Y%m%d-%H%M%S"))
     if desc.record and out_dir.is_dir() and ((out_dir / "metadata.yaml").exists() or any(out_dir.glob("*.mcap"))):
         raise RunError(f"{out_dir} already holds a bag: choose another --out or --bag-name", exitcodes.USAGE)
@@ -564,7 +574,7 @@ def run(desc: RunDescription, *, out_dir: Path | None = None, domain_id: int | d
         else:
             code = plant.returncode
             if code not in (exitcodes.OK, exitcodes.DIVERGED, exitcodes.INTRUDED, exitcodes.NO_CONTROLLER,
-                            exitcodes.ALTERED):
+                            exitcodes.ALTERED, -exitcodes.TEARDOWN_SIGNAL):
                 failure = RunError(f"plant_sim exited with code {code} ({exitcodes.NAMES.get(code, 'crashed')})",
                                    code if code == exitcodes.USAGE else exitcodes.FAILURE)
     except KeyboardInterrupt:
@@ -608,6 +618,9 @@ def run(desc: RunDescription, *, out_dir: Path | None = None, domain_id: int | d
                                   diverged_at_s=float(div) if div is not None and np.isfinite(div) else None,
                                   coverage=cov)
     warnings = echoer.lines if echoer is not None else []
+    for n, c in codes.items():
+        if c == -exitcodes.TEARDOWN_SIGNAL:
+            log(f"[rvd] {n}: its teardown hung after its work was done; its own alarm ended it (exit {c}, D87)")
     return RunOutcome(out_dir=out_dir, results=results, metrics=metrics, exit_codes=codes, pids=pids,
                       domain_id=lease.domain_id, interrupted=interrupted, label=desc.label(), logs=logs,
                       bag=out_dir if desc.record and _bag_written(out_dir) else None, results_path=found,

@@ -22,6 +22,7 @@ ExternalShutdownException).
 from __future__ import annotations
 
 import os
+import signal
 import sys
 import threading
 import time
@@ -164,12 +165,21 @@ def run_nodes(makers, name: str, args=None, linger_s: float = 0.0) -> int:
 
 
 TEARDOWN_S = 3.0
+TEARDOWN_ALARM_S = 4   # the kernel's fallback [s], before the launcher's SIGINT grace (5 s) ends
+
+
+class _Teardown(threading.Event):
+    """Set when the teardown is done: the watchdog stands down and the alarm is cancelled."""
+
+    def set(self) -> None:
+        signal.alarm(0)
+        super().set()
 
 
 def _exit_if_stuck(code: int) -> threading.Event:
     """A watchdog of the teardown: ``os._exit(code)`` unless the returned event is set within
     TEARDOWN_S (the launcher's SIGINT grace is 5 s: a stuck node still ends with its own code)."""
-    done = threading.Event()
+    done = _Teardown()
 
     def watch() -> None:
         if not done.wait(TEARDOWN_S):
@@ -178,4 +188,9 @@ def _exit_if_stuck(code: int) -> threading.Event:
             os._exit(code)
 
     threading.Thread(target=watch, name='teardown-watchdog', daemon=True).start()
+    # a teardown stuck in C with the GIL held starves that thread (seen: the estimator killed
+    # after the launcher's grace, no line of it): the kernel's alarm ends the process then,
+    # without Python, by SIGALRM's default action; the launcher names a node so ended (D87)
+    signal.signal(exitcodes.TEARDOWN_SIGNAL, signal.SIG_DFL)
+    signal.alarm(TEARDOWN_ALARM_S)
     return done
