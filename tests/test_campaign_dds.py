@@ -157,8 +157,7 @@ def test_dds_campaign_equals_in_process_with_a_killed_controller_and_a_resume(wo
             continue
         assert (run_dir / "run.json").exists(), i
         if i == KILLED and not (run_dir / "metadata.yaml").exists():
-            assert not list(run_dir.glob("*.mcap")), i     # killed before the plant's recorder opened
-            continue
+            continue              # killed before the plant's recorder opened, or its recorder stopped unfinalized
         with AnyReader([run_dir]) as reader:
             topics = {c.topic: c.msgcount for c in reader.connections}
         assert topics.get("/rvd/relative/truth", 0) > 0, (i, topics)
@@ -232,17 +231,19 @@ def test_external_controller_started_outside_the_campaign(workspace, tmp_path):
     assert (tmp_path / "adaptive_controller.log").read_text().count("~/reset at t = ") == 3
 
 
-def test_dask_lanes_equal_one_lane(workspace, tmp_path):
+def test_dask_lanes_equal_the_in_process_rows(workspace, tmp_path):
     """``--engine dds --scheduler ADDR``: a Dask cluster of two worker processes (a scheduler and two workers,
     as on a rack of bench machines, here on this one) runs the campaign's runs as lanes, each run on a domain
-    leased by its worker; the table equals one lane's, run for run. Refused before anything is written: --lanes
-    or an external controller with --scheduler, a scheduler that does not answer."""
+    leased by its worker; the table equals the in-process engine's, run for run, as one lane's does (the first
+    test), with runs on both workers at once and no node left. Refused before anything is written: --lanes or a
+    running external controller with --scheduler, a scheduler that does not answer."""
     doc = {**CAMPAIGN, "runs": 4, "seed": 7, "retain": {"period_s": 0.5}}
     c = tmp_path / "c.yaml"
     c.write_text(yaml.safe_dump(doc, sort_keys=False))
     common = ["--engine", "dds", "--lockstep-timeout", "30", "--workspace-base", str(workspace.install.parent)]
-    lane = subprocess.Popen([MC, "run", c, "--out", tmp_path / "lane", *common], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, env=env())
+    ref = subprocess.run([MC, "run", c, "--out", tmp_path / "inproc", "--workers", "1"], capture_output=True,
+                         text=True, timeout=300, env=env())
+    assert ref.returncode == 0, ref.stderr
     sched_file = tmp_path / "scheduler.json"
     py_m = [sys.executable, "-m"]
     procs = [subprocess.Popen([*py_m, "distributed.cli.dask_scheduler", "--host", "127.0.0.1", "--port", "0",
@@ -268,8 +269,8 @@ def test_dask_lanes_equal_one_lane(workspace, tmp_path):
         from distributed import Client
         with Client(address, timeout="60s") as client:
             client.wait_for_workers(2, timeout=60)
-        res = subprocess.run([MC, "run", c, "--out", tmp_path / "dask", *common, "--scheduler", address],
-                             capture_output=True, text=True, timeout=300, env=env())
+        res = subprocess.run([MC, "run", c, "--out", tmp_path / "dask", *common, "--scheduler", address,
+                              "--keep-runs", "all"], capture_output=True, text=True, timeout=300, env=env())
         assert res.returncode == 0, res.stderr
         assert f"2 lanes: the worker threads of {address}" in res.stderr
     finally:
@@ -281,18 +282,23 @@ def test_dask_lanes_equal_one_lane(workspace, tmp_path):
             except subprocess.TimeoutExpired:
                 os.killpg(p.pid, signal.SIGKILL)
                 p.wait()
-        out, err = lane.communicate(timeout=300)
-    assert lane.returncode == 0, err
     gone = subprocess.run([MC, "run", c, "--out", tmp_path / "gone", *common, "--scheduler", "nope://127.0.0.1:1"],
                           capture_output=True, text=True, timeout=120, env=env())
     assert gone.returncode == 1 and "no Dask scheduler answers" in gone.stderr, gone.stderr
     assert not (tmp_path / "gone" / "campaign.yaml").exists()
     assert "Traceback" not in gone.stderr
     a = pq.read_table(tmp_path / "dask" / "runs.parquet").to_pydict()
-    b = pq.read_table(tmp_path / "lane" / "runs.parquet").to_pydict()
+    b = pq.read_table(tmp_path / "inproc" / "runs.parquet").to_pydict()
     assert a["run"] == b["run"] == list(range(4)) and set(a) == set(b)
     assert set(a["engine"]) == {"dds"} and a["controller_node"] == ["/adaptive_controller"] * 4, a["reason"]
-    assert_same_rows(a, b, range(4))
+    assert_same_rows(a, b, range(4), skip=("wall_s", "engine", "controller_node"))
+    spans = []
+    for i in range(4):
+        record = json.loads((tmp_path / "dask" / "dds" / f"run_{i:06d}" / "run.json").read_text())
+        assert not [n for n, p in record["pids"].items() if alive(p)], record["pids"]
+        spans.append((record["started_utc"], record["ended_utc"]))
+    spans.sort()
+    assert any(start < end for (_, end), (start, _) in zip(spans, spans[1:])), spans    # two lanes at once
 
 
 def test_controller_command_started_per_run(workspace, tmp_path):
@@ -307,8 +313,10 @@ def test_controller_command_started_per_run(workspace, tmp_path):
     c.write_text(yaml.safe_dump(doc, sort_keys=False))
     common = ["--engine", "dds", "--lockstep-timeout", "30", "--workspace-base", str(workspace.install.parent)]
     pd_params = workspace.share("rvd_example_pd", "config", "pd.yaml")
-    command = (f"'{workspace.executable('rvd_example_pd', 'pd_controller')}' --ros-args --params-file "
-               f"'{pd_params}' -p use_sim_time:=true")
+    # through a wrapper, as `ros2 run` is one: the node is the shell's child, and stopping the shell alone
+    # would leave it running (the check of survivors below)
+    command = (f"sh -c '\"$@\"; exit $?' wrapper '{workspace.executable('rvd_example_pd', 'pd_controller')}' "
+               f"--ros-args --params-file '{pd_params}' -p use_sim_time:=true")
     user = [MC, "run", c, "--out", tmp_path / "cmd", *common, "--lanes", "2", "--keep-runs", "all",
             "--controller", "external", "--controller-node", "pd_controller", "--controller-command", command]
     res = subprocess.run(user, capture_output=True, text=True, timeout=300, env=env())
@@ -318,8 +326,11 @@ def test_controller_command_started_per_run(workspace, tmp_path):
     assert ref.returncode == 0, ref.stderr
     a = pq.read_table(tmp_path / "cmd" / "runs.parquet").to_pydict()
     b = pq.read_table(tmp_path / "pd" / "runs.parquet").to_pydict()
-    assert a["controller_node"] == ["/pd_controller"] * 3, a["reason"]
-    assert_same_rows(a, b, range(3))
+    # the PD publishes no step status: its steps are its by the graph alone, which a loaded machine may not
+    # have named yet when a 20-step run decides them ("unknown", no name: D70), in either campaign
+    assert set(a["controller_node"]) <= {"/pd_controller", None}, a["controller_node"]
+    assert a["status"] == ["ok"] * 3, a["reason"]
+    assert_same_rows(a, b, range(3), skip=("wall_s", "controller_node"))
     domains = set()
     for i in range(3):
         run_dir = tmp_path / "cmd" / "dds" / f"run_{i:06d}"

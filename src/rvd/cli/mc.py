@@ -56,6 +56,7 @@ def cmd_run(args) -> int:
     from rvd.campaign.runner import run_dask, run_local
     from rvd.campaign.spec import load_campaign
     from rvd.campaign.store import CampaignStore
+    cluster = None                                   # --engine dds --scheduler: (Dask client, lanes)
     try:
         camp = load_campaign(args.campaign)
         store = CampaignStore(args.out)
@@ -89,11 +90,14 @@ def cmd_run(args) -> int:
                 cluster = connect(args.scheduler, dds)  # its workers have those nodes, or nothing runs
         if not args.resume:
             store.create(camp, n, engine=engine_id)
-    except ConfigError as exc:
-        return _err(f"invalid campaign: {exc}")
-    except OSError as exc:
-        return _err(f"cannot use {args.out}: {exc.strerror or exc}", exitcodes.FAILURE)
-    except RuntimeError as exc:          # rvd.system.launcher.RunError: colcon failed; a worker without the nodes
+    except (ConfigError, OSError, RuntimeError) as exc:
+        if cluster is not None:
+            cluster[0].close()
+        if isinstance(exc, ConfigError):
+            return _err(f"invalid campaign: {exc}")
+        if isinstance(exc, OSError):
+            return _err(f"cannot use {args.out}: {exc.strerror or exc}", exitcodes.FAILURE)
+        # rvd.system.launcher.RunError: colcon failed; a Dask worker without the nodes or no scheduler
         return _err(f"cannot run the nodes: {exc}", exitcodes.FAILURE)
 
     done = store.done()
@@ -197,8 +201,9 @@ def _engine(args):
         raise ConfigError("--controller external: one lane on the controller's domain, not with --scheduler "
                           "(or give --controller-command: a controller started per run on each run's domain)")
     opts = DdsOptions(controller=args.controller, controller_nodes=tuple(args.controller_node or ()),
-                      lockstep_timeout_s=args.lockstep_timeout, runs_dir=str(args.out / "dds"), keep=args.keep_runs,
-                      workspace=Workspace.under(args.workspace_base) if args.workspace_base else None,
+                      lockstep_timeout_s=args.lockstep_timeout, runs_dir=str(args.out.resolve() / "dds"),
+                      keep=args.keep_runs,           # absolute: a Dask worker's working directory is its own
+                      workspace=Workspace.under(args.workspace_base.resolve()) if args.workspace_base else None,
                       domain_id=args.domain_id, controller_command=command)
     try:
         check_options(opts, args.lanes)
@@ -337,7 +342,8 @@ def main(argv=None) -> int:
     d.add_argument("--controller-command", metavar="CMD",
                    help="--controller external: the command starting the controller node (shell words, no "
                         "shell), run for each run on its lane's domain and stopped when the run ends; e.g. "
-                        "'ros2 run my_pkg my_node --ros-args -p use_sim_time:=true'")
+                        "'ros2 run my_pkg my_node --ros-args --params-file my.yaml' (its parameters, the use of "
+                        "simulated time included, are the command's)")
     d.add_argument("--controller-node", action="append", metavar="NAME",
                    help="node(s) allowed to publish /rvd/wrench_cmd (default: the controller started)")
     d.add_argument("--lockstep-timeout", type=float, metavar="S",

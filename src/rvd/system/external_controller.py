@@ -10,6 +10,7 @@ Two ways to hand it each run of a campaign:
 """
 from __future__ import annotations
 
+import signal
 import subprocess
 from contextlib import contextmanager
 from pathlib import Path
@@ -53,7 +54,7 @@ def user_controller(command, ws, lease, out: Path):
     as the launcher stops its nodes (SIGINT, SIGTERM, SIGKILL). No command: nothing is started.
 
     RunError when it cannot be started (the run is then an ``error`` row naming the command)."""
-    from rvd.system.launcher import RunError, start_process, stop_processes
+    from rvd.system.launcher import RunError, handle_stop_signals, start_process, stop_processes
 
     if not command:
         yield UserController(None)
@@ -67,4 +68,10 @@ def user_controller(command, ws, lease, out: Path):
         yield handle
     finally:
         handle.exited = proc.poll()
-        stop_processes({"controller_command": proc})
+        previous = handle_stop_signals(signal.SIG_IGN)   # a second Ctrl-C must not leave it running
+        try:
+            # its own session: the whole group, so that what a wrapper (ros2 run, a shell) started goes too
+            stop_processes({"controller_command": proc}, group=True)
+        finally:
+            for s, h in previous.items():
+                signal.signal(s, h)

@@ -114,7 +114,7 @@ def run_one_dds(camp: Campaign, index: int, opts: DdsOptions, lease=None) -> Run
     t0 = time.perf_counter()
     lease = lease or _LANE["lease"]
     row: dict = {"run": index, "engine": ENGINE, "controller_node": None}
-    series = None
+    series = ctl = None
     out = Path(opts.runs_dir) / f"run_{index:06d}"
     shutil.rmtree(out, ignore_errors=True)           # a run cut short by Ctrl-C is run again whole
     out.mkdir(parents=True)
@@ -135,8 +135,6 @@ def run_one_dds(camp: Campaign, index: int, opts: DdsOptions, lease=None) -> Run
         if outcome.interrupted:
             raise KeyboardInterrupt
         row.update(_row_of(camp, outcome))
-        if ctl.exited is not None and row["status"] == "error":
-            row["reason"] += f"; the controller command exited with code {ctl.exited} before the run ended"
         r = outcome.results
         if r is not None and row["status"] != "error":
             series = retained_series(SimpleNamespace(x=r["x"], u=r["u"], h=r["h"]), camp.series,
@@ -148,6 +146,8 @@ def run_one_dds(camp: Campaign, index: int, opts: DdsOptions, lease=None) -> Run
     except Exception as exc:  # noqa: BLE001 - a parameter the nodes refuse, a full disk: the run's data
         where = str(exc).splitlines()[0] if str(exc) else ""
         row["status"], row["reason"] = "error", f"{type(exc).__name__}: {where}"
+    if ctl is not None and ctl.exited is not None and row["status"] == "error":
+        row["reason"] += f"; the controller command exited with code {ctl.exited} before the run ended"
     for c in metric_columns():
         row.setdefault(c, None)
     row["wall_s"] = time.perf_counter() - t0

@@ -66,7 +66,7 @@ def interrupts_recorded():
     so no Ctrl-C is lost.
     """
     _SIGNALLED.clear()
-    previous = _handle_signals(_interrupt)
+    previous = handle_stop_signals(_interrupt)
     try:
         yield
     finally:
@@ -74,7 +74,7 @@ def interrupts_recorded():
             signal.signal(s, h)
 
 
-def _handle_signals(handler) -> dict:
+def handle_stop_signals(handler) -> dict:
     """SIGINT and SIGTERM to ``handler``; the previous handlers, or {} off the main thread (a Dask worker's
     thread, rvd.system.dask_lanes), where signals are not this code's to take and stay as they are."""
     if threading.current_thread() is not threading.main_thread():
@@ -197,12 +197,20 @@ class Workspace:
 
 # --- processes ------------------------------------------------------------------------------
 
+def _find_prctl():
+    try:
+        return ctypes.CDLL(None, use_errno=True).prctl
+    except (OSError, AttributeError):
+        return None
+
+
+_PRCTL = _find_prctl()    # resolved here, not in the forked child (a dlopen there can deadlock a threaded parent)
+
+
 def _die_with_parent() -> None:
     """preexec: SIGTERM to the child if the launcher dies without cleaning up (Linux)."""
-    try:
-        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)   # PR_SET_PDEATHSIG
-    except (OSError, AttributeError):
-        pass
+    if _PRCTL is not None:
+        _PRCTL(1, signal.SIGTERM)   # PR_SET_PDEATHSIG
 
 
 def command(ws: Workspace, package: str, exe: str, params_file: Path, extra=(), args=(), sim_time=False) -> list[str]:
@@ -252,23 +260,34 @@ def start_node(ws: Workspace, node: str, params_file: Path, env: dict, log_dir: 
                          log_dir / f"{log_name or node}.log")
 
 
-def stop_processes(procs: dict[str, subprocess.Popen], grace=STOP_GRACE_S) -> dict[str, int]:
-    """SIGINT to every live process, wait; then SIGTERM, wait; then SIGKILL. Returns exit codes."""
+def stop_processes(procs: dict[str, subprocess.Popen], grace=STOP_GRACE_S, group: bool = False) -> dict[str, int]:
+    """SIGINT to every live process, wait; then SIGTERM, wait; then SIGKILL. Returns exit codes.
+
+    ``group``: each process leads its own session (``start_new_session``) and the signals go to its
+    whole process group, which is waited for too (a wrapper's children: ``ros2 run``, a shell)."""
+    def alive(p) -> bool:
+        if p.poll() is None:
+            return True
+        if group:
+            try:
+                os.killpg(p.pid, 0)
+                return True
+            except (ProcessLookupError, PermissionError):
+                return False
+        return False
+
     for sig, wait_s in ((signal.SIGINT, grace[0]), (signal.SIGTERM, grace[1]), (signal.SIGKILL, 5.0)):
-        live = [p for p in procs.values() if p.poll() is None]
+        live = [p for p in procs.values() if alive(p)]
         if not live:
             break
         for p in live:
             try:
-                p.send_signal(sig)
+                os.killpg(p.pid, sig) if group else p.send_signal(sig)
             except ProcessLookupError:
                 pass
         deadline = time.monotonic() + wait_s
-        for p in live:
-            try:
-                p.wait(timeout=max(0.0, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                pass
+        while time.monotonic() < deadline and any(alive(p) for p in live):
+            time.sleep(0.02)
     return {n: p.wait() for n, p in procs.items()}
 
 
@@ -581,7 +600,7 @@ def run(desc: RunDescription, *, out_dir: Path | None = None, domain_id: int | d
         interrupted = True
     finally:
         # a second Ctrl-C (or a SIGTERM) must not cut the cleanup short
-        previous = _handle_signals(signal.SIG_IGN)
+        previous = handle_stop_signals(signal.SIG_IGN)
         try:
             codes = stop_processes({n: p for n, p in procs.items() if n != RECORDER})
             if RECORDER in procs:         # last, so that it records the other nodes' final messages
