@@ -378,7 +378,8 @@ RUN_JSON_KEYS = KeyTable("run.json", keys(
     ("git_commit", "the rvd commit (`unknown` outside a git checkout)"),
     ("git_dirty", "`true` when tracked files differ from that commit"),
     ("ended_utc", "when the run ended (written at the end)"),
-    ("exit_codes", "every process's exit code (written at the end; negative: killed by that signal)"),
+    ("exit_codes", "every process's exit code (written at the end; negative: killed by that signal; "
+                   "-14, SIGALRM: its own alarm ended a teardown that hung after its work was done, D87)"),
     ("end_reason", "the plant's end reason (`completed`, `diverged`, `intrusion`, `no controller`, ...)"),
     ("steps", "steps done of the steps planned (`n / K`)"),
 ))
