@@ -62,7 +62,7 @@ print(sent[0], flush=True)
 """
 
 CALLER = """\
-import sys, threading, time, rclpy
+import os, sys, threading, time, rclpy
 from std_srvs.srv import SetBool, Trigger
 rclpy.init(domain_id=int(sys.argv[1]))
 n = rclpy.create_node(sys.argv[2])
@@ -76,8 +76,10 @@ print('ready', time.monotonic(), flush=True)
 stop = threading.Event()
 threading.Thread(target=lambda: (sys.stdin.read(), stop.set()), daemon=True).start()
 calls = 0
-for c, _ in clients:
-    c.wait_for_service(timeout_sec=60)
+deadline = time.monotonic() + 60
+for c, _ in clients:   # until the service is there, or the test is done with this caller (the run may end first)
+    while not stop.is_set() and not c.wait_for_service(timeout_sec=0.2) and time.monotonic() < deadline:
+        pass
 while not stop.is_set():
     for c, req in clients:
         f = c.call_async(req)
@@ -88,6 +90,7 @@ while not stop.is_set():
     stop.wait(period)
 stop.wait()
 print(calls, flush=True)
+os._exit(0)      # this helper's middleware teardown is not under test (it can hang: D43, D87)
 """
 
 
