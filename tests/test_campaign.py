@@ -385,6 +385,15 @@ def test_bad_command_lines_are_refused(tmp_path, capsys, extra, message):
     assert message in err and len(err.strip().splitlines()) == 1 and not (tmp_path / "d").exists()
 
 
+def test_a_dask_scheduler_that_does_not_answer_is_one_line_and_nothing_written(tmp_path, capsys):
+    from rvd.cli.mc import main
+    assert main(["run", str(campaign(tmp_path)), "--out", str(tmp_path / "d"), "--engine", "dask",
+                 "--scheduler", "nope://127.0.0.1:1"]) == 1
+    err = capsys.readouterr().err
+    assert "no Dask scheduler answers" in err and len(err.strip().splitlines()) == 1, err
+    assert not (tmp_path / "d").exists()
+
+
 def test_resume_goes_on_with_the_engine_the_campaign_was_started_with(tmp_path, capsys):
     """A table of two engines (or two controllers) is no campaign: --resume refuses another engine."""
     from rvd.cli.mc import main

@@ -13,6 +13,7 @@ import os
 import signal
 import time
 import traceback
+import uuid
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass
 from functools import lru_cache
@@ -185,23 +186,35 @@ def run_local(camp: Campaign, indices, workers: int):
         pool.shutdown(wait=True, cancel_futures=True)
 
 
-def run_dask(camp: Campaign, indices, scheduler: str | None, workers: int):
-    """Yield :class:`RunResult` as runs finish on a Dask cluster (``scheduler`` address, or a local one)."""
+CONNECT_TIMEOUT_S = 30.0           # wall s to reach a Dask scheduler
+
+
+def dask_client(scheduler: str):
+    """A client of the Dask scheduler at ``scheduler``; RuntimeError naming it when none answers in time."""
+    from distributed import Client
+
+    try:
+        return Client(scheduler, timeout=f"{CONNECT_TIMEOUT_S:g}s")
+    except Exception as exc:  # noqa: BLE001 - OSError (no answer), ValueError (no address): said, not a traceback
+        raise RuntimeError(f"--scheduler {scheduler}: no Dask scheduler answers "
+                           f"({type(exc).__name__}: {exc})") from None
+
+
+def run_dask(camp: Campaign, indices, client, workers: int):
+    """Yield :class:`RunResult` as runs finish on a Dask cluster (``client``, :func:`dask_client`; None: a
+    local cluster of ``workers`` processes); closes the client."""
     from distributed import Client, LocalCluster, as_completed
 
     cluster = None
-    if scheduler:
-        client = Client(scheduler)
-    else:
+    if client is None:
         cluster = LocalCluster(
             n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None
         )
         client = Client(cluster)
     try:
         client.run(warm_up)
-        futures = [
-            client.submit(run_one, camp, i, key=f"rvd-run-{camp.seed}-{i}", pure=False) for i in indices
-        ]
+        token = uuid.uuid4().hex[:12]          # this session's keys: never another campaign's results
+        futures = [client.submit(run_one, camp, i, key=f"rvd-run-{token}-{i}", pure=False) for i in indices]
         try:
             for f in as_completed(futures):
                 yield f.result()

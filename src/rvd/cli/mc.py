@@ -53,10 +53,10 @@ def _check_draws(camp, n: int):
 
 
 def cmd_run(args) -> int:
-    from rvd.campaign.runner import run_dask, run_local
+    from rvd.campaign.runner import dask_client, run_dask, run_local
     from rvd.campaign.spec import load_campaign
     from rvd.campaign.store import CampaignStore
-    cluster = None                                   # --engine dds --scheduler: (Dask client, lanes)
+    cluster = None                                   # --scheduler: (Dask client, lanes over DDS or None)
     try:
         camp = load_campaign(args.campaign)
         store = CampaignStore(args.out)
@@ -88,6 +88,8 @@ def cmd_run(args) -> int:
             if args.scheduler:
                 from rvd.system.dask_lanes import connect
                 cluster = connect(args.scheduler, dds)  # its workers have those nodes, or nothing runs
+        elif args.engine == "dask" and args.scheduler:
+            cluster = (dask_client(args.scheduler), None)   # it answers, or nothing is written
         if not args.resume:
             store.create(camp, n, engine=engine_id)
     except (ConfigError, OSError, RuntimeError) as exc:
@@ -121,7 +123,8 @@ def cmd_run(args) -> int:
     elif args.engine == "local":
         engine, where = run_local(camp, todo, workers), f"{workers} workers"
     else:
-        engine, where = run_dask(camp, todo, args.scheduler, workers), args.scheduler or f"{workers} workers"
+        engine = run_dask(camp, todo, cluster[0] if cluster else None, workers)
+        where = args.scheduler or f"{workers} workers"
     print(f"{PROG}: {len(todo)} of {n} runs to do ({len(done)} done) on {args.engine} ({where})", file=sys.stderr)
     wall0 = time.perf_counter()
     writer = store.writer()

@@ -22,11 +22,9 @@ import sys
 import uuid
 
 from rvd.campaign.draws import draw_run
-from rvd.campaign.runner import RunResult
+from rvd.campaign.runner import RunResult, dask_client
 from rvd.campaign.spec import Campaign, metric_columns
 from rvd.system.lanes import ENGINE, DdsOptions, run_one_dds
-
-CONNECT_TIMEOUT_S = 30.0           # wall s to reach the scheduler
 
 
 def _missing_nodes(ws) -> str:
@@ -59,16 +57,10 @@ def _lost(camp: Campaign, index: int, reason: str) -> RunResult:
 def connect(scheduler: str, opts: DdsOptions):
     """A client of the cluster at ``scheduler`` whose every worker has the campaign's nodes built, and its lanes.
 
-    RuntimeError (before any run) when the scheduler does not answer within CONNECT_TIMEOUT_S, the cluster
+    RuntimeError (before any run) when the scheduler does not answer (:func:`dask_client`), the cluster
     has no worker or a worker lacks the built nodes.
     """
-    from distributed import Client
-
-    try:
-        client = Client(scheduler, timeout=f"{CONNECT_TIMEOUT_S:g}s")
-    except Exception as exc:  # noqa: BLE001 - OSError (no answer), ValueError (no address): said, not a traceback
-        raise RuntimeError(f"--scheduler {scheduler}: no Dask scheduler answers "
-                           f"({type(exc).__name__}: {exc})") from None
+    client = dask_client(scheduler)
     try:
         workers = client.scheduler_info()["workers"]
         if not workers:
