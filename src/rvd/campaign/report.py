@@ -93,29 +93,31 @@ def cdf_figure(table: dict):
     axs[0, 0].set_ylabel("fraction of runs")
     fig.suptitle("empirical CDFs (of all runs; an undefined value, e.g. a diverged run, never reaches 1)")
     fig.tight_layout()
-    for ax in axs.ravel():
-        _spaced_ticks(fig, ax)
+    _spaced_ticks(fig, axs.ravel())
     return fig
 
 
-def _spaced_ticks(fig, ax) -> None:
+def _spaced_ticks(fig, axes) -> None:
     """A linear x axis of a narrow range (e.g. 0.0031232 ... 0.0031246) gets a common offset and scale in
-    the axis corner and fewer ticks until no two labels overlap on the rendered page."""
-    if ax.get_xscale() != "linear":
-        return
-    fmt = ScalarFormatter(useOffset=True, useMathText=True)
-    fmt.set_powerlimits((-2, 3))
-    ax.xaxis.set_major_formatter(fmt)
+    the axis corner and fewer ticks until no two labels overlap on the rendered page (one draw per round,
+    for every axis still overlapping)."""
+    pending = [ax for ax in axes if ax.get_xscale() == "linear"]
+    for ax in pending:
+        fmt = ScalarFormatter(useOffset=True, useMathText=True)
+        fmt.set_powerlimits((-2, 3))
+        ax.xaxis.set_major_formatter(fmt)
     for nbins in (6, 4, 3, 2, 1):
-        ax.xaxis.set_major_locator(MaxNLocator(nbins=nbins))
-        if not _overlapping(fig, ax):
+        for ax in pending:
+            ax.xaxis.set_major_locator(MaxNLocator(nbins=nbins))
+        fig.canvas.draw()
+        renderer = fig.canvas.get_renderer()
+        pending = [ax for ax in pending if _overlapping(ax, renderer)]
+        if not pending:
             return
 
 
-def _overlapping(fig, ax) -> bool:
-    fig.canvas.draw()
-    r = fig.canvas.get_renderer()
-    boxes = [t.get_window_extent(r) for t in ax.get_xticklabels() if t.get_text()]
+def _overlapping(ax, renderer) -> bool:
+    boxes = [t.get_window_extent(renderer) for t in ax.get_xticklabels() if t.get_text()]
     return any(a.overlaps(b) for a, b in zip(boxes, boxes[1:]))
 
 

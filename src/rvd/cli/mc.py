@@ -56,7 +56,7 @@ def cmd_run(args) -> int:
     from rvd.campaign.runner import dask_client, run_dask, run_local
     from rvd.campaign.spec import load_campaign
     from rvd.campaign.store import CampaignStore
-    cluster = None                                   # --scheduler: (Dask client, lanes over DDS or None)
+    client = lanes = None                            # --scheduler: the Dask client (and its DDS lanes)
     try:
         camp = load_campaign(args.campaign)
         store = CampaignStore(args.out)
@@ -87,14 +87,14 @@ def cmd_run(args) -> int:
             dds = prepare(dds)                      # the nodes built once, before anything is written
             if args.scheduler:
                 from rvd.system.dask_lanes import connect
-                cluster = connect(args.scheduler, dds)  # its workers have those nodes, or nothing runs
+                client, lanes = connect(args.scheduler, dds)  # its workers have the nodes, or nothing runs
         elif args.engine == "dask" and args.scheduler:
-            cluster = (dask_client(args.scheduler), None)   # it answers, or nothing is written
+            client = dask_client(args.scheduler)    # it answers, or nothing is written
         if not args.resume:
             store.create(camp, n, engine=engine_id)
     except (ConfigError, OSError, RuntimeError) as exc:
-        if cluster is not None:
-            cluster[0].close()
+        if client is not None:
+            client.close()
         if isinstance(exc, ConfigError):
             return _err(f"invalid campaign: {exc}")
         if isinstance(exc, OSError):
@@ -114,8 +114,8 @@ def cmd_run(args) -> int:
               "demo.sh --config)", file=sys.stderr)
     if dds is not None and args.scheduler:
         from rvd.system.dask_lanes import run_dds_dask
-        engine = run_dds_dask(cluster[0], camp, todo, dds)
-        where = f"{cluster[1]} lanes: the worker threads of {args.scheduler}, controller {dds.controller}"
+        engine = run_dds_dask(client, camp, todo, dds)
+        where = f"{lanes} lanes: the worker threads of {args.scheduler}, controller {dds.controller}"
     elif dds is not None:
         from rvd.system.lanes import run_dds
         engine = run_dds(camp, todo, args.lanes, dds)
@@ -123,7 +123,7 @@ def cmd_run(args) -> int:
     elif args.engine == "local":
         engine, where = run_local(camp, todo, workers), f"{workers} workers"
     else:
-        engine = run_dask(camp, todo, cluster[0] if cluster else None, workers)
+        engine = run_dask(camp, todo, client, workers)
         where = args.scheduler or f"{workers} workers"
     print(f"{PROG}: {len(todo)} of {n} runs to do ({len(done)} done) on {args.engine} ({where})", file=sys.stderr)
     wall0 = time.perf_counter()

@@ -28,9 +28,7 @@ from rvd.system.lanes import ENGINE, DdsOptions, run_one_dds
 
 
 def _missing_nodes(ws) -> str:
-    """'' when this machine has the campaign's nodes built at ``ws``'s paths, else what it lacks."""
-    from rvd.system.launcher import Workspace
-    ws = ws or Workspace()
+    """'' when this machine has the campaign's nodes built at ``ws``'s paths (prepared), else what it lacks."""
     return "" if not ws.needs_build() else f"{socket.gethostname()}: no up-to-date build of the nodes at {ws.install}"
 
 
@@ -83,7 +81,6 @@ def connect(scheduler: str, opts: DdsOptions):
 def run_dds_dask(client, camp: Campaign, indices, opts: DdsOptions):
     """Yield :class:`RunResult` as runs finish on the workers of ``client`` (:func:`connect`); closes it."""
     from distributed import as_completed
-
     from distributed.scheduler import KilledWorker
 
     token = uuid.uuid4().hex[:12]              # this session's keys: never another campaign's results
