@@ -423,3 +423,40 @@ def test_cdf_tick_labels_of_a_narrow_range_never_overlap():
         boxes = [t.get_window_extent(renderer) for t in ax.get_xticklabels() if t.get_text()]
         assert len(boxes) >= 2, ax.get_title()
         assert not any(a.overlaps(b) for a, b in zip(boxes, boxes[1:])), ax.get_title()
+
+
+def test_a_dds_row_says_why_a_run_was_altered_or_its_teardown_hung():
+    """rvd.system.lanes._row_of on a finished run's outcome: an altered run (exit 6, D73) is an error row
+    whose reason lists the alterations; a node ended by its teardown alarm (D87) keeps the row's status
+    and is named in the reason."""
+    import json as _json
+
+    from rvd.base import exitcodes
+    from rvd.campaign.spec import load_campaign
+    from rvd.sim.metrics import compute_metrics
+    from rvd.system.lanes import _row_of
+    from rvd.system.launcher import RunOutcome
+
+    root = Path(__file__).resolve().parents[1]
+    camp = load_campaign(root / "examples" / "campaign_paper.yaml")
+    K = 20
+    t = np.arange(K + 1) * 0.1
+    x = np.zeros((K + 1, 12))
+    x[:, 0] = np.linspace(1.0, 1e-4, K + 1)
+    u, h = np.zeros((K, 6)), np.zeros(K)
+    flown = _json.dumps([{"node": "/adaptive_controller", "steps": K}])
+    results = {"steps": K, "steps_planned": K, "command_state": np.ones(K, dtype=np.int8), "end_reason": "completed",
+               "peers_by_node_json": "{}", "controllers_json": flown,
+               "altered_json": _json.dumps(["/adaptive_controller: ~/reset at t = 3 s (step 30)"])}
+
+    def outcome(codes, altered=True):
+        r = dict(results, altered_json=results["altered_json"] if altered else "[]")
+        return RunOutcome(out_dir=root, results=r, metrics=compute_metrics(t, x, u, h), exit_codes=codes, pids={},
+                          domain_id=0)
+
+    row = _row_of(camp, outcome({"plant_sim": exitcodes.ALTERED}))
+    assert row["status"] == "error" and row["controller_node"] == "/adaptive_controller"
+    assert row["reason"].startswith("/adaptive_controller: ~/reset at t = 3 s (step 30) at step 20 of 20 (exit 6")
+    row = _row_of(camp, outcome({"plant_sim": 0, "state_estimator": -exitcodes.TEARDOWN_SIGNAL}, altered=False))
+    assert row["status"] != "error"
+    assert "state_estimator: teardown hung after the run, ended by its alarm" in row["reason"]

@@ -13,6 +13,8 @@ What is validated and why (one campaign, to keep the suite's cost down):
   alive; ``--resume`` finishes it, and the result is the uninterrupted campaign's (the in-process
   table, run for run);
 * the table says which engine and which controller node produced each row;
+* warm starts (D88): every node of the campaign is forked from its lane's warm server (run.json's
+  ``warm_started``), so the equality above is of nodes so started; the servers are gone at the end;
 * ``retain: {bags: failed}``: every run not ``ok`` keeps its directory, a bag that rosbags reads (the
   killed run's only if the plant had opened its recorder), every ``ok`` run leaves nothing; the
   in-process engine says it records none;
@@ -88,6 +90,20 @@ def cmdline(p: Path) -> bytes:
         return b""
 
 
+def warm_servers(mark: str) -> list[int]:
+    """The warm servers (rvd.system.warm_start) of the campaign whose environment holds ``mark``."""
+    found = []
+    for pid in filter(str.isdigit, os.listdir("/proc")):
+        try:
+            cmd = Path(f"/proc/{pid}/cmdline").read_bytes()
+            environ = Path(f"/proc/{pid}/environ").read_bytes()
+        except OSError:
+            continue
+        if b"rvd.system.warm_start" in cmd and f"RVD_TEST_MARK={mark}".encode() in environ.split(b"\0"):
+            found.append(int(pid))
+    return found
+
+
 def alive(pid: int) -> bool:
     try:
         os.kill(pid, 0)
@@ -107,9 +123,12 @@ def test_dds_campaign_equals_in_process_with_a_killed_controller_and_a_resume(wo
     cmd = [MC, "run", str(c), "--out", str(d), "--engine", "dds", "--lanes", "2", "--lockstep-timeout", "30",
            "--workspace-base", str(workspace.install.parent)]
     # SIGINT as a terminal gives it, also when this test runs in a background job (SIGINT ignored, inherited)
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env(),
+    mark = str(tmp_path)
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env={**env(), "RVD_TEST_MARK": mark},
                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     killed = None
+    servers = []
     try:
         deadline = time.monotonic() + 240
         while True:
@@ -120,6 +139,7 @@ def test_dds_campaign_equals_in_process_with_a_killed_controller_and_a_resume(wo
                 pid = json.loads(record.read_text())["pids"]["adaptive_controller"]
                 os.kill(pid, signal.SIGKILL)
                 killed = pid
+            servers = servers or warm_servers(mark)
             if killed is not None and (d / "runs.jsonl").exists() and len(rows(d)) >= 4:
                 break
             time.sleep(0.05)
@@ -136,6 +156,7 @@ def test_dds_campaign_equals_in_process_with_a_killed_controller_and_a_resume(wo
     for record in (d / "dds").glob("run_*/run.json"):      # every node of every run it started is gone
         pids = json.loads(record.read_text())["pids"]
         assert not [n for n, p in pids.items() if alive(p)], record
+    assert 1 <= len(servers) <= 2 and not [p for p in servers if alive(p)]    # a warm server per lane, stopped
     res = subprocess.run(cmd + ["--resume"], capture_output=True, text=True, timeout=300, env=env())
     assert res.returncode == 0, res.stderr
     assert f"{RUNS - len(done)} of {RUNS} runs to do" in res.stderr
@@ -156,6 +177,8 @@ def test_dds_campaign_equals_in_process_with_a_killed_controller_and_a_resume(wo
             assert not run_dir.exists(), i
             continue
         assert (run_dir / "run.json").exists(), i
+        started = json.loads((run_dir / "run.json").read_text())["warm_started"]    # D88: forked, not cold
+        assert sorted(started) == ["adaptive_controller", "plant_sim", "state_estimator"], (i, started)
         if i == KILLED and not (run_dir / "metadata.yaml").exists():
             continue              # killed before the plant's recorder opened, or its recorder stopped unfinalized
         with AnyReader([run_dir]) as reader:

@@ -200,6 +200,27 @@ def test_diagnostic_values_decoder():
     assert stamp == 2_300_000_000 and values == {"h": "0.25", "W_norm": "1e-3"}
 
 
+_NO_NUL = st.characters(blacklist_characters="\x00", blacklist_categories=("Cs",))   # NUL ends a CDR string; UTF-8
+
+
+@given(st.lists(st.text(_NO_NUL, max_size=12), min_size=1, max_size=30), st.text(_NO_NUL, max_size=40),
+       st.integers(0, 2), st.integers(0, 2**40))
+def test_diagnostic_writer_is_rclpy_serialization(values, message, level, stamp_ns):
+    """The controller's step status bytes (cdr.DiagnosticWriter) read back by rclpy as the message it
+    would have built, of the same length; and the decoder reads rclpy's bytes of it."""
+    keys = [f"k{i}" for i in range(len(values))]
+    data = cdr.DiagnosticWriter("adaptive_controller", "pursuer", keys).encode(stamp_ns, level, message, values)
+    ref = DiagnosticArray()
+    set_stamp(ref.header.stamp, stamp_ns)
+    ref.status = [DiagnosticStatus(level=bytes([level]), name="adaptive_controller", message=message,
+                                   hardware_id="pursuer",
+                                   values=[KeyValue(key=k, value=v) for k, v in zip(keys, values)])]
+    assert deserialize_message(data, DiagnosticArray) == ref
+    assert len(data) == len(serialize_message(ref))
+    assert cdr.decode_diagnostic(serialize_message(ref)) == cdr.decode_diagnostic(data) == (
+        stamp_ns, "adaptive_controller", dict(zip(keys, values)))
+
+
 # --- hostile bytes ---------------------------------------------------------------------------
 
 def _status_bytes() -> bytes:

@@ -62,3 +62,14 @@ def test_lvlh_frame(orbit):
     assert np.allclose(C @ C.T, np.eye(3), atol=1e-14)
     assert np.allclose(C @ r, [np.linalg.norm(r), 0, 0])
     assert (C @ v)[1] > 0 and abs((C @ v)[2]) < 1e-9
+
+
+def test_cross3_is_np_cross_bit_for_bit():
+    """The plant's per-step cross products (rvd.dynamics.orbit.cross3) are np.cross's, to the bit."""
+    from rvd.dynamics.orbit import cross3
+    rng = np.random.default_rng(7)
+    for _ in range(2000):
+        a = rng.normal(size=3) * 10 ** rng.uniform(-6, 8)
+        b = rng.normal(size=3) * 10 ** rng.uniform(-6, 8)
+        assert np.array_equal(cross3(a, b), np.cross(a, b))
+    assert np.array_equal(cross3([1, 0, 0], [0, 1, 0]), [0.0, 0.0, 1.0])

@@ -67,3 +67,27 @@ def test_results_go_to_the_fallback_when_the_target_refuses(tmp_path):
     with np.load(path) as d:
         assert int(d["steps_planned"]) == 10
     assert not list((tmp_path / "fallback").glob("*.part"))   # no temporary file left
+
+
+def test_the_plant_status_counts_a_second_source_as_an_intrusion():
+    """Two different wrenches for one stamp end the run as an intrusion (D71) before the graph guard has
+    seen anyone: /rvd/plant/status must say so (``intrusions``, ``intruders``), not the guard's zero."""
+    from rvd.params.nodes import PLANT_PARAMETERS
+    from rvd.sim.plant_session import PlantSession
+    from rvd.wire.codec import WrenchEncoder
+
+    class Quiet:
+        def info(self, text):
+            pass
+        warning = error = info
+
+    p = {n: spec.default for n, spec in PLANT_PARAMETERS.items()}
+    s = PlantSession(ScenarioConfig(), p, Quiet())
+    s.startup_tick([])                                           # endpoints matched: the handshake
+    enc = WrenchEncoder()
+    assert s.take_wrench(enc.encode(0, np.zeros(6)), 1) == (True, True)
+    s.take_wrench(enc.encode(0, np.ones(6)), 2)                 # another wrench for the same stamp
+    level, text, values = s.status([], {"intrusions": 0, "intruders": ""}, {})
+    assert s.phases.over and s.end_reason == "intrusion"
+    assert values["intrusions"] == 1 and values["intruders"] == "unknown (two sources) on /rvd/wrench_cmd"
+    assert level == 2 and text.startswith("intruded: unknown (two sources)")

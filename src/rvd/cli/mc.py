@@ -4,7 +4,7 @@
                [--scheduler ADDRESS] [--resume]
                [--lanes N] [--controller adaptive|pd|external] [--controller-node NAME] [--domain-id N]
                [--controller-command CMD] [--lockstep-timeout S]
-               [--keep-runs failed|all|none]
+               [--keep-runs failed|all|none] [--cold-starts]
     rvd-mc report DIR [--out HTML_DIR]
     rvd-mc extract DIR --run I -o FILE
     rvd-mc compare DIR_A DIR_B
@@ -186,7 +186,8 @@ def _engine(args):
                                ("--keep-runs", args.keep_runs != "failed"),
                                ("--workspace-base", args.workspace_base is not None),
                                ("--domain-id", args.domain_id is not None),
-                               ("--controller-command", args.controller_command is not None)) if v]
+                               ("--controller-command", args.controller_command is not None),
+                               ("--cold-starts", args.cold_starts)) if v]
     if args.engine != "dds":
         if dds_only:
             raise ConfigError(f"{', '.join(dds_only)}: only with --engine dds")
@@ -207,7 +208,7 @@ def _engine(args):
                       lockstep_timeout_s=args.lockstep_timeout, runs_dir=str(args.out.resolve() / "dds"),
                       keep=args.keep_runs,           # absolute: a Dask worker's working directory is its own
                       workspace=Workspace.under(args.workspace_base.resolve()) if args.workspace_base else None,
-                      domain_id=args.domain_id, controller_command=command)
+                      domain_id=args.domain_id, controller_command=command, warm_start=not args.cold_starts)
     try:
         check_options(opts, args.lanes)
     except ValueError as exc:
@@ -354,6 +355,9 @@ def main(argv=None) -> int:
     d.add_argument("--keep-runs", choices=("failed", "all", "none"), default="failed",
                    help="which runs keep their directory DIR/dds/run_<i> (logs, run.yaml, results): default "
                         "the runs that are not ok")
+    d.add_argument("--cold-starts", action="store_true",
+                   help="start every node from its executable (default: forked from the lane's warm server, "
+                        "its imports done; run.json's warm_started says which, D88)")
     d.add_argument("--workspace-base", type=Path,
                    help="colcon build/install/log below this directory instead of ros2_ws/ (as demo.sh's)")
     r.set_defaults(fn=cmd_run)

@@ -63,12 +63,23 @@ def _rot3(x):
     return np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
+def cross3(a, b) -> np.ndarray:
+    """a x b of two 3-vectors, bit for bit ``np.cross(a, b)`` (the same products and differences).
+
+    np.cross's general machinery costs 57 us a call on this machine, this 2.2 us (timeit, 20,000
+    calls each, one run): the plant encodes the target with three of them every step.
+    """
+    a0, a1, a2 = np.asarray(a, dtype=float).tolist()
+    b0, b1, b2 = np.asarray(b, dtype=float).tolist()
+    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
+
+
 def lvlh_dcm(r_eci: np.ndarray, v_eci: np.ndarray) -> np.ndarray:
     """Passive DCM C_lvlh<-eci: rows are the LVLH axes in ECI components."""
     x = r_eci / np.linalg.norm(r_eci)
-    hvec = np.cross(r_eci, v_eci)
+    hvec = cross3(r_eci, v_eci)
     z = hvec / np.linalg.norm(hvec)
-    return np.array([x, np.cross(z, x), z])
+    return np.array([x, cross3(z, x), z])
 
 
 class TargetParams(NamedTuple):
@@ -218,5 +229,5 @@ class TargetState:
 def lvlh_rates_from_eci(r_eci: np.ndarray, v_eci: np.ndarray):
     """(r_t, r_dot, nu_dot) of an orbit state: |r|, r.v/|r|, |r x v|/|r|^2."""
     r_t = float(np.sqrt(r_eci @ r_eci))
-    h = np.cross(r_eci, v_eci)
+    h = cross3(r_eci, v_eci)
     return r_t, float(r_eci @ v_eci) / r_t, float(np.sqrt(h @ h)) / (r_t * r_t)

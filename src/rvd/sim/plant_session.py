@@ -465,6 +465,9 @@ class PlantSession:
         values.update(self.counters)
         values.update(self.run.status_refusals.values("refused_status_"))
         values.update(guard_values)
+        if self.intrusions:      # the run's own list: the guard's findings and a second source's (D71)
+            values["intrusions"] = len(self.intrusions)
+            values["intruders"] = ", ".join(sorted({f"{i['node']} on {i['topic']}" for i in self.intrusions}))[:1000]
         values.update(self.provenance.status_values(self.k, self.arbiter.received[:self.k].astype(bool)))
         values.update(node_values)
         if self.mode == "realtime":

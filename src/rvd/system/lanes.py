@@ -23,6 +23,7 @@ import os
 import shutil
 import signal
 import sys
+import threading
 import time
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass
@@ -53,6 +54,7 @@ class DdsOptions:
     domain_id: int | None = None                # external: the domain of the user's controller (one lane)
     reset_timeout_s: float = 30.0               # external: wait for its ~/reset
     controller_command: tuple = ()              # external: the user's command starting the node, per run
+    warm_start: bool = True                     # the nodes forked from the lane's warm server (D88)
 
     def identity(self) -> dict:
         """What makes the rows (campaign.yaml's engine; --resume must go on with the same)."""
@@ -129,9 +131,11 @@ def run_one_dds(camp: Campaign, index: int, opts: DdsOptions, lease=None) -> Run
             failed = announce_run(opts.workspace, opts.controller_nodes, opts.reset_timeout_s, lease, out)
             if failed:
                 raise RunError(failed)
+        ws, log = opts.workspace or Workspace(), _log_to(out / "launcher.log")
         with interrupts_recorded(), user_controller(opts.controller_command, opts.workspace, lease, out) as ctl:
-            outcome = run(desc, out_dir=out, domain_id=lease, ws=opts.workspace or Workspace(),
-                          timeout_s=camp.wall_limit_s, log=_log_to(out / "launcher.log"), echo=False, build=False)
+            starter = warm_starter(ws, desc, lease, log) if opts.warm_start else None
+            outcome = run(desc, out_dir=out, domain_id=lease, ws=ws, timeout_s=camp.wall_limit_s, log=log,
+                          echo=False, build=False, starter=starter)
         if outcome.interrupted:
             raise KeyboardInterrupt
         row.update(_row_of(camp, outcome))
@@ -155,6 +159,29 @@ def run_one_dds(camp: Campaign, index: int, opts: DdsOptions, lease=None) -> Run
     if row["status"] == "error" and _LANE.get("lease") is lease and not _LANE.get("fixed"):
         _new_domain()                   # no trace of a failed run (a killed node's endpoints) meets the next
     return RunResult(index, row, series)
+
+
+_WARM: dict = {}                 # this process's warm server, by workspace (a Dask worker's threads share it)
+_WARM_LOCK = threading.Lock()
+
+
+def warm_starter(ws, desc, lease, log):
+    """This process's warm server (:mod:`rvd.system.warm_start`), started at its first run and stopped when the
+    process ends; None (cold starts, said once in the run's log) when it cannot start."""
+    from multiprocessing import util
+
+    from rvd.system.warm_start import WarmStarter
+
+    key = str(ws.install)
+    with _WARM_LOCK:
+        if key not in _WARM:
+            try:
+                _WARM[key] = WarmStarter(ws.environment(lease.domain_id), [s.executable for s in desc.processes()])
+                util.Finalize(None, _WARM[key].close, exitpriority=10)
+            except (OSError, RuntimeError) as exc:
+                _WARM[key] = None
+                log(f"[rvd] warm starts off in this lane ({exc}): every node starts from its executable")
+        return _WARM[key]
 
 
 def _keep_what_stays(out: Path, keep_runs: str, bags: str, failed: bool) -> None:
@@ -196,7 +223,8 @@ def _row_of(camp: Campaign, outcome) -> dict:
                 "reason": f"the plant ended at step 0: {end} (exit {code} {exitcodes.NAMES.get(code, '')})"}
     row.update(step_counters(r["command_state"][: int(r["steps"])], _dropped(r)))
     if code not in (exitcodes.OK, exitcodes.DIVERGED):
-        why = "; ".join(f"{i['node']}: {i['why']}" for i in outcome.intrusions) or str(r.get("end_reason", ""))
+        why = ("; ".join(f"{i['node']}: {i['why']}" for i in outcome.intrusions)
+               or "; ".join(outcome.altered) or str(r.get("end_reason", "")))      # altered (D73): why
         return {**row, **judged(camp, outcome.metrics, ""), "status": "error",
                 "reason": f"{why} at step {int(r['steps'])} of {int(r['steps_planned'])} "
                           f"(exit {code} {exitcodes.NAMES.get(code, '')})"}

@@ -207,8 +207,9 @@ def _find_prctl():
 _PRCTL = _find_prctl()    # resolved here, not in the forked child (a dlopen there can deadlock a threaded parent)
 
 
-def _die_with_parent() -> None:
-    """preexec: SIGTERM to the child if the launcher dies without cleaning up (Linux)."""
+def set_parent_death_signal() -> None:
+    """SIGTERM to this process when its parent dies without cleaning up (Linux): a preexec of the
+    launcher's children, and of the warm server's (rvd.system.warm_start)."""
     if _PRCTL is not None:
         _PRCTL(1, signal.SIGTERM)   # PR_SET_PDEATHSIG
 
@@ -234,7 +235,7 @@ def spawn(cmd, *, die_with_parent: bool = False, **popen) -> subprocess.Popen:
     def child():
         signal.pthread_sigmask(signal.SIG_UNBLOCK, _STOP_SIGNALS)
         if die_with_parent:
-            _die_with_parent()
+            set_parent_death_signal()
 
     held = signal.pthread_sigmask(signal.SIG_BLOCK, _STOP_SIGNALS)
     try:
@@ -331,12 +332,18 @@ class NodeOutput:
         return b"".join(self.tail).decode("utf-8", "replace")[-limit:]
 
 
-def start_piped(name: str, cmd: list[str], env: dict, log_path: Path, on_line) -> tuple[subprocess.Popen, NodeOutput]:
-    """:func:`start_process`, its output taken by a :class:`NodeOutput`."""
+def start_piped(name: str, cmd: list[str], env: dict, log_path: Path, on_line,
+                starter=None) -> tuple[subprocess.Popen, NodeOutput]:
+    """:func:`start_process`, its output taken by a :class:`NodeOutput`; forked from ``starter`` (a lane's
+    :class:`rvd.system.warm_start.WarmStarter`) when it can start ``cmd``."""
     log_path.parent.mkdir(parents=True, exist_ok=True)
     log_path.touch()
-    proc = spawn(cmd, env=env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                 start_new_session=True, die_with_parent=True)
+    proc = None
+    if starter is not None and starter.can_start(cmd):
+        proc = starter.try_start(cmd, env)    # None: nothing was forked (the server went away): start it cold
+    if proc is None:
+        proc = spawn(cmd, env=env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                     start_new_session=True, die_with_parent=True)
     return proc, NodeOutput(name, proc, log_path, on_line)
 
 
@@ -374,6 +381,8 @@ RUN_JSON_KEYS = KeyTable("run.json", keys(
     ("domain_id", "the ROS_DOMAIN_ID of the run (leased)"),
     ("processes", "every process started: its command line"),
     ("pids", "their process ids"),
+    ("warm_started", "the processes forked from the lane's warm server, their imports done (D88); [] when "
+                     "every one was started from its executable"),
     ("started_utc", "when the processes were started (UTC, ISO 8601)"),
     ("git_commit", "the rvd commit (`unknown` outside a git checkout)"),
     ("git_dirty", "`true` when tracked files differ from that commit"),
@@ -388,15 +397,15 @@ RUN_JSON_KEYS = KeyTable("run.json", keys(
 class RunRecord:
     """``run.json``: written when the processes are up, completed when the run ended (atomically)."""
 
-    def __init__(self, out_dir: Path, desc, domain_id: int, pids: dict, commands: dict):
+    def __init__(self, out_dir: Path, desc, domain_id: int, pids: dict, commands: dict, warm_started=()):
         from rvd.recording.run_info import software_info
 
         sw = software_info()
         self.path = Path(out_dir) / "run.json"
         self.data = {"command": list(sys.argv), "cwd": os.getcwd(), "label": desc.label(), "mode": desc.mode,
                      "domain_id": domain_id, "processes": {n: [str(a) for a in c] for n, c in commands.items()},
-                     "pids": pids, "started_utc": _utc_now(), "git_commit": sw["git_commit"],
-                     "git_dirty": sw["git_dirty"]}
+                     "pids": pids, "warm_started": list(warm_started), "started_utc": _utc_now(),
+                     "git_commit": sw["git_commit"], "git_dirty": sw["git_dirty"]}
 
     def write(self) -> None:
         tmp = self.path.with_name(".run.json.tmp")
@@ -489,9 +498,11 @@ def _bag_written(out_dir: Path) -> bool:
 def run(desc: RunDescription, *, out_dir: Path | None = None, domain_id: int | domains.Lease | None = None,
         ws: Workspace | None = None, timeout_s: float | None = None, log=print, on_started=None,
         launch_command: str = "", pd_params_file: Path | None = None, echo: bool = True,
-        progress: bool | None = None, build: bool = True) -> RunOutcome:
+        progress: bool | None = None, build: bool = True, starter=None) -> RunOutcome:
     """Run ``desc`` over DDS to its end; returns the outcome.
 
+    ``starter``: a lane's warm server (:class:`rvd.system.warm_start.WarmStarter`, D88): the nodes are forked
+    from it, their imports done; run.json names them (``warm_started``).
     ``build`` False: the caller built ``ws`` (a campaign's lanes: every run on the nodes built at its
     start, never a colcon build racing another lane's nodes when a source changes mid-campaign).
 
@@ -562,7 +573,7 @@ def run(desc: RunDescription, *, out_dir: Path | None = None, domain_id: int | d
             cmd = command(ws, spec.package, spec.executable, pfile, args=spec.args, sim_time=spec.sim_time)
             commands[spec.name] = cmd
             logs[spec.name] = out_dir / "logs" / f"{spec.name}.log"
-            procs[spec.name], outputs[spec.name] = start_piped(spec.name, cmd, env, logs[spec.name], on_line)
+            procs[spec.name], outputs[spec.name] = start_piped(spec.name, cmd, env, logs[spec.name], on_line, starter)
             interrupt_point()
         if desc.controller == "external":
             log(f"[rvd] no controller started: the plant waits up to {desc.plant_values()['startup_timeout_s']:g} s "
@@ -570,7 +581,8 @@ def run(desc: RunDescription, *, out_dir: Path | None = None, domain_id: int | d
                 f"  ROS_DOMAIN_ID={lease.domain_id} ./scripts/ros2run rvd_example_pd pd_controller --ros-args "
                 f"--params-file {pd_params} -p use_sim_time:=true")
         pids = {n: p.pid for n, p in procs.items()}
-        record = RunRecord(out_dir, desc, lease.domain_id, pids, commands)
+        warm = [n for n, p in procs.items() if not isinstance(p, subprocess.Popen)]
+        record = RunRecord(out_dir, desc, lease.domain_id, pids, commands, warm)
         record.write()
         if on_started:
             on_started(procs)

@@ -31,6 +31,7 @@ from rclpy.qos_overriding_options import QoSOverridingOptions
 from rvd.params.nodes import CONTROLLER_PARAMETERS, guard_config
 from rvd.params.scenario import ConfigError
 from rvd.sim.controller_session import COUNTER_KEYS, STEP_KEYS, ControllerSession
+from rvd.wire.cdr import DiagnosticWriter
 from rvd.wire.names import ESTIMATE_TOPIC, STATUS_TOPIC, TARGET_TOPIC, WRENCH_TOPIC
 from std_srvs.srv import SetBool, Trigger
 
@@ -40,6 +41,8 @@ from .params import read_parameters
 from .rclpy_private import lifecycle_state
 from .runtime import callback_errors, guarded, log, run, taken
 from .status import set_stamp
+
+OK_LEVEL = DiagnosticStatus.OK[0]
 
 COUNTER_STATUS_PERIOD_S = (0.1, 1.0)  # counters status: at most every 0.1 s on change, every 1 s
 ANSWERING = ('active', 'activating')  # lifecycle states in which estimates are answered
@@ -72,7 +75,9 @@ class AdaptiveController(LifecycleNode):
         self._configure_error = ''
         self._t_counters = 0.0
         self._counters_mark = None
-        self._status, self._status_kv = self._status_message(STEP_KEYS)
+        # the step status goes out every step: CDR bytes (rvd.wire.cdr.DiagnosticWriter)
+        self._step_status = DiagnosticWriter(self.get_name(), 'pursuer', STEP_KEYS)
+        self._step_text = f'{self.s.ctrl.variant}, gains ({self.cfg.controller.gains})'
         self._counters, self._counters_kv = self._status_message(COUNTER_KEYS)
         self.graph = GraphGuard(self, p, lambda _i: self._publish_counters(force=True))
         self.create_service(SetBool, '~/enable', self._on_enable)
@@ -95,8 +100,7 @@ class AdaptiveController(LifecycleNode):
         kv = {k: KeyValue(key=k, value='') for k in keys}
         st = DiagnosticStatus(
             level=DiagnosticStatus.OK, name=self.get_name(), hardware_id='pursuer',
-            message=f'{self.s.ctrl.variant}, gains ({self.cfg.controller.gains})',
-            values=list(kv.values()))
+            message='counters', values=list(kv.values()))
         return DiagnosticArray(status=[st]), kv
 
     # --- lifecycle --------------------------------------------------------------------------
@@ -225,11 +229,9 @@ class AdaptiveController(LifecycleNode):
             self._pub_wrench.publish(a.wrench)
             if a.step_values is None or not self._publish_status:
                 continue  # a repeat: the same wrench again, no second status
-            st, kv = self._status, self._status_kv
-            set_stamp(st.header.stamp, a.stamp_ns)
-            for key, v in a.step_values.items():
-                kv[key].value = repr(v)
-            self._pub_status.publish(st)
+            values = [repr(a.step_values[k]) for k in STEP_KEYS]
+            self._pub_status.publish(
+                self._step_status.encode(a.stamp_ns, OK_LEVEL, self._step_text, values))
             self._publish_counters(force=self.s.is_final(a.stamp_ns))  # the final answer: totals
 
     # --- status ---------------------------------------------------------------------------

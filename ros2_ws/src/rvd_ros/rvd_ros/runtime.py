@@ -12,11 +12,15 @@ it, the exception is counted (``callback_errors``), logged at a limited rate wit
 traceback, and the node goes on. Decoders refuse hostile bytes themselves
 (``rvd.wire.cdr.WireError``); this is the second line.
 
-The executor is ``rclpy.experimental.EventsExecutor`` (the fastest here), spun
-with ``spin_once(timeout_sec=...)``: in rclpy 7.1.6 its blocking ``spin()``
-neither runs timers nor returns on SIGINT, whereas ``spin_once`` with a timeout
-does both (rclpy's signal handler shuts the context down, spin_once raises
-ExternalShutdownException).
+The executor is ``rclpy.experimental.EventsExecutor`` (the fastest here), spun in slices of
+``SPIN_SLICE_S`` with ``spin_until_future_complete(never, timeout_sec=...)``: in rclpy 7.1.6 its
+blocking ``spin()`` neither runs timers nor returns on SIGINT, whereas a spin with a timeout does
+both (rclpy's signal handler shuts the context down, the spin raises ExternalShutdownException).
+A slice runs every callback due within it in C++; ``spin_once`` returned to Python after each one
+and asked ``rclpy.ok()``, 10-16 % of each node's busy time in py-spy profiles of the loop
+(the 10 Hz lockstep: 103 times real time with ``spin_once``, 109 with slices, medians of 4
+interleaved runs each, one run: within the spread; docs/benchmarks.md). The primary's
+``exit_code`` is seen within a slice.
 """
 
 from __future__ import annotations
@@ -31,9 +35,13 @@ import traceback
 import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.experimental import EventsExecutor
+from rclpy.task import Future
 from rvd.base import exitcodes
 from rvd.base.refusals import Refusals
 from rvd.params.scenario import ConfigError
+
+#: Wall time [s] the executor runs callbacks before the loop looks at the primary's exit code
+SPIN_SLICE_S = 0.02
 
 
 def guarded(node, fn, what: str):
@@ -126,8 +134,11 @@ def run_nodes(makers, name: str, args=None, linger_s: float = 0.0) -> int:
             nodes.append(make_node())
             executor.add_node(nodes[-1])
         primary = nodes[0]
-        while primary.exit_code is None and rclpy.ok():
-            executor.spin_once(timeout_sec=0.25)
+        never = Future()
+        while primary.exit_code is None:
+            if not rclpy.ok():  # the signal handler shut the context down between two spins
+                raise ExternalShutdownException()
+            executor.spin_until_future_complete(never, timeout_sec=SPIN_SLICE_S)
         code = primary.exit_code if primary.exit_code is not None else 0
         end = time.monotonic() + linger_s
         while len(nodes) > 1 and rclpy.ok() and time.monotonic() < end:

@@ -1,0 +1,135 @@
+"""Warm starts (rvd.system.warm_start, D88): a script forked from the warm server behaves as the same
+script started from its executable: argv, environment, working directory, stdin, output, session, exit
+code (its own, a signal's), and the server stops with close(). No DDS here: tests/test_campaign_dds.py
+runs a campaign's nodes so started against the in-process rows."""
+from __future__ import annotations
+
+import os
+import select
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from rvd.system.warm_start import WarmStarter
+
+SCRIPT = f"""#!{sys.executable}
+import os, sys, time
+print("argv", sys.argv[1:], flush=True)
+print("env", os.environ.get("RVD_WARM_TEST"), flush=True)
+print("cwd", os.getcwd(), flush=True)
+print("stdin", repr(sys.stdin.read()), flush=True)
+print("sid", os.getsid(0) == os.getpid(), flush=True)
+print("path0", sys.path[0] == os.path.dirname(os.path.abspath(sys.argv[0])), flush=True)
+print("fds", sorted(int(f) for f in os.listdir("/proc/self/fd"))[:3], len(os.listdir("/proc/self/fd")), flush=True)
+if sys.argv[1] == "sleep":
+    print("sleeping", flush=True)
+    time.sleep(60)
+sys.exit(int(sys.argv[1]) if sys.argv[1].isdigit() else 0)
+"""
+
+
+@pytest.fixture(scope="module")
+def starter(tmp_path_factory):
+    s = WarmStarter(dict(os.environ), [])
+    yield s
+    script = tmp_path_factory.mktemp("after") / "node"
+    script.write_text(SCRIPT)
+    assert s.can_start([str(script)])
+    s.close()
+    assert s.proc.poll() is not None                  # the server is gone
+    assert not s.can_start([str(script)])             # the launcher then starts the node cold
+
+
+def _ended(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] == "Z"
+    except OSError:
+        return True
+
+
+def _lines(proc, until: str | None = None, timeout: float = 30.0) -> list[str]:
+    """The child's output lines, until EOF (or ``until``), within ``timeout`` (never a hung test)."""
+    fd, buf, out = proc.stdout.fileno(), b"", []
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if not select.select([fd], [], [], max(0.0, deadline - time.monotonic()))[0]:
+            continue
+        chunk = os.read(fd, 4096)
+        if not chunk:
+            break
+        buf += chunk
+        *done, buf = buf.split(b"\n")
+        out += [d.decode() for d in done]
+        if until is not None and until in out:
+            break
+    return out
+
+
+def test_a_forked_script_is_the_script(starter, tmp_path, monkeypatch):
+    script = tmp_path / "node"
+    script.write_text(SCRIPT)
+    script.chmod(0o755)
+    assert starter.can_start([str(script)])
+    monkeypatch.chdir(tmp_path)
+    proc = starter.start([str(script), "3", "--ros-args"], {**os.environ, "RVD_WARM_TEST": "lane 7"})
+    lines = _lines(proc)
+    assert proc.wait(timeout=30) == 3 and proc.poll() == 3
+    assert lines[:6] == ["argv ['3', '--ros-args']", "env lane 7", f"cwd {tmp_path}", "stdin ''", "sid True",
+                         "path0 True"], lines
+    assert lines[6].startswith("fds [0, 1, 2]"), lines
+    cold = subprocess.run([str(script), "3", "--ros-args"], capture_output=True, text=True,
+                          env={**os.environ, "RVD_WARM_TEST": "lane 7"}, stdin=subprocess.DEVNULL,
+                          start_new_session=True)
+    cold_lines = cold.stdout.splitlines()
+    assert cold.returncode == 3 and cold_lines[:6] == lines[:6]
+    assert lines[6] == cold_lines[6], (lines[6], cold_lines[6])     # the same descriptors: nothing of the server
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM, signal.SIGKILL])
+def test_signals_end_it_as_they_end_the_script(starter, tmp_path, sig):
+    script = tmp_path / "node"
+    script.write_text(SCRIPT)
+    script.chmod(0o755)
+    proc = starter.start([str(script), "sleep"], dict(os.environ))
+    assert _lines(proc, until="sleeping")[-1] == "sleeping"
+    assert proc.poll() is None
+    with pytest.raises(subprocess.TimeoutExpired):
+        proc.wait(timeout=0.2)
+    proc.send_signal(sig)
+    assert proc.wait(timeout=30) == -sig                      # as Popen says of the script started cold
+    with pytest.raises(ProcessLookupError):
+        os.kill(proc.pid, 0)                                  # reaped by the server
+
+
+def test_what_it_cannot_start(starter, tmp_path):
+    sh = tmp_path / "wrapper"
+    sh.write_text("#!/bin/sh\nexec true\n")
+    sh.chmod(0o755)
+    other = tmp_path / "other_python"
+    other.write_text("#!/usr/bin/python3.99\nprint(1)\n")
+    assert not starter.can_start([str(sh)])                   # a shell: started from its executable
+    assert not starter.can_start([str(other)])                # another interpreter
+    assert not starter.can_start([str(tmp_path / "missing")])
+
+
+def test_a_server_that_dies_takes_its_nodes_and_says_so(tmp_path):
+    """The server SIGKILLed under a running child: the child ends too (its parent-death signal), and the
+    launcher's handle sees it end (through its pidfd) instead of taking the lost connection for an exit."""
+    script = tmp_path / "node"
+    script.write_text(SCRIPT)
+    script.chmod(0o755)
+    s = WarmStarter(dict(os.environ), [])
+    try:
+        proc = s.start([str(script), "sleep"], dict(os.environ))
+        assert _lines(proc, until="sleeping")[-1] == "sleeping"
+        os.kill(s.proc.pid, signal.SIGKILL)
+        s.proc.wait(timeout=10)
+        assert proc.wait(timeout=30) == -signal.SIGTERM
+        assert _ended(proc.pid)        # gone, or a zombie of the init that inherited it: it runs no more
+        assert not s.can_start([str(script)]) and s.try_start([str(script), "0"], dict(os.environ)) is None
+    finally:
+        s.close()
