@@ -183,12 +183,18 @@ class Participant:
             self.executor.spin_once(timeout_sec=0.02)
 
     def close(self):
+        """Stop the spinning thread, then the executor, then the node (destroying a node an executor
+        still spins in another thread crashed a test process once: a segmentation fault in destroy_node)."""
         import rclpy
         self._stop.set()
         if self.thread is not None:
-            self.thread.join(timeout=5)
+            self.thread.join(timeout=60)
+            if self.thread.is_alive():        # stuck in a callback: leave the node to the process's end
+                rclpy.try_shutdown(context=self.ctx)
+                return
+        self.executor.shutdown(timeout_sec=5.0)
         self.node.destroy_node()
-        rclpy.shutdown(context=self.ctx)
+        rclpy.try_shutdown(context=self.ctx)
 
 
 class Listener(Participant):

@@ -157,8 +157,10 @@ def test_dds_campaign_equals_in_process_with_a_killed_controller_and_a_resume(wo
         pids = json.loads(record.read_text())["pids"]
         assert not [n for n, p in pids.items() if alive(p)], record
     assert 1 <= len(servers) <= 2 and not [p for p in servers if alive(p)]    # a warm server per lane, stopped
-    res = subprocess.run(cmd + ["--resume"], capture_output=True, text=True, timeout=300, env=env())
+    res = subprocess.run(cmd + ["--resume"], capture_output=True, text=True, timeout=300,
+                         env={**env(), "RVD_TEST_MARK": mark})
     assert res.returncode == 0, res.stderr
+    assert not warm_servers(mark)                                   # the resumed campaign's are gone too
     assert f"{RUNS - len(done)} of {RUNS} runs to do" in res.stderr
 
     a = pq.read_table(d / "runs.parquet").to_pydict()

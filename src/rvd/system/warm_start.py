@@ -241,7 +241,10 @@ class WarmProcess:
 
     def __init__(self, conn: socket.socket, pid: int, stdout):
         self._conn, self.pid, self.stdout = conn, pid, stdout
-        self._pidfd = os.pidfd_open(pid)
+        try:
+            self._pidfd: int | None = os.pidfd_open(pid)
+        except ProcessLookupError:           # it has ended already: its exit code is on its way
+            self._pidfd = None
         self.returncode: int | None = None
         self._buf = b""
         self._server_lost = False
@@ -251,7 +254,7 @@ class WarmProcess:
         if self.returncode is not None:
             return
         if self._server_lost:                # only the pidfd can tell: readable once the child has ended
-            if select.select([self._pidfd], [], [], timeout)[0]:
+            if self._pidfd is None or select.select([self._pidfd], [], [], timeout)[0]:
                 self._ended(-signal.SIGTERM)   # its code went with the server; SIGTERM is what that sends it
             return
         self._conn.settimeout(timeout)
@@ -279,7 +282,8 @@ class WarmProcess:
 
     def _ended(self, code: int) -> None:
         self.returncode = code
-        os.close(self._pidfd)
+        if self._pidfd is not None:
+            os.close(self._pidfd)
 
     def poll(self) -> int | None:
         self._read(0.0)
@@ -295,7 +299,7 @@ class WarmProcess:
         return self.returncode
 
     def send_signal(self, sig: int) -> None:
-        if self.poll() is None:
+        if self.poll() is None and self._pidfd is not None:
             try:
                 signal.pidfd_send_signal(self._pidfd, sig)
             except ProcessLookupError:
