@@ -61,3 +61,23 @@ def test_malformed_yaml_is_rejected(tmp_path):
     p.write_text("/**: [unclosed")
     with pytest.raises(ConfigError, match="not valid YAML"):
         load_scenario(p)
+
+
+def test_a_yaml_file_read_again_is_parsed_again_only_when_it_changed(tmp_path):
+    """rvd.base.yamlio.load keeps the last files it parsed: the same bytes give the same data (a copy the
+    caller may change), a rewritten file is read again, whatever its size."""
+    import os
+
+    from rvd.base import yamlio
+    f = tmp_path / "a.yaml"
+    f.write_text("a: {b: 1}\n")
+    first = yamlio.load(f)
+    first["a"]["b"] = 99                                  # the caller's copy
+    assert yamlio.load(f) == {"a": {"b": 1}}
+    f.write_text("a: {b: 2}\n")                           # the same size, another content
+    st = os.stat(f)
+    os.utime(f, ns=(st.st_atime_ns, st.st_mtime_ns + 1_000_000))
+    assert yamlio.load(f) == {"a": {"b": 2}}
+    f.write_text("a: [")                                  # broken now: refused, not the cached value
+    with pytest.raises(yamlio.YamlError):
+        yamlio.load(f)

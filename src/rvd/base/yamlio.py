@@ -9,6 +9,7 @@ the file, never a traceback.
 """
 from __future__ import annotations
 
+import copy
 import re
 from pathlib import Path
 from typing import Any
@@ -58,22 +59,26 @@ def _depth_ok(node, limit: int) -> bool:
 
 def loads(text: str, name: str = "<yaml>") -> Any:
     """Parse one YAML document; YamlError (naming ``name``) on anything but plain data."""
+    loader = _Loader(text)               # composed once, checked, then constructed from that tree
     try:
-        node = yaml.compose(text, Loader=_Loader)
+        node = loader.get_single_node()
+        if node is None:
+            return None
+        if not _depth_ok(node, MAX_DEPTH):
+            raise YamlError(f"{name}: nested too deeply (more than {MAX_DEPTH} levels)")
+        return loader.construct_document(node)
     except yaml.YAMLError as exc:
         raise YamlError(f"{name}: not valid YAML: {_one_line(exc)}") from None
     except RecursionError:
         raise YamlError(f"{name}: nested too deeply (more than {MAX_DEPTH} levels)") from None
-    if node is None:
-        return None
-    if not _depth_ok(node, MAX_DEPTH):
-        raise YamlError(f"{name}: nested too deeply (more than {MAX_DEPTH} levels)")
-    try:
-        return _Loader(text).get_single_data()
-    except yaml.YAMLError as exc:
-        raise YamlError(f"{name}: not valid YAML: {_one_line(exc)}") from None
-    except RecursionError:
-        raise YamlError(f"{name}: nested too deeply (more than {MAX_DEPTH} levels)") from None
+    finally:
+        loader.dispose()
+
+
+#: The last files parsed, by (path, device, inode, size, mtime): a file read again unchanged is not parsed
+#: again (demo.sh's parser reads a run's file four times: 0.18 s of a DDS campaign run's 3.4 s).
+_PARSED: dict = {}
+_PARSED_KEPT = 8
 
 
 def load(path: str | Path) -> Any:
@@ -82,7 +87,11 @@ def load(path: str | Path) -> Any:
     try:
         if p.is_dir():
             raise YamlError(f"{p}: is a directory, not a YAML file")
-        size = p.stat().st_size
+        st = p.stat()
+        size = st.st_size
+        key = (str(p.absolute()), st.st_dev, st.st_ino, size, st.st_mtime_ns)
+        if key in _PARSED:
+            return copy.deepcopy(_PARSED[key])
         if size > MAX_BYTES:
             raise YamlError(f"{p}: {size} bytes is too large for a configuration file (at most {MAX_BYTES})")
         raw = p.read_bytes()
@@ -98,7 +107,11 @@ def load(path: str | Path) -> Any:
         text = raw.decode("utf-8")
     except UnicodeDecodeError as exc:
         raise YamlError(f"{p}: not UTF-8 text (byte {exc.start})") from None
-    return loads(text, str(p))
+    data = loads(text, str(p))
+    _PARSED[key] = data
+    while len(_PARSED) > _PARSED_KEPT:
+        del _PARSED[next(iter(_PARSED))]
+    return copy.deepcopy(data)
 
 
 def _one_line(exc: Exception) -> str:
