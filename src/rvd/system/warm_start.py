@@ -323,7 +323,11 @@ class WarmStarter:
                           env=env, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                           start_new_session=True)
         self.started = 0
-        said = _read_until(self.proc.stdout, READY, timeout_s)
+        try:
+            said = _read_until(self.proc.stdout, READY, timeout_s)
+        except BaseException:                 # Ctrl-C while it starts: no server left behind
+            self.close()
+            raise
         if said[-1:] != [READY]:
             self.close()
             raise RuntimeError(f"the warm-start server did not start: {' / '.join(said)[-300:] or 'no answer'}")
