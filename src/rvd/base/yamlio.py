@@ -76,7 +76,8 @@ def loads(text: str, name: str = "<yaml>") -> Any:
 
 
 #: The last files parsed, by (path, device, inode, size, mtime): a file read again unchanged is not parsed
-#: again (demo.sh's parser reads a run's file four times: 0.18 s of a DDS campaign run's 3.4 s).
+#: again (demo.sh's parser reads a run's file four times; with one parse per document, a DDS campaign
+#: run's parsing went from 0.53 to 0.12 s: cProfile of a lane, 3 runs, docs/benchmarks.md).
 _PARSED: dict = {}
 _PARSED_KEPT = 8
 

@@ -322,7 +322,6 @@ class WarmStarter:
         self.proc = spawn([sys.executable, "-m", "rvd.system.warm_start", self.socket_path, *executables],
                           env=env, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                           start_new_session=True)
-        self.started = 0
         try:
             said = _read_until(self.proc.stdout, READY, timeout_s)
         except BaseException:                 # Ctrl-C while it starts: no server left behind
@@ -383,7 +382,6 @@ class WarmStarter:
         finally:
             os.close(w)
             os.close(null)
-        self.started += 1
         proc.args = tuple(cmd)
         proc._buf = rest
         return proc

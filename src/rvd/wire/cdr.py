@@ -3,7 +3,9 @@
 ROS-free. The nodes publish pre-serialized bytes and take raw bytes (``raw=True``): rclpy's
 per-message Python conversion costs more than the rest of a loop step (docs/benchmarks.md,
 "codec"), and decoding here, without ROS, lets every decoder be fuzzed in process. The bytes
-are exactly what ``rclpy.serialization.serialize_message`` gives (tests check both ways).
+are exactly what ``rclpy.serialization.serialize_message`` gives (tests check both ways), except
+the padding of a DiagnosticArray, which rclpy leaves uninitialised and :class:`DiagnosticWriter` zeroes
+(rclpy reads both as the same message; tests/test_codec.py).
 
 Layout: a 4-byte encapsulation header (``00 01 00 00`` CDR little endian, ``00 00 00 00`` big
 endian), then the body, every primitive aligned to its size counted from the body start; a

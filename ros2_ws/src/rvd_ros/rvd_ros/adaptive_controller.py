@@ -95,8 +95,8 @@ class AdaptiveController(LifecycleNode):
             )
 
     def _status_message(self, keys):
-        """A pre-built DiagnosticArray and its KeyValues by key; the strings are rewritten for
-        every status."""
+        """A pre-built DiagnosticArray and its KeyValues by key, for the counters status (its
+        strings are rewritten for every one; the step status is CDR bytes, DiagnosticWriter)."""
         kv = {k: KeyValue(key=k, value='') for k in keys}
         st = DiagnosticStatus(
             level=DiagnosticStatus.OK, name=self.get_name(), hardware_id='pursuer',
