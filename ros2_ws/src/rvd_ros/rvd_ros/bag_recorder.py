@@ -274,9 +274,9 @@ class BagRecorder(Node):
             meta = self.writer.close()
         except OSError as exc:
             self.state = 'closed'
-            log(self, f'the bag could not be finalized: {exc.strerror or exc}; it holds '
-                      f'{self.written} messages up to its last complete chunk (finalize it with: '
-                      f'rvd-bag repair {self.bag_dir})')
+            log(self, f'RECORDING STOPPED at its end: the bag could not be finalized: '
+                      f'{exc.strerror or exc}; it holds {self.written} messages up to its last '
+                      f'complete chunk (finalize it with: rvd-bag repair {self.bag_dir})', 'error')
             self._io.destroy_node()
             return
         self.state = 'closed'

@@ -82,14 +82,16 @@ def callback_errors(node) -> int:
     return errors.total if errors is not None else 0
 
 
-def log(node, text: str) -> None:
-    """Info log that still prints once the context is shut down (after SIGINT); a full log disk
-    is not an error."""
+def log(node, text: str, level: str = 'info') -> None:
+    """A log line (``level``: info, warning, error) that still prints once the context is shut
+    down (after SIGINT; a warning or an error then keeps its mark, which the launcher echoes);
+    a full log disk is not an error."""
     if rclpy.ok():
-        node.get_logger().info(text)
+        getattr(node.get_logger(), level)(text)
     else:
+        mark = {'warning': '[WARN] ', 'error': '[ERROR] '}.get(level, '')
         try:
-            print(f'[{node.get_name()}] {text}', file=sys.stderr, flush=True)
+            print(f'{mark}[{node.get_name()}] {text}', file=sys.stderr, flush=True)
         except OSError:
             pass
 
