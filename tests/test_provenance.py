@@ -106,3 +106,30 @@ def test_an_endpoint_the_graph_cannot_name_yet_tells_no_steps_commander():
     assert list(by[:2]) == [UNKNOWN_NODE, UNKNOWN_NODE] and list(src[:2]) == [UNKNOWN, UNKNOWN]
     assert [p.names[j] for j in by[2:]] == ["/pd_controller"] * 2
     assert p.handovers(by) == [] and p.names == ["/pd_controller"]
+
+
+def test_late_start_up_events_of_a_node_heard_active_are_kept_and_alter_nothing():
+    """A run seen in a campaign: the controller's start-up events (published before the loop) reached the
+    plant by retransmission at step 17, after 17 step statuses of its own; they are late, no change (D89).
+    Leaving active, and every event after it, is a change; so is a start-up path of a node never heard active."""
+    p = Provenance(40, T_NS)
+    for k in range(17):
+        p.step_status(k * T_NS, "adaptive_controller")
+    for a, b in (("unconfigured", "configuring"), ("configuring", "inactive"), ("inactive", "activating"),
+                 ("activating", "active")):
+        p.transition("adaptive_controller", a, b, 17, 1.7, True)
+    p.transition("other_controller", "inactive", "activating", 18, 1.8, True)     # never heard active
+    by, _ = p.commanders(40, np.zeros(40, bool))
+    assert p.altered(by) == ["/other_controller: inactive -> activating (step 18)"]
+    events = json.loads(p.results(40, np.zeros(40, bool))["lifecycle_json"])
+    assert [e.get("late", False) for e in events] == [True] * 4 + [False]
+    for a, b, k in (("active", "deactivating", 20), ("deactivating", "inactive", 20), ("inactive", "activating", 30),
+                    ("activating", "active", 30)):
+        p.transition("adaptive_controller", a, b, k, k / 10, True)
+    assert p.altered(by)[1:] == ["/adaptive_controller: active -> deactivating (step 20)",
+                                 "/adaptive_controller: deactivating -> inactive (step 20)",
+                                 "/adaptive_controller: inactive -> activating (step 30)",
+                                 "/adaptive_controller: activating -> active (step 30)"]
+    p.counters("adaptive_controller", {"lifecycle_state": "active"}, 31, 3.1, True)   # active again, said so
+    p.transition("adaptive_controller", "inactive", "activating", 32, 3.2, True)      # a late echo: no change
+    assert len(p.altered(by)) == 5

@@ -17,7 +17,8 @@ import pytest
 from rvd.system.warm_start import WarmStarter
 
 SCRIPT = f"""#!{sys.executable}
-import os, sys, time
+import atexit, os, sys, threading, time
+atexit.register(lambda: print("atexit", flush=True))
 print("argv", sys.argv[1:], flush=True)
 print("env", os.environ.get("RVD_WARM_TEST"), flush=True)
 print("cwd", os.getcwd(), flush=True)
@@ -28,6 +29,16 @@ print("fds", sorted(int(f) for f in os.listdir("/proc/self/fd"))[:3], len(os.lis
 if sys.argv[1] == "sleep":
     print("sleeping", flush=True)
     time.sleep(60)
+if sys.argv[1] == "thread":
+    threading.Thread(target=lambda: (time.sleep(0.3), print("thread done", flush=True))).start()
+if sys.argv[1] == "raise":
+    raise ValueError("boom")
+if sys.argv[1] == "interrupt":
+    raise KeyboardInterrupt
+if sys.argv[1] == "message":
+    sys.exit("a message")
+if sys.argv[1] == "unflushed":
+    sys.stdout.write("no newline, no flush: ")
 sys.exit(int(sys.argv[1]) if sys.argv[1].isdigit() else 0)
 """
 
@@ -75,8 +86,12 @@ def test_a_forked_script_is_the_script(starter, tmp_path, monkeypatch):
     script.chmod(0o755)
     assert starter.can_start([str(script)])
     monkeypatch.chdir(tmp_path)
+    other = starter.start([str(script), "sleep"], dict(os.environ))     # another child runs meanwhile
+    assert _lines(other, until="sleeping")[-1] == "sleeping"
     proc = starter.start([str(script), "3", "--ros-args"], {**os.environ, "RVD_WARM_TEST": "lane 7"})
     lines = _lines(proc)
+    other.send_signal(signal.SIGKILL)
+    assert other.wait(timeout=30) == -signal.SIGKILL
     assert proc.wait(timeout=30) == 3 and proc.poll() == 3
     assert lines[:6] == ["argv ['3', '--ros-args']", "env lane 7", f"cwd {tmp_path}", "stdin ''", "sid True",
                          "path0 True"], lines
@@ -87,6 +102,27 @@ def test_a_forked_script_is_the_script(starter, tmp_path, monkeypatch):
     cold_lines = cold.stdout.splitlines()
     assert cold.returncode == 3 and cold_lines[:6] == lines[:6]
     assert lines[6] == cold_lines[6], (lines[6], cold_lines[6])     # the same descriptors: nothing of the server
+
+
+@pytest.mark.parametrize("mode", ["raise", "interrupt", "message", "thread", "unflushed", "0"])
+def test_it_ends_as_the_interpreter_ends_the_script(starter, tmp_path, mode):
+    """An uncaught exception (its traceback, 1), an uncaught KeyboardInterrupt (its traceback, then SIGINT),
+    sys.exit with a message (printed, 1), a thread still running (joined), output never flushed (written),
+    the atexit functions (run): as the script started from its executable, though the forked child skips
+    the teardown of its modules."""
+    script = tmp_path / "node"
+    script.write_text(SCRIPT)
+    script.chmod(0o755)
+    proc = starter.start([str(script), mode], dict(os.environ))
+    warm = _lines(proc)
+    code = proc.wait(timeout=30)
+    cold = subprocess.run([str(script), mode], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                          env=dict(os.environ), stdin=subprocess.DEVNULL, start_new_session=True)
+    cold_lines = cold.stdout.splitlines()
+    assert code == cold.returncode, (warm, cold_lines)
+    unindented = [w for w in warm if not w.startswith(" ")]      # a traceback's frames differ: runpy's are in it
+    assert unindented == [c for c in cold_lines if not c.startswith(" ")], (warm, cold_lines)
+    assert warm[-1].endswith("atexit") and (mode != "thread" or "thread done" in warm)
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM, signal.SIGKILL])
@@ -133,3 +169,46 @@ def test_a_server_that_dies_takes_its_nodes_and_says_so(tmp_path):
         assert not s.can_start([str(script)]) and s.try_start([str(script), "0"], dict(os.environ)) is None
     finally:
         s.close()
+
+
+def _segments(pid: int) -> set[str]:
+    """The Fast DDS shared-memory segments (not its port files) process ``pid`` maps: its participant's own
+    and those of the peers it writes to."""
+    maps = Path(f"/proc/{pid}/maps").read_text()
+    return {line.split()[-1] for line in maps.splitlines()
+            if "/dev/shm/fastrtps_" in line and "port" not in line.rsplit("/", 1)[-1]}
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize("package,node", [("rvd_ros", "adaptive_controller"), ("rvd_example_pd", "pd_controller")])
+def test_a_forked_node_takes_its_participant_with_it(workspace, tmp_path, package, node):
+    """A node forked warm (adaptive_controller, a lifecycle node; the PD example, a plain one), then stopped with
+    SIGINT: exit 0, and its DDS participant is gone with it, its shared-memory segment removed. The forked child
+    skips its modules' teardown (ChildStart.run), and rclpy keeps a lifecycle node's context, so the participant,
+    until the garbage collector takes the state machine: without rvd_ros.runtime's release, the segment stayed in
+    /dev/shm after every run."""
+    from ros_harness import write_params
+
+    from rvd.params.scenario import ScenarioConfig
+    from rvd.system import domain
+    from rvd.system.launcher import command
+
+    lease = domain.lease()
+    env = workspace.environment(lease.domain_id)
+    s = WarmStarter(env, [node])
+    try:
+        params = (write_params(tmp_path / "ctl.yaml", ScenarioConfig()) if package == "rvd_ros"
+                  else workspace.share(package, "config", "pd.yaml"))
+        proc = s.start(command(workspace, package, node, params, sim_time=True), env)
+        own, deadline = set(), time.monotonic() + 60
+        while not own and proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.1)
+            own = _segments(proc.pid)
+        assert own, f"no shared-memory segment mapped: the test would tell nothing; {_lines(proc, timeout=1)}"
+        time.sleep(1.0)                                # its start-up done: it spins
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=30) == 0, _lines(proc, timeout=1)
+        assert [f for f in own if os.path.exists(f)] == []
+    finally:
+        s.close()
+        lease.release()

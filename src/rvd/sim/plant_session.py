@@ -127,7 +127,7 @@ RESULTS_KEYS = KeyTable("plant_results.npz", keys(
     ("controllers_json", "every node that commanded steps: its steps, share, first and last step"),
     ("handovers_json", "each change of commander: step, time, from, to"),
     ("state_calls_json", "state-changing calls the controllers and the estimator reported while the loop ran"),
-    ("lifecycle_json", "the controllers' lifecycle transitions heard while the loop ran"),
+    ("lifecycle_json", "the controllers' lifecycle transitions heard while the loop ran (`late`: start-up, D89)"),
     ("peers_by_node_json", "every counter each controller and the estimator last reported, by node"),
     ("altered_json", "why the run is no plain success (exit 6): hand-overs, calls, transitions; [] if none"),
     ("other_source_statuses", "a second node's step status for a stamp another had answered"),

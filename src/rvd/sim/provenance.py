@@ -17,6 +17,13 @@ state-changing call the controllers and the estimator report (their ``state_call
 hears while the loop runs is recorded with its step, and so is a new process of a peer's name (its
 ``instance``, ``host:pid``: a restart). A run with any of these is *altered*: it
 never ends with a plain success (exit code 6, rvd.base.exitcodes.ALTERED).
+
+A transition event carries no time of its own (rcl leaves its ``timestamp`` at 0), and a reliable
+event published before the plant's reader matched can reach it by retransmission after the loop
+has started. So an event of the start-up path (:data:`START_UP`, one step along it) from a node
+already heard to be active (a step status of its own, or counters saying ``active``) that has not
+left ``active`` since is *late*: kept in ``lifecycle_json`` with ``"late": true``, no change of the
+run. Leaving ``active`` is always a change, and so is every event after it (D89).
 """
 from __future__ import annotations
 
@@ -25,6 +32,8 @@ import json
 import numpy as np
 
 UNKNOWN, FROM_STATUS, FROM_GRAPH = 0, 1, 2
+#: a lifecycle node's path from its creation to ``active`` (rcl publishes one event per step of it)
+START_UP = ("unconfigured", "configuring", "inactive", "activating", "active")
 NOBODY, UNKNOWN_NODE = -2, -1       # commanded_by of a step no wrench decided / of an unknown source
 
 
@@ -46,6 +55,7 @@ class Provenance:
         self._calls_seen: dict[str, int] = {}
         self.calls: list[dict] = []            # state-changing calls reported while the loop ran
         self.lifecycle: list[dict] = []        # transition events heard while the loop ran
+        self._heard_active: set[str] = set()   # nodes heard active, and not heard leaving it since
         self.other_source_statuses = 0         # a second node's step status for a stamp
         self.disputed_from = -1                # the first step two sources answered (-1: none)
 
@@ -63,6 +73,7 @@ class Provenance:
         if rem or not 0 <= i <= self.K or not name:
             return
         j = self.index(name)
+        self._heard_active.add(self.names[j])          # a lifecycle controller answers only when active
         if self.by_status[i] < 0:
             self.by_status[i] = j
         elif self.by_status[i] != j:
@@ -92,6 +103,8 @@ class Provenance:
         name = fqn(name)
         before = self.peers.get(name)
         self.peers[name] = dict(values)
+        if values.get("lifecycle_state") == "active":
+            self._heard_active.add(name)
         try:
             n = int(values.get("state_calls", 0))
         except ValueError:
@@ -108,9 +121,15 @@ class Provenance:
                                "step": int(k), "t_s": float(t_s)})
 
     def transition(self, node: str, start: str, goal: str, k: int, t_s: float, running: bool) -> None:
-        """A lifecycle transition event of ``node`` (heard on its ``~/transition_event``)."""
+        """A lifecycle transition event of ``node`` (heard on its ``~/transition_event``); a late one of its
+        start-up path is no change (module docstring)."""
+        name = fqn(node)
+        late = name in self._heard_active and _along_start_up(start, goal)
+        if start == "active":
+            self._heard_active.discard(name)
         if running:
-            self.lifecycle.append({"node": fqn(node), "from": start, "to": goal, "step": int(k), "t_s": float(t_s)})
+            event = {"node": name, "from": start, "to": goal, "step": int(k), "t_s": float(t_s)}
+            self.lifecycle.append({**event, "late": True} if late else event)
 
     # --- the record -----------------------------------------------------------------------------
     def commanders(self, n: int, applied) -> tuple[np.ndarray, np.ndarray]:
@@ -162,7 +181,8 @@ class Provenance:
         why = [f"hand-over at step {h['step']} (t = {h['t_s']:g} s): {h['from']} -> {h['to']}"
                for h in self.handovers(by)]
         why += [f"{c['node']}: {c['last'] or 'a state-changing call'} (step {c['step']})" for c in self.calls]
-        why += [f"{e['node']}: {e['from']} -> {e['to']} (step {e['step']})" for e in self.lifecycle]
+        why += [f"{e['node']}: {e['from']} -> {e['to']} (step {e['step']})" for e in self.lifecycle
+                if not e.get("late")]
         return why
 
     def results(self, n: int, applied) -> dict:
@@ -172,3 +192,8 @@ class Provenance:
                 "lifecycle_json": json.dumps(self.lifecycle), "peers_by_node_json": json.dumps(self.peers),
                 "altered_json": json.dumps(self.altered(by)), "other_source_statuses": self.other_source_statuses,
                 "disputed_from_step": self.disputed_from}
+
+
+def _along_start_up(start: str, goal: str) -> bool:
+    """One step along :data:`START_UP` (``inactive -> activating``, ...)."""
+    return start in START_UP[:-1] and goal == START_UP[START_UP.index(start) + 1]

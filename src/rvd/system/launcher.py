@@ -383,7 +383,7 @@ RUN_JSON_KEYS = KeyTable("run.json", keys(
     ("pids", "their process ids"),
     ("warm_started", "the processes forked from the lane's warm server, their imports done (D88); [] when "
                      "every one was started from its executable"),
-    ("started_utc", "when the processes were started (UTC, ISO 8601)"),
+    ("started_utc", "when the processes were started (UTC, ISO 8601, to the millisecond)"),
     ("git_commit", "the rvd commit (`unknown` outside a git checkout)"),
     ("git_dirty", "`true` when tracked files differ from that commit"),
     ("ended_utc", "when the run ended (written at the end)"),
@@ -425,7 +425,7 @@ class RunRecord:
 
 def _utc_now() -> str:
     from datetime import datetime, timezone
-    return datetime.now(timezone.utc).isoformat(timespec="seconds")
+    return datetime.now(timezone.utc).isoformat(timespec="milliseconds")
 
 
 @dataclass
@@ -602,7 +602,10 @@ def run(desc: RunDescription, *, out_dir: Path | None = None, domain_id: int | d
             if timeout_s is not None and time.monotonic() - t0 > timeout_s:
                 failure = RunError(f"run did not finish within {timeout_s} s")
                 break
-            time.sleep(0.05)
+            try:
+                plant.wait(timeout=0.05)               # returns as the plant ends
+            except subprocess.TimeoutExpired:
+                pass
         else:
             code = plant.returncode
             if code not in (exitcodes.OK, exitcodes.DIVERGED, exitcodes.INTRUDED, exitcodes.NO_CONTROLLER,

@@ -8,7 +8,8 @@ per run. The warm server, one per lane, started once, imports the modules of the
 request. The child takes the request's argument vector, environment, working directory and standard
 streams, leads a session of its own (as ``start_new_session``), and runs the executable's script as
 ``python SCRIPT ARGS`` would, its imports already done, and ends as the interpreter does (its exit
-code, its finalisation). DDS is never started in the server: ``rclpy.init`` runs in the child, with
+code, its threads joined, its atexit functions, its streams flushed) but without the teardown of its
+modules (:meth:`ChildStart.run`). DDS is never started in the server: ``rclpy.init`` runs in the child, with
 the child's ROS_DOMAIN_ID. A fork of a threaded process can deadlock: the server forks only with the
 LTTng-UST listener threads rcl's tracing library starts (see :func:`_threads_allowed`) and refuses to
 start with any more. What a child takes from the server rather than from its request: what the
@@ -28,6 +29,7 @@ the environment of the first process that uses it.
 """
 from __future__ import annotations
 
+import gc
 import importlib
 import importlib.metadata
 import json
@@ -95,14 +97,57 @@ class ChildStart:
         self.argv = argv
 
     def run(self) -> None:
-        """The script as __main__, then the interpreter's own handling of its end: SystemExit's code, an
-        uncaught KeyboardInterrupt (a traceback, then SIGINT), another exception (a traceback, exit 1),
-        and the interpreter's finalisation (threads, atexit, the middleware's destructors)."""
+        """The script as __main__, then its end as the interpreter ends it: SystemExit's code (None 0, a
+        number, anything else printed and 1), an uncaught KeyboardInterrupt (a traceback, then SIGINT), another
+        exception (a traceback, exit 1); the threads joined, the atexit functions, the streams flushed. The
+        modules are not torn down (``os._exit``): in a forked child that teardown writes to every page it
+        shares with the server, 0.4-0.6 s per node, and frees nothing the kernel does not free at exit. What a
+        node must release it releases itself (rvd_ros.runtime destroys its DDS participant)."""
         import runpy
+        import traceback
 
         sys.argv = self.argv
         sys.path[0] = os.path.dirname(os.path.abspath(self.argv[0]))     # as ``python SCRIPT`` sets it
-        runpy.run_path(self.argv[0], run_name="__main__")
+        code, interrupted = 0, False
+        try:
+            runpy.run_path(self.argv[0], run_name="__main__")
+        except SystemExit as exc:
+            code = _exit_status(exc.code)
+        except KeyboardInterrupt:
+            traceback.print_exc()
+            interrupted = True
+        except BaseException:  # noqa: BLE001 - as the interpreter: the traceback, exit 1
+            sys.excepthook(*sys.exc_info())
+            code = 1
+        _end(code, interrupted)
+
+
+def _exit_status(code) -> int:
+    if code is None:
+        return 0
+    if isinstance(code, int):
+        return code & 0xFF
+    print(code, file=sys.stderr)
+    return 1
+
+
+def _end(code: int, interrupted: bool):
+    """The interpreter's end of a process without its modules' teardown (see :meth:`ChildStart.run`)."""
+    import atexit
+
+    for t in threading.enumerate():
+        if t is not threading.current_thread() and not t.daemon:
+            t.join()
+    atexit._run_exitfuncs()                   # the interpreter's own call (no public name)
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):
+            pass
+    if interrupted:                           # as the interpreter reports an uncaught KeyboardInterrupt
+        signal.signal(signal.SIGINT, signal.SIG_DFL)
+        os.kill(os.getpid(), signal.SIGINT)
+    os._exit(code)
 
 
 def serve(sock_path: str, executables: list[str]):
@@ -113,6 +158,7 @@ def serve(sock_path: str, executables: list[str]):
         if module is not None:
             importlib.import_module(module)
     warm_kernels()
+    gc.freeze()        # the children never collect what they share with the server (no copy-on-write by gc)
     if _threads() > _threads_allowed():
         print(f"rvd-warm-start: {_threads()} threads after the imports ({_threads_allowed()} expected): "
               "cannot fork safely", flush=True)
@@ -128,6 +174,10 @@ def serve(sock_path: str, executables: list[str]):
     _quiet()                                   # nobody reads the lane's pipe from now on
     while True:
         for key, _ in sel.select(timeout=0.02):
+            if isinstance(key.data, int):                     # a child's pidfd: it has ended, reaped below
+                sel.unregister(key.fd)
+                os.close(key.fd)
+                continue
             if key.data == "control":
                 if not sys.stdin.buffer.read1(4096):        # EOF: the lane closed its end, or died
                     for conn in children.values():
@@ -143,6 +193,10 @@ def serve(sock_path: str, executables: list[str]):
                 return started                   # the forked child: out of the loop, to run its script
             if started is not None:
                 children[started] = conn
+                try:                                          # its end wakes the loop at once
+                    sel.register(os.pidfd_open(started), selectors.EVENT_READ, started)
+                except OSError:                               # ended already, or no descriptor: the timeout
+                    pass
         while children:
             try:
                 pid, status = os.waitpid(-1, os.WNOHANG)
@@ -203,6 +257,9 @@ def _fork_child(conn: socket.socket, listener, children, sel):
             os.kill(pid, signal.SIGKILL)
         return pid
     server = os.getppid()
+    for key in list(sel.get_map().values()):
+        if isinstance(key.data, int):           # the other children's pidfds: nothing of the server stays open
+            os.close(key.fd)
     sel.close()
     listener.close()
     conn.close()

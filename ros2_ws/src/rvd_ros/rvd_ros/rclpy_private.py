@@ -1,4 +1,4 @@
-"""The three things this package needs that rclpy 7.1.6 offers no public API for, in one place.
+"""The four things this package needs that rclpy 7.1.6 offers no public API for, in one place.
 
 * :func:`parameter_overrides`: the parameters given to a node (its parameter files and ``-p``)
   before it declares them. Reading them first is what lets a node report an unknown name
@@ -9,6 +9,10 @@
 * :func:`lifecycle_state`: the label of a lifecycle node's current state (``active``,
   ``inactive``, ``activating``, ...), which the node answers ``~/get_state`` with:
   ``LifecycleNode._state_machine.current_state``.
+* :func:`release_lifecycle`: destroy a lifecycle node's state machine with the node.
+  ``LifecycleNode.destroy_node`` leaves ``_state_machine`` (its transition-event publisher
+  and services) holding the node, and so the context and its DDS participant, until the
+  garbage collector takes it.
 
 ``tests/test_codec.py::test_private_rclpy_adapter`` exercises them on a real node and
 fails loudly when a new rclpy changes them.
@@ -53,3 +57,10 @@ def lifecycle_state(node) -> str:
             "rclpy changed: LifecycleNode._state_machine.current_state is gone "
             "(see rvd_ros.rclpy_private)"
         ) from exc
+
+
+def release_lifecycle(node) -> None:
+    """Destroy a destroyed lifecycle node's state machine (nothing for another node)."""
+    machine = getattr(node, "_state_machine", None)
+    if machine is not None:
+        machine.destroy_when_not_in_use()

@@ -40,6 +40,8 @@ from rvd.base import exitcodes
 from rvd.base.refusals import Refusals
 from rvd.params.scenario import ConfigError
 
+from rvd_ros.rclpy_private import release_lifecycle
+
 #: Wall time [s] the executor runs callbacks before the loop looks at the primary's exit code
 SPIN_SLICE_S = 0.02
 
@@ -169,7 +171,12 @@ def run_nodes(makers, name: str, args=None, linger_s: float = 0.0) -> int:
             executor.shutdown(timeout_sec=1.0)  # before the nodes go (rclpy's order)
         for node in nodes:
             node.destroy_node()
+            release_lifecycle(node)
         rclpy.try_shutdown()
+        # the DDS participant goes now, not when the interpreter collects the context: peers see it
+        # leave at once, and a process that ends without tearing its modules down (a warm start,
+        # rvd.system.warm_start) leaves no shared-memory segment behind
+        rclpy.utilities.get_default_context().destroy()
         _flush_quietly()
         done.set()
         if errors:
