@@ -84,6 +84,28 @@ def test_coverage_is_the_largest_activation_at_the_networks_input(variant):
     assert network_coverage(cfg.with_overrides(controller={"variant": "nominal"}), run.t, run.x) is None
 
 
+@pytest.mark.parametrize("variant", ["full", "anywhere"])
+def test_coverage_is_the_largest_activation_bit_for_bit(variant):
+    """basis_peak takes one exponential of the smallest exponent: the number max_i phi_i(y) is, to the bit;
+    NaN for a state that is not finite."""
+    from rvd.control.backstepping import BacksteppingController, network_input
+    from rvd.control.rbfnn import rbf_phi
+    from rvd.dynamics.orbit import target_array_into, target_params
+
+    cfg = ScenarioConfig().with_overrides(controller={"variant": variant}, timing={"duration_s": 30.0})
+    run = run_compiled(cfg)
+    x = run.x.copy()
+    x[7, 3] = np.nan
+    c = network_coverage(cfg, run.t, x)
+    p = BacksteppingController(cfg).params
+    tp, tgt, y = target_params(KeplerOrbit.from_config(cfg.orbit)), np.empty(6), np.empty(p.centres.shape[1])
+    for k in range(len(run.t)):
+        target_array_into(run.t[k], tp, tgt)
+        network_input(p, x[k], tgt, y)
+        peak = rbf_phi(y, p.centres, p.inv_eta2).max()
+        assert (np.isnan(c[k]) and np.isnan(peak)) if k == 7 else c[k] == peak, (k, c[k], peak)
+
+
 def _orbit(variant):
     cfg = ScenarioConfig().with_overrides(controller={"variant": variant}, timing={"duration_s": ORBIT_S})
     run = run_compiled(cfg)

@@ -192,14 +192,6 @@ def network_input(p, x, tgt, y):
 
 
 @njit(cache=True)
-def basis_peak(p, x, tgt, y, phi):
-    """max_i phi_i(y) of the network at input y = :func:`network_input` (x, tgt): its coverage (docs/plant.md)."""
-    network_input(p, x, tgt, y)
-    rbf_phi_into(y, p.centres, p.inv_eta2, phi)
-    return phi.max() if phi.shape[0] > 0 else 0.0
-
-
-@njit(cache=True)
 def nominal_20(p, x, tgt, z2, u):
     """The backstepping part of (20), u = -C^T z1 - K2 z2 - D^ x2 - N^1, and z2 of (11), into u, z2 (6,).
 

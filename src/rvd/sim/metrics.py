@@ -10,7 +10,7 @@ import math
 import numpy as np
 from numba import njit
 
-from rvd.control.backstepping import basis_peak
+from rvd.control.backstepping import network_input
 from rvd.dynamics.orbit import KeplerOrbit, target_array_into, target_params
 
 METRIC_KEYS = ("final_position_error_m", "final_velocity_error_mps", "final_attitude_error_mrp",
@@ -95,12 +95,38 @@ def first_exit(t: np.ndarray, held: np.ndarray, dwell_s: float = EXIT_DWELL_S):
 
 @njit(cache=True)
 def _coverage(p, tp, t, x, out):
-    tgt = np.empty(6)
-    y = np.empty(p.centres.shape[1])
-    phi = np.empty(p.centres.shape[0])
-    for k in range(t.shape[0]):
+    """out[k] = max_i phi_i(y_k) = exp(-min_i |y_k - c_i|^2 / eta_i^2) (exp is monotone: one exponential per
+    sample), NaN where y_k is not finite. The samples are the innermost loop, so the distances vectorize;
+    each |y_k - c_i|^2 is summed over j in rbf_phi_into's order, so the number is max(rbf_phi) to the bit
+    (tests/test_anywhere.py). Per 200 s run: 2.8-5.2 ms against 8.9-14.6 ms for the per-sample max of the
+    exponentials (medians of 30 calls in 3 interleaved pairs of processes)."""
+    n, (l, m) = t.shape[0], p.centres.shape
+    ys = np.empty((m, n))
+    finite = np.ones(n, dtype=np.bool_)
+    tgt, y = np.empty(6), np.empty(m)
+    for k in range(n):
         target_array_into(t[k], tp, tgt)
-        out[k] = basis_peak(p, x[k], tgt, y, phi)
+        network_input(p, x[k], tgt, y)
+        for j in range(m):
+            ys[j, k] = y[j]
+            if not np.isfinite(y[j]):
+                finite[k] = False
+    q_min = np.full(n, np.inf)
+    s = np.empty(n)
+    for i in range(l):
+        s[:] = 0.0
+        for j in range(m):
+            c = p.centres[i, j]
+            for k in range(n):
+                d = ys[j, k] - c
+                s[k] += d * d
+        inv = p.inv_eta2[i]
+        for k in range(n):
+            q = s[k] * inv
+            if q < q_min[k]:
+                q_min[k] = q
+    for k in range(n):
+        out[k] = (np.exp(-q_min[k]) if l > 0 else 0.0) if finite[k] else np.nan
 
 
 def network_coverage(cfg, t, x, controller=None) -> np.ndarray | None:
