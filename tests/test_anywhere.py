@@ -86,8 +86,8 @@ def test_coverage_is_the_largest_activation_at_the_networks_input(variant):
 
 @pytest.mark.parametrize("variant", ["full", "anywhere"])
 def test_coverage_is_the_largest_activation_bit_for_bit(variant):
-    """basis_peak takes one exponential of the smallest exponent: the number max_i phi_i(y) is, to the bit;
-    NaN for a state that is not finite."""
+    """rvd.sim.metrics._coverage takes one exponential of the smallest exponent: for a finite state the number
+    max_i phi_i(y) is, to the bit; NaN for a state that is not finite (NaN or infinite), as max(rbf_phi) gives."""
     from rvd.control.backstepping import BacksteppingController, network_input
     from rvd.control.rbfnn import rbf_phi
     from rvd.dynamics.orbit import target_array_into, target_params
@@ -96,6 +96,7 @@ def test_coverage_is_the_largest_activation_bit_for_bit(variant):
     run = run_compiled(cfg)
     x = run.x.copy()
     x[7, 3] = np.nan
+    x[9, 0] = np.inf
     c = network_coverage(cfg, run.t, x)
     p = BacksteppingController(cfg).params
     tp, tgt, y = target_params(KeplerOrbit.from_config(cfg.orbit)), np.empty(6), np.empty(p.centres.shape[1])
@@ -103,7 +104,7 @@ def test_coverage_is_the_largest_activation_bit_for_bit(variant):
         target_array_into(run.t[k], tp, tgt)
         network_input(p, x[k], tgt, y)
         peak = rbf_phi(y, p.centres, p.inv_eta2).max()
-        assert (np.isnan(c[k]) and np.isnan(peak)) if k == 7 else c[k] == peak, (k, c[k], peak)
+        assert (np.isnan(c[k]) and np.isnan(peak)) if k in (7, 9) else c[k] == peak, (k, c[k], peak)
 
 
 def _orbit(variant):

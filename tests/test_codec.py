@@ -292,7 +292,7 @@ def test_private_rclpy_adapter():
     from rclpy.context import Context
     from rclpy.lifecycle import LifecycleNode
     from rclpy.signals import SignalHandlerOptions
-    from rvd_ros.rclpy_private import lifecycle_state, parameter_overrides, take
+    from rvd_ros.rclpy_private import lifecycle_state, parameter_overrides, release_lifecycle, take
 
     ctx = Context()
     rclpy.init(context=ctx, args=["x", "--ros-args", "-p", "scenario.timing.duration_s:=5.0", "-p", "k1:=[]"],
@@ -319,6 +319,8 @@ def test_private_rclpy_adapter():
         managed.trigger_activate()
         assert lifecycle_state(managed) == "active"
         managed.destroy_node()
+        release_lifecycle(managed)                    # its state machine too (it held the node)
+        release_lifecycle(node)                       # a plain node: nothing to do
     finally:
         rclpy.shutdown(context=ctx)
 

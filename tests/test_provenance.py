@@ -130,6 +130,25 @@ def test_late_start_up_events_of_a_node_heard_active_are_kept_and_alter_nothing(
                                  "/adaptive_controller: deactivating -> inactive (step 20)",
                                  "/adaptive_controller: inactive -> activating (step 30)",
                                  "/adaptive_controller: activating -> active (step 30)"]
-    p.counters("adaptive_controller", {"lifecycle_state": "active"}, 31, 3.1, True)   # active again, said so
-    p.transition("adaptive_controller", "inactive", "activating", 32, 3.2, True)      # a late echo: no change
-    assert len(p.altered(by)) == 5
+    p.step_status(19 * T_NS, "adaptive_controller")         # a status sent before it left: proves nothing
+    p.counters("adaptive_controller", {"lifecycle_state": "active"}, 31, 3.1, True)   # nor counters, after it left
+    p.transition("adaptive_controller", "inactive", "activating", 32, 3.2, True)
+    assert len(p.altered(by)) == 6
+    p.step_status(33 * T_NS, "adaptive_controller")         # answering a later stamp: active again
+    p.transition("adaptive_controller", "inactive", "activating", 34, 3.4, True)      # a late echo: no change
+    assert len(p.altered(by)) == 6
+
+
+def test_a_restarted_node_s_start_up_is_a_change_never_a_late_echo():
+    """The same name, a new process (its counters' instance): its start-up events during the loop alter the run,
+    though the old process was heard active (D89)."""
+    p = Provenance(40, T_NS)
+    p.counters("adaptive_controller", {"state_calls": "2", "instance": "bench:100", "lifecycle_state": "active"},
+               0, 0.0, True)
+    p.step_status(0, "adaptive_controller")
+    p.counters("adaptive_controller", {"state_calls": "2", "instance": "bench:200", "lifecycle_state": "active"},
+               10, 1.0, True)
+    p.transition("adaptive_controller", "inactive", "activating", 11, 1.1, True)
+    by, _ = p.commanders(40, np.zeros(40, bool))
+    assert p.altered(by)[-1] == "/adaptive_controller: inactive -> activating (step 11)"
+    assert not json.loads(p.results(40, np.zeros(40, bool))["lifecycle_json"])[0].get("late")

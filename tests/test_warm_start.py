@@ -18,7 +18,7 @@ from rvd.system.warm_start import WarmStarter
 
 SCRIPT = f"""#!{sys.executable}
 import atexit, os, sys, threading, time
-atexit.register(lambda: print("atexit", flush=True))
+atexit.register(lambda: print("atexit"))        # unflushed: only the end's flush shows it
 print("argv", sys.argv[1:], flush=True)
 print("env", os.environ.get("RVD_WARM_TEST"), flush=True)
 print("cwd", os.getcwd(), flush=True)
@@ -31,6 +31,9 @@ if sys.argv[1] == "sleep":
     time.sleep(60)
 if sys.argv[1] == "thread":
     threading.Thread(target=lambda: (time.sleep(0.3), print("thread done", flush=True))).start()
+if sys.argv[1] == "pool":                        # its workers end by the threading module's exit hook
+    import concurrent.futures
+    concurrent.futures.ThreadPoolExecutor(1).submit(lambda: (time.sleep(0.3), print("pool done", flush=True)))
 if sys.argv[1] == "raise":
     raise ValueError("boom")
 if sys.argv[1] == "interrupt":
@@ -43,9 +46,14 @@ sys.exit(int(sys.argv[1]) if sys.argv[1].isdigit() else 0)
 """
 
 
+def _buffered_env() -> dict:
+    """The environment without PYTHONUNBUFFERED: Python's own stdout buffered, so that what the end flushes shows."""
+    return {k: v for k, v in os.environ.items() if k != "PYTHONUNBUFFERED"}
+
+
 @pytest.fixture(scope="module")
 def starter(tmp_path_factory):
-    s = WarmStarter(dict(os.environ), [])
+    s = WarmStarter(_buffered_env(), [])
     yield s
     script = tmp_path_factory.mktemp("after") / "node"
     script.write_text(SCRIPT)
@@ -104,25 +112,27 @@ def test_a_forked_script_is_the_script(starter, tmp_path, monkeypatch):
     assert lines[6] == cold_lines[6], (lines[6], cold_lines[6])     # the same descriptors: nothing of the server
 
 
-@pytest.mark.parametrize("mode", ["raise", "interrupt", "message", "thread", "unflushed", "0"])
+@pytest.mark.parametrize("mode", ["raise", "interrupt", "message", "thread", "pool", "unflushed", "0"])
 def test_it_ends_as_the_interpreter_ends_the_script(starter, tmp_path, mode):
     """An uncaught exception (its traceback, 1), an uncaught KeyboardInterrupt (its traceback, then SIGINT),
-    sys.exit with a message (printed, 1), a thread still running (joined), output never flushed (written),
+    sys.exit with a message (printed, 1), a thread still running (joined), a thread pool left open (its workers
+    stopped by the threading module's exit hook), output never flushed (written),
     the atexit functions (run): as the script started from its executable, though the forked child skips
     the teardown of its modules."""
     script = tmp_path / "node"
     script.write_text(SCRIPT)
     script.chmod(0o755)
-    proc = starter.start([str(script), mode], dict(os.environ))
+    proc = starter.start([str(script), mode], _buffered_env())
     warm = _lines(proc)
     code = proc.wait(timeout=30)
     cold = subprocess.run([str(script), mode], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                          env=dict(os.environ), stdin=subprocess.DEVNULL, start_new_session=True)
+                          env=_buffered_env(), stdin=subprocess.DEVNULL, start_new_session=True)
     cold_lines = cold.stdout.splitlines()
     assert code == cold.returncode, (warm, cold_lines)
     unindented = [w for w in warm if not w.startswith(" ")]      # a traceback's frames differ: runpy's are in it
     assert unindented == [c for c in cold_lines if not c.startswith(" ")], (warm, cold_lines)
     assert warm[-1].endswith("atexit") and (mode != "thread" or "thread done" in warm)
+    assert mode != "pool" or "pool done" in warm
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM, signal.SIGKILL])
@@ -180,8 +190,9 @@ def _segments(pid: int) -> set[str]:
 
 
 @pytest.mark.ros
-@pytest.mark.parametrize("package,node", [("rvd_ros", "adaptive_controller"), ("rvd_example_pd", "pd_controller")])
-def test_a_forked_node_takes_its_participant_with_it(workspace, tmp_path, package, node):
+@pytest.mark.parametrize("package,node,ready", [("rvd_ros", "adaptive_controller", "activate at t = 0 s"),
+                                                ("rvd_example_pd", "pd_controller", "pd_controller: kp_r=")])
+def test_a_forked_node_takes_its_participant_with_it(workspace, tmp_path, package, node, ready):
     """A node forked warm (adaptive_controller, a lifecycle node; the PD example, a plain one), then stopped with
     SIGINT: exit 0, and its DDS participant is gone with it, its shared-memory segment removed. The forked child
     skips its modules' teardown (ChildStart.run), and rclpy keeps a lifecycle node's context, so the participant,
@@ -200,12 +211,12 @@ def test_a_forked_node_takes_its_participant_with_it(workspace, tmp_path, packag
         params = (write_params(tmp_path / "ctl.yaml", ScenarioConfig()) if package == "rvd_ros"
                   else workspace.share(package, "config", "pd.yaml"))
         proc = s.start(command(workspace, package, node, params, sim_time=True), env)
-        own, deadline = set(), time.monotonic() + 60
-        while not own and proc.poll() is None and time.monotonic() < deadline:
-            time.sleep(0.1)
-            own = _segments(proc.pid)
-        assert own, f"no shared-memory segment mapped: the test would tell nothing; {_lines(proc, timeout=1)}"
-        time.sleep(1.0)                                # its start-up done: it spins
+        out, deadline = [], time.monotonic() + 60
+        while not any(ready in line for line in out) and proc.poll() is None and time.monotonic() < deadline:
+            out += _lines(proc, timeout=0.5)           # until its start-up's last line: the node is made
+        assert any(ready in line for line in out), out
+        own = _segments(proc.pid)
+        assert own, "no shared-memory segment mapped: the test would tell nothing"
         proc.send_signal(signal.SIGINT)
         assert proc.wait(timeout=30) == 0, _lines(proc, timeout=1)
         assert [f for f in own if os.path.exists(f)] == []

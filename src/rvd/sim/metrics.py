@@ -97,8 +97,9 @@ def first_exit(t: np.ndarray, held: np.ndarray, dwell_s: float = EXIT_DWELL_S):
 def _coverage(p, tp, t, x, out):
     """out[k] = max_i phi_i(y_k) = exp(-min_i |y_k - c_i|^2 / eta_i^2) (exp is monotone: one exponential per
     sample), NaN where y_k is not finite. The samples are the innermost loop, so the distances vectorize;
-    each |y_k - c_i|^2 is summed over j in rbf_phi_into's order, so the number is max(rbf_phi) to the bit
-    (tests/test_anywhere.py). Per 200 s run: 2.8-5.2 ms against 8.9-14.6 ms for the per-sample max of the
+    each |y_k - c_i|^2 is summed over j in rbf_phi_into's order, so for a finite y_k the number is
+    max(rbf_phi) to the bit (tests/test_anywhere.py; a finite state gives a finite y, one that is not gives
+    NaN in y and so NaN, as before). Per 200 s run: 2.8-5.2 ms against 8.9-14.6 ms for the per-sample max of the
     exponentials (medians of 30 calls in 3 interleaved pairs of processes)."""
     n, (l, m) = t.shape[0], p.centres.shape
     ys = np.empty((m, n))

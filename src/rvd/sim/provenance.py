@@ -23,7 +23,8 @@ event published before the plant's reader matched can reach it by retransmission
 has started. So an event of the start-up path (:data:`START_UP`, one step along it) from a node
 already heard to be active (a step status of its own, or counters saying ``active``) that has not
 left ``active`` since is *late*: kept in ``lifecycle_json`` with ``"late": true``, no change of the
-run. Leaving ``active`` is always a change, and so is every event after it (D89).
+run. Leaving ``active`` is always a change, and so is every event after it until a step status of a
+later stamp shows the node active again; a new process of its name (a restart) counts as leaving (D89).
 """
 from __future__ import annotations
 
@@ -56,6 +57,7 @@ class Provenance:
         self.calls: list[dict] = []            # state-changing calls reported while the loop ran
         self.lifecycle: list[dict] = []        # transition events heard while the loop ran
         self._heard_active: set[str] = set()   # nodes heard active, and not heard leaving it since
+        self._left_at: dict[str, int] = {}     # node -> the step it was last heard leaving active, or restarted
         self.other_source_statuses = 0         # a second node's step status for a stamp
         self.disputed_from = -1                # the first step two sources answered (-1: none)
 
@@ -73,7 +75,8 @@ class Provenance:
         if rem or not 0 <= i <= self.K or not name:
             return
         j = self.index(name)
-        self._heard_active.add(self.names[j])          # a lifecycle controller answers only when active
+        if i > self._left_at.get(self.names[j], -1):  # a lifecycle controller answers only when active
+            self._heard_active.add(self.names[j])      # (a stamp from before it left proves nothing)
         if self.by_status[i] < 0:
             self.by_status[i] = j
         elif self.by_status[i] != j:
@@ -103,8 +106,8 @@ class Provenance:
         name = fqn(name)
         before = self.peers.get(name)
         self.peers[name] = dict(values)
-        if values.get("lifecycle_state") == "active":
-            self._heard_active.add(name)
+        if values.get("lifecycle_state") == "active" and name not in self._left_at:
+            self._heard_active.add(name)             # after a departure only a later step status says so
         try:
             n = int(values.get("state_calls", 0))
         except ValueError:
@@ -114,6 +117,7 @@ class Provenance:
         if not running or before is None:
             return
         if values.get("instance", "") != before.get("instance", ""):
+            self._left(name, k)                      # a new process: its start-up is no late echo
             self.calls.append({"node": name, "calls": n, "last": f"restarted (process {values.get('instance', '?')}, "
                                f"was {before.get('instance', '?')})", "step": int(k), "t_s": float(t_s)})
         elif seen is not None and n > seen:
@@ -126,10 +130,14 @@ class Provenance:
         name = fqn(node)
         late = name in self._heard_active and _along_start_up(start, goal)
         if start == "active":
-            self._heard_active.discard(name)
+            self._left(name, k)
         if running:
             event = {"node": name, "from": start, "to": goal, "step": int(k), "t_s": float(t_s)}
             self.lifecycle.append({**event, "late": True} if late else event)
+
+    def _left(self, name: str, k: int) -> None:
+        self._heard_active.discard(name)
+        self._left_at[name] = int(k)
 
     # --- the record -----------------------------------------------------------------------------
     def commanders(self, n: int, applied) -> tuple[np.ndarray, np.ndarray]:

@@ -29,6 +29,7 @@ the environment of the first process that uses it.
 """
 from __future__ import annotations
 
+import ctypes
 import gc
 import importlib
 import importlib.metadata
@@ -97,12 +98,9 @@ class ChildStart:
         self.argv = argv
 
     def run(self) -> None:
-        """The script as __main__, then its end as the interpreter ends it: SystemExit's code (None 0, a
-        number, anything else printed and 1), an uncaught KeyboardInterrupt (a traceback, then SIGINT), another
-        exception (a traceback, exit 1); the threads joined, the atexit functions, the streams flushed. The
-        modules are not torn down (``os._exit``): in a forked child that teardown writes to every page it
-        shares with the server, 0.4-0.6 s per node, and frees nothing the kernel does not free at exit. What a
-        node must release it releases itself (rvd_ros.runtime destroys its DDS participant)."""
+        """The script as __main__, then its end as the interpreter ends it (:func:`_end`): SystemExit's code
+        (None 0, a number, anything else printed and 1), an uncaught KeyboardInterrupt (a traceback, then
+        SIGINT), another exception (a traceback, exit 1)."""
         import runpy
         import traceback
 
@@ -110,15 +108,18 @@ class ChildStart:
         sys.path[0] = os.path.dirname(os.path.abspath(self.argv[0]))     # as ``python SCRIPT`` sets it
         code, interrupted = 0, False
         try:
-            runpy.run_path(self.argv[0], run_name="__main__")
-        except SystemExit as exc:
-            code = _exit_status(exc.code)
-        except KeyboardInterrupt:
-            traceback.print_exc()
-            interrupted = True
-        except BaseException:  # noqa: BLE001 - as the interpreter: the traceback, exit 1
-            sys.excepthook(*sys.exc_info())
-            code = 1
+            try:
+                runpy.run_path(self.argv[0], run_name="__main__")
+            except SystemExit as exc:
+                code = _exit_status(exc.code)
+            except KeyboardInterrupt:
+                traceback.print_exc()
+                interrupted = True
+            except BaseException:  # noqa: BLE001 - as the interpreter: the traceback, exit 1
+                sys.excepthook(*sys.exc_info())
+                code = 1
+        except BaseException:  # noqa: BLE001 - a signal inside a handler above: the end still comes
+            code = code or 1
         _end(code, interrupted)
 
 
@@ -131,23 +132,51 @@ def _exit_status(code) -> int:
     return 1
 
 
+_LIBC = ctypes.CDLL(None)              # resolved in the server, before any fork (C stdio's fflush)
+
+
 def _end(code: int, interrupted: bool):
-    """The interpreter's end of a process without its modules' teardown (see :meth:`ChildStart.run`)."""
+    """A process's end as the interpreter's, but for the teardown of its modules (D90): the threading module's
+    shutdown (its exit hooks, the non-daemon threads joined), the atexit functions, Python's streams then C's
+    flushed (a stream that cannot be flushed: exit 120, as the interpreter's), then ``os._exit``. In a child
+    forked from the server that teardown writes to every page it shares with the server (0.45-0.50 s per
+    node). What it would have released that the kernel does not, a node releases itself: rvd_ros.runtime
+    destroys its DDS participant (its shared-memory segment); the nodes close their files. An exception or a
+    signal in a step is reported (sys.unraisablehook) and the next step runs."""
     import atexit
 
-    for t in threading.enumerate():
-        if t is not threading.current_thread() and not t.daemon:
-            t.join()
-    atexit._run_exitfuncs()                   # the interpreter's own call (no public name)
-    for stream in (sys.stdout, sys.stderr):
+    def step(fn, *args):
         try:
-            stream.flush()
-        except (OSError, ValueError):
-            pass
-    if interrupted:                           # as the interpreter reports an uncaught KeyboardInterrupt
-        signal.signal(signal.SIGINT, signal.SIG_DFL)
-        os.kill(os.getpid(), signal.SIGINT)
-    os._exit(code)
+            fn(*args)
+            return True
+        except BaseException as exc:  # noqa: BLE001 - the end goes on, as the interpreter's does
+            try:
+                sys.unraisablehook(_Unraisable(exc))
+            except BaseException:  # noqa: BLE001
+                pass
+            return False
+
+    try:
+        step(threading._shutdown)             # what the interpreter calls (no public name)
+        step(atexit._run_exitfuncs)           # idem
+        for stream in (sys.stdout, sys.stderr):
+            if stream is not None and not step(stream.flush) and code == 0:
+                code = 120
+        step(_LIBC.fflush, None)
+        if interrupted:                       # as the interpreter reports an uncaught KeyboardInterrupt
+            signal.signal(signal.SIGINT, signal.SIG_DFL)
+            os.kill(os.getpid(), signal.SIGINT)
+            code = 128 + signal.SIGINT        # if the signal could not end it
+    finally:
+        os._exit(code)
+
+
+class _Unraisable:
+    """What :data:`sys.unraisablehook` takes."""
+
+    def __init__(self, exc: BaseException):
+        self.exc_type, self.exc_value, self.exc_traceback = type(exc), exc, exc.__traceback__
+        self.err_msg, self.object = "Exception ignored at the end of the process", None
 
 
 def serve(sock_path: str, executables: list[str]):
@@ -193,10 +222,7 @@ def serve(sock_path: str, executables: list[str]):
                 return started                   # the forked child: out of the loop, to run its script
             if started is not None:
                 children[started] = conn
-                try:                                          # its end wakes the loop at once
-                    sel.register(os.pidfd_open(started), selectors.EVENT_READ, started)
-                except OSError:                               # ended already, or no descriptor: the timeout
-                    pass
+                _watch(sel, started)
         while children:
             try:
                 pid, status = os.waitpid(-1, os.WNOHANG)
@@ -208,6 +234,19 @@ def serve(sock_path: str, executables: list[str]):
             if conn is not None:
                 _send(conn, {"exit": os.waitstatus_to_exitcode(status)})
                 conn.close()
+
+
+def _watch(sel, pid: int) -> None:
+    """The child's pidfd in the loop's selector: its end wakes the loop at once (without one, out of
+    descriptors, the loop's 20 ms timeout finds it)."""
+    try:
+        fd = os.pidfd_open(pid)
+    except OSError:
+        return
+    try:
+        sel.register(fd, selectors.EVENT_READ, pid)
+    except (OSError, ValueError):
+        os.close(fd)
 
 
 def _quiet() -> None:

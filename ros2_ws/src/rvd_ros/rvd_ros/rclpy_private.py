@@ -21,16 +21,22 @@ fails loudly when a new rclpy changes them.
 from __future__ import annotations
 
 
+def _private(obj, path: str, where: str):
+    """``obj.<path>`` (a dotted path of rclpy's private attributes); RuntimeError naming
+    ``where`` when rclpy no longer has it."""
+    try:
+        for name in path.split("."):
+            obj = getattr(obj, name)
+    except AttributeError as exc:  # pragma: no cover - a new rclpy
+        raise RuntimeError(f"rclpy changed: {where} is gone (see rvd_ros.rclpy_private)") from exc
+    return obj
+
+
 def parameter_overrides(node) -> dict:
     """{name: value} of every parameter override the node was started with (lists as given)."""
     from rclpy.parameter import Parameter
 
-    try:
-        overrides = node._parameter_overrides
-    except AttributeError as exc:  # pragma: no cover - a new rclpy
-        raise RuntimeError(
-            "rclpy changed: Node._parameter_overrides is gone (see rvd_ros.rclpy_private)"
-        ) from exc
+    overrides = _private(node, "_parameter_overrides", "Node._parameter_overrides")
     return {
         name: ([] if p.type_ == Parameter.Type.NOT_SET else p.value)
         for name, p in overrides.items()
@@ -39,28 +45,20 @@ def parameter_overrides(node) -> dict:
 
 def take(subscription):
     """(raw bytes, message info dict) of the next message the subscription holds, or None."""
-    try:
-        take_message = subscription.handle.take_message
-    except AttributeError as exc:  # pragma: no cover - a new rclpy
-        raise RuntimeError(
-            "rclpy changed: Subscription.handle.take_message is gone (see rvd_ros.rclpy_private)"
-        ) from exc
+    where = "Subscription.handle.take_message"
+    take_message = _private(subscription, "handle.take_message", where)
     return take_message(subscription.msg_type, True)
 
 
 def lifecycle_state(node) -> str:
     """The label of the lifecycle node's current state (what ``~/get_state`` answers)."""
-    try:
-        return node._state_machine.current_state[1]
-    except AttributeError as exc:  # pragma: no cover - a new rclpy
-        raise RuntimeError(
-            "rclpy changed: LifecycleNode._state_machine.current_state is gone "
-            "(see rvd_ros.rclpy_private)"
-        ) from exc
+    machine = _private(node, "_state_machine", "LifecycleNode._state_machine")
+    return _private(machine, "current_state", "LifecycleNode._state_machine.current_state")[1]
 
 
 def release_lifecycle(node) -> None:
     """Destroy a destroyed lifecycle node's state machine (nothing for another node)."""
-    machine = getattr(node, "_state_machine", None)
-    if machine is not None:
-        machine.destroy_when_not_in_use()
+    from rclpy.lifecycle import LifecycleNode
+
+    if isinstance(node, LifecycleNode):
+        _private(node, "_state_machine", "LifecycleNode._state_machine").destroy_when_not_in_use()

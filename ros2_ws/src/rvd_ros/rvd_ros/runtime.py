@@ -172,11 +172,13 @@ def run_nodes(makers, name: str, args=None, linger_s: float = 0.0) -> int:
         for node in nodes:
             node.destroy_node()
             release_lifecycle(node)
-        rclpy.try_shutdown()
         # the DDS participant goes now, not when the interpreter collects the context: peers see it
         # leave at once, and a process that ends without tearing its modules down (a warm start,
-        # rvd.system.warm_start) leaves no shared-memory segment behind
-        rclpy.utilities.get_default_context().destroy()
+        # rvd.system.warm_start) leaves no shared-memory segment behind. The context is taken
+        # first: try_shutdown forgets the default one
+        context = rclpy.utilities.get_default_context()
+        rclpy.try_shutdown()
+        context.destroy()
         _flush_quietly()
         done.set()
         if errors:
