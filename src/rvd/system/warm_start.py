@@ -9,7 +9,7 @@ request. The child takes the request's argument vector, environment, working dir
 streams, leads a session of its own (as ``start_new_session``), and runs the executable's script as
 ``python SCRIPT ARGS`` would, its imports already done, and ends as the interpreter does (its exit
 code, its threads joined, its atexit functions, its streams flushed) but without the teardown of its
-modules (:meth:`ChildStart.run`). DDS is never started in the server: ``rclpy.init`` runs in the child, with
+modules (:func:`_end`, D90). DDS is never started in the server: ``rclpy.init`` runs in the child, with
 the child's ROS_DOMAIN_ID. A fork of a threaded process can deadlock: the server forks only with the
 LTTng-UST listener threads rcl's tracing library starts (see :func:`_threads_allowed`) and refuses to
 start with any more. What a child takes from the server rather than from its request: what the
