@@ -74,10 +74,15 @@ def test_a_yaml_file_read_again_is_parsed_again_only_when_it_changed(tmp_path):
     first = yamlio.load(f)
     first["a"]["b"] = 99                                  # the caller's copy
     assert yamlio.load(f) == {"a": {"b": 1}}
-    f.write_text("a: {b: 2}\n")                           # the same size, another content
-    st = os.stat(f)
-    os.utime(f, ns=(st.st_atime_ns, st.st_mtime_ns + 1_000_000))
+    f.write_text("a: {b: 2}\n")                           # the same size, another content, maybe the same mtime
     assert yamlio.load(f) == {"a": {"b": 2}}
+    st = os.stat(f)
+    f.write_text("a: {b: 3}\n")
+    os.utime(f, ns=(st.st_atime_ns, st.st_mtime_ns))      # even its time stamp put back: its bytes tell
+    assert yamlio.load(f) == {"a": {"b": 3}}
+    f.write_bytes(b"#" * (yamlio.MAX_BYTES + 1))
+    with pytest.raises(yamlio.YamlError, match="too large"):
+        yamlio.load(f)
     f.write_text("a: [")                                  # broken now: refused, not the cached value
     with pytest.raises(yamlio.YamlError):
         yamlio.load(f)

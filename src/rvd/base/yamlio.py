@@ -10,6 +10,7 @@ the file, never a traceback.
 from __future__ import annotations
 
 import copy
+import hashlib
 import re
 from pathlib import Path
 from typing import Any
@@ -75,9 +76,10 @@ def loads(text: str, name: str = "<yaml>") -> Any:
         loader.dispose()
 
 
-#: The last files parsed, by (path, device, inode, size, mtime): a file read again unchanged is not parsed
-#: again (demo.sh's parser reads a run's file four times; with one parse per document, a DDS campaign
-#: run's parsing went from 0.53 to 0.12 s: cProfile of a lane, 3 runs, docs/benchmarks.md).
+#: The last documents parsed, by their bytes' digest: a file read again unchanged is not parsed again,
+#: and a changed one always is, whatever its size and time stamps say (demo.sh's parser reads a run's file
+#: four times; with one parse per document, a DDS campaign run's parsing went from 0.53 to 0.12 s: cProfile
+#: of a lane, 3 runs, docs/benchmarks.md).
 _PARSED: dict = {}
 _PARSED_KEPT = 8
 
@@ -88,20 +90,19 @@ def load(path: str | Path) -> Any:
     try:
         if p.is_dir():
             raise YamlError(f"{p}: is a directory, not a YAML file")
-        st = p.stat()
-        size = st.st_size
-        key = (str(p.absolute()), st.st_dev, st.st_ino, size, st.st_mtime_ns)
-        if key in _PARSED:
-            return copy.deepcopy(_PARSED[key])
-        if size > MAX_BYTES:
-            raise YamlError(f"{p}: {size} bytes is too large for a configuration file (at most {MAX_BYTES})")
-        raw = p.read_bytes()
+        with open(p, "rb") as f:
+            raw = f.read(MAX_BYTES + 1)          # never more, even from a file that grows as it is read
     except FileNotFoundError:
         raise YamlError(f"{p}: no such file") from None
     except PermissionError:
         raise YamlError(f"{p}: permission denied") from None
     except OSError as exc:
         raise YamlError(f"{p}: cannot be read: {exc.strerror or exc}") from None
+    if len(raw) > MAX_BYTES:
+        raise YamlError(f"{p}: more than {MAX_BYTES} bytes is too large for a configuration file")
+    key = hashlib.blake2b(raw, digest_size=16).digest()
+    if key in _PARSED:
+        return copy.deepcopy(_PARSED[key])
     if b"\x00" in raw:
         raise YamlError(f"{p}: binary data, not a YAML text file")
     try:

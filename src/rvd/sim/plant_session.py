@@ -25,7 +25,7 @@ from rvd.sim import progress_record
 from rvd.sim.arbiter import ARBITER_KEYS, Verdict
 from rvd.sim.plant_phases import Event, Phase, PlantPhases
 from rvd.sim.plant_run import PlantRun, write_results
-from rvd.sim.provenance import Provenance
+from rvd.sim.provenance import Provenance, intrusion_values
 from rvd.sim.realtime_stats import LoopStats
 from rvd.wire.codec import (RelativeStateEncoder, TargetEncoder, WireError, decode_diagnostic, decode_wrench_command,
                             encode_clock)
@@ -466,8 +466,7 @@ class PlantSession:
         values.update(self.run.status_refusals.values("refused_status_"))
         values.update(guard_values)
         if self.intrusions:      # the run's own list: the guard's findings and a second source's (D71)
-            values["intrusions"] = len(self.intrusions)
-            values["intruders"] = ", ".join(sorted({f"{i['node']} on {i['topic']}" for i in self.intrusions}))[:1000]
+            values.update(intrusion_values((i["node"], i["topic"]) for i in self.intrusions))
         values.update(self.provenance.status_values(self.k, self.arbiter.received[:self.k].astype(bool)))
         values.update(node_values)
         if self.mode == "realtime":

@@ -38,6 +38,13 @@ START_UP = ("unconfigured", "configuring", "inactive", "activating", "active")
 NOBODY, UNKNOWN_NODE = -2, -1       # commanded_by of a step no wrench decided / of an unknown source
 
 
+def intrusion_values(found) -> dict:
+    """The status keys of a run's intrusions (``found``: (node, topic) pairs): how many, and who on which
+    topic (the first 1000 characters); every node's guard and the plant's run use it."""
+    found = list(found)
+    return {"intrusions": len(found), "intruders": ", ".join(sorted({f"{n} on {t}" for n, t in found}))[:1000]}
+
+
 def fqn(name: str) -> str:
     """A bare node name (a status's) as ``/name``, the graph's fully qualified form (a node in a
     namespace should name itself in full)."""

@@ -34,6 +34,7 @@ import time
 from dataclasses import dataclass
 
 from rvd.params.nodes import ROLE_TOPICS, STATE_SERVICES
+from rvd.sim.provenance import intrusion_values
 from rvd.wire.names import TOPIC_TYPES, WRENCH_TOPIC
 
 _TOPIC_ROLE = {topic: role for role, topics in ROLE_TOPICS.items() for topic in topics}
@@ -240,12 +241,7 @@ class GraphGuard:
 
     def status_values(self) -> dict:
         """For the node's status: how many, and the first few by name."""
-        return {
-            "intrusions": len(self.intrusions),
-            "intruders": ", ".join(sorted({f"{i.node} on {i.topic}" for i in self.intrusions}))[
-                :1000
-            ],
-        }
+        return intrusion_values((i.node, i.topic) for i in self.intrusions)
 
 
 def _steady():
