@@ -31,6 +31,7 @@ configurations.
 from __future__ import annotations
 
 import argparse
+import inspect
 import json
 import os
 import subprocess
@@ -63,8 +64,9 @@ def one_run(duration: float, tag: str, domain_id=None) -> dict:
     ws.ensure_built(lambda s: print(s, file=sys.stderr))
     with tempfile.TemporaryDirectory(prefix='rvd_bench_') as tmp:
         t0 = time.monotonic()
+        built = {'build': False} if 'build' in inspect.signature(run).parameters else {}   # built above
         out = run(RunDescription(cfg, record=False, scene=scene), out_dir=Path(tmp) / 'run', domain_id=domain_id,
-                  ws=ws, timeout_s=600, log=lambda s: None, echo=False)
+                  ws=ws, timeout_s=600, log=lambda s: None, echo=False, **built)
         total = time.monotonic() - t0
     r = out.results
     if r is None or not r['complete']:

@@ -10,7 +10,7 @@ the file, never a traceback.
 from __future__ import annotations
 
 import copy
-import hashlib
+import functools
 import re
 from pathlib import Path
 from typing import Any
@@ -76,14 +76,6 @@ def loads(text: str, name: str = "<yaml>") -> Any:
         loader.dispose()
 
 
-#: The last documents parsed, by their bytes' digest: a file read again unchanged is not parsed again,
-#: and a changed one always is, whatever its size and time stamps say (demo.sh's parser reads a run's file
-#: four times; with one parse per document, a DDS campaign run's parsing went from 0.53 to 0.12 s: cProfile
-#: of a lane, 3 runs, docs/benchmarks.md).
-_PARSED: dict = {}
-_PARSED_KEPT = 8
-
-
 def load(path: str | Path) -> Any:
     """Read and parse a YAML file; YamlError for a missing file, a directory, binary data, bad YAML."""
     p = Path(path)
@@ -100,20 +92,22 @@ def load(path: str | Path) -> Any:
         raise YamlError(f"{p}: cannot be read: {exc.strerror or exc}") from None
     if len(raw) > MAX_BYTES:
         raise YamlError(f"{p}: more than {MAX_BYTES} bytes is too large for a configuration file")
-    key = hashlib.blake2b(raw, digest_size=16).digest()
-    if key in _PARSED:
-        return copy.deepcopy(_PARSED[key])
+    return copy.deepcopy(_parsed(raw, str(p)))   # the caller's copy: the cached document stays as parsed
+
+
+@functools.lru_cache(maxsize=8)
+def _parsed(raw: bytes, name: str) -> Any:
+    """The document of these bytes. The last ones are kept, by their bytes (a file read again unchanged is
+    not parsed again, a changed one always is, whatever its time stamps; lru_cache is thread-safe and keeps
+    no refusal): demo.sh's parser reads a run's file four times, and with one parse per document a DDS
+    campaign run's parsing went from 0.53 to 0.12 s (cProfile of a lane, 3 runs, docs/benchmarks.md)."""
     if b"\x00" in raw:
-        raise YamlError(f"{p}: binary data, not a YAML text file")
+        raise YamlError(f"{name}: binary data, not a YAML text file")
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError as exc:
-        raise YamlError(f"{p}: not UTF-8 text (byte {exc.start})") from None
-    data = loads(text, str(p))
-    _PARSED[key] = data
-    while len(_PARSED) > _PARSED_KEPT:
-        del _PARSED[next(iter(_PARSED))]
-    return copy.deepcopy(data)
+        raise YamlError(f"{name}: not UTF-8 text (byte {exc.start})") from None
+    return loads(text, name)
 
 
 def _one_line(exc: Exception) -> str:

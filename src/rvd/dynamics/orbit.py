@@ -66,8 +66,9 @@ def _rot3(x):
 def cross3(a, b) -> np.ndarray:
     """a x b of two 3-vectors, bit for bit ``np.cross(a, b)`` (the same products and differences).
 
-    np.cross's general machinery costs 57 us a call on this machine, this 2.2 us (timeit, 20,000
-    calls each, one run): the plant encodes the target with three of them every step.
+    np.cross's general machinery costs 23 us a call on this machine, this 1.2 us (timeit, 20,000
+    calls, medians of 5, interleaved in one script): the plant encodes the target with three of
+    them every step.
     """
     a0, a1, a2 = np.asarray(a, dtype=float).tolist()
     b0, b1, b2 = np.asarray(b, dtype=float).tolist()

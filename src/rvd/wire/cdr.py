@@ -64,9 +64,9 @@ def _unpack(fmt: str, data, off: int, what: str):
 
 def _string_bytes(s: str, off: int) -> tuple[bytes, int]:
     """Encoded string at absolute offset ``off`` (aligned 4) and the offset after it."""
-    pad = -(off - _BODY) % 4
+    start = _align(off, 4)
     piece = _unpadded(_piece(s.encode("utf-8")))
-    return b"\x00" * pad + piece, off + pad + len(piece)
+    return b"\x00" * (start - off) + piece, start + len(piece)
 
 
 def _read_string(data, off: int, e: str, what: str) -> tuple[str, int]:
@@ -230,13 +230,14 @@ _U32 = {"<": struct.Struct("<I").unpack_from, ">": struct.Struct(">I").unpack_fr
 def _read_strings(data, off: int, e: str, count: int, what: str) -> tuple[list[str], int]:
     """``count`` consecutive CDR strings from ``off`` and the offset after them: every string's checks
     (aligned, in the message, its NUL, UTF-8), in one loop (a step
-    status has 56: 89.7 us a status with _read_string, 49.9 us with this; timeit, 20,000 each, one run)."""
-    raw = bytes(data)
+    status has 56: 66 us a status with a _read_string per string, as before, 38 us with this; timeit,
+    20,000 each, medians of 5, interleaved)."""
+    raw = data if isinstance(data, bytes) else bytes(data)
     size = len(raw)
     u32 = _U32[e]
     out = []
     for _ in range(count):
-        off += (-(off - _BODY)) % 4
+        off += (-(off - _BODY)) % 4                  # _align(off, 4), inline: 56 strings a step status
         if off + 4 > size:
             raise WireError("malformed", f"{what}: truncated at byte {off} of {size}")
         (n,) = u32(raw, off)
@@ -258,9 +259,9 @@ class DiagnosticWriter:
     ``rclpy.serialization.deserialize_message`` reads back as that message, of the length
     ``serialize_message`` gives (its padding bytes are not initialised; these are zeros; tests check).
 
-    The controller's step status goes out every step: building it as a rclpy message (28 KeyValues)
-    and letting rclpy serialize it costs 112 us a status on this machine, these bytes 43 us
-    (timeit, 20,000 of each, one run).
+    The controller's step status goes out every step: its 28 strings set in a prebuilt rclpy message
+    and ``serialize_message`` cost 44 us a status on this machine, these bytes 13 us (timeit, 20,000
+    of each, medians of 5, interleaved in one script; the values' strings made beforehand in both).
     """
 
     def __init__(self, name: str, hardware_id: str, keys):

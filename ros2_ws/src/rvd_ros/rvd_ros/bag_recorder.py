@@ -225,10 +225,10 @@ class BagRecorder(Node):
             self._io.destroy_subscription(sub)
         self._subs.clear()
         self._clock_sub = None
-        self.get_logger().error(
-            f'RECORDING STOPPED after {self.written} messages: cannot write {self.writer.path}: '
-            f'{self.error}. The run goes on unrecorded; the bag holds what was written before '
-            f'(finalize it with: rvd-bag repair {self.bag_dir})')
+        log(self, f'RECORDING STOPPED after {self.written} messages: cannot write '
+                  f'{self.writer.path}: {self.error}. The run goes on unrecorded; the bag holds '
+                  f'what was written before (finalize it with: rvd-bag repair {self.bag_dir})',
+            'error')
         self._publish_status()
 
     def _write_batch(self) -> int:

@@ -143,7 +143,7 @@ def run_nodes(makers, name: str, args=None, linger_s: float = 0.0) -> int:
             if not rclpy.ok():  # the signal handler shut the context down between two spins
                 raise ExternalShutdownException()
             executor.spin_until_future_complete(never, timeout_sec=SPIN_SLICE_S)
-        code = primary.exit_code if primary.exit_code is not None else 0
+        code = primary.exit_code
         end = time.monotonic() + linger_s
         while len(nodes) > 1 and rclpy.ok() and time.monotonic() < end:
             executor.spin_once(timeout_sec=max(0.0, min(0.05, end - time.monotonic())))
