@@ -71,12 +71,18 @@ def rows(d: Path) -> list[dict]:
 
 
 def assert_same_rows(a: dict, b: dict, runs, skip=("wall_s",)) -> None:
-    """Two tables' rows ``runs`` agree: every metric within 1e-9 relative, everything else equal."""
+    """Two tables' rows ``runs`` agree: every metric within 1e-9 relative, everything else equal. A DDS row's
+    reason may end with the D87 note of a node whose teardown hung after the run (about 1 run in 200-400, the
+    middleware's; the run is whole): that note is what else happened, not the run, and is left out."""
+    from rvd.system.lanes import without_teardown_note
+
     for k in a:
         if k in skip:
             continue
         for i in runs:
             x, y = a[k][i], b[k][i]
+            if k == "reason" and isinstance(x, str):
+                x = without_teardown_note(x)
             if isinstance(y, float) and isinstance(x, float) and math.isfinite(y):
                 assert abs(x - y) <= 1e-9 * abs(y), (k, i, x, y)
             else:

@@ -230,9 +230,21 @@ def _row_of(camp: Campaign, outcome) -> dict:
                           f"(exit {code} {exitcodes.NAMES.get(code, '')})"}
     judged_row = judged(camp, outcome.metrics, outcome.diverged)
     if outcome.stuck_teardowns:                  # the run is whole; the row says what else happened (D87)
-        note = f"{', '.join(outcome.stuck_teardowns)}: teardown hung after the run, ended by its alarm"
+        note = f"{', '.join(outcome.stuck_teardowns)}: {TEARDOWN_NOTE}"
         judged_row["reason"] = "; ".join(t for t in (judged_row["reason"], note) if t)
     return {**row, **judged_row}
+
+
+TEARDOWN_NOTE = "teardown hung after the run, ended by its alarm"     # a row's note of D87
+
+
+def without_teardown_note(reason: str) -> str:
+    """A row's reason without its D87 note (what the run itself says: an in-process row has none)."""
+    head, sep, tail = reason.rpartition("; ")
+    last = tail if sep else reason
+    if not last.endswith(": " + TEARDOWN_NOTE):
+        return reason
+    return head if sep else ""
 
 
 def _dropped(r: dict) -> int:
