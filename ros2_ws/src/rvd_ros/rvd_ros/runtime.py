@@ -171,14 +171,13 @@ def run_nodes(makers, name: str, args=None, linger_s: float = 0.0) -> int:
             executor.shutdown(timeout_sec=1.0)  # before the nodes go (rclpy's order)
         for node in nodes:
             node.destroy_node()
+            # with its last node the DDS participant goes (a lifecycle node's state machine held
+            # it): peers see it leave at once, and a process that ends without tearing its modules
+            # down (a warm start, rvd.system.warm_start) leaves no shared-memory segment behind.
+            # The context itself is not destroyed here: rcl_context_fini hung past the alarm in 2
+            # of 4 suite runs (the estimator, exit -14, D87); the process's exit frees it
             release_lifecycle(node)
-        # the DDS participant goes now, not when the interpreter collects the context: peers see it
-        # leave at once, and a process that ends without tearing its modules down (a warm start,
-        # rvd.system.warm_start) leaves no shared-memory segment behind. The context is taken
-        # first: try_shutdown forgets the default one
-        context = rclpy.utilities.get_default_context()
         rclpy.try_shutdown()
-        context.destroy()
         _flush_quietly()
         done.set()
         if errors:
