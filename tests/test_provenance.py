@@ -152,3 +152,23 @@ def test_a_restarted_node_s_start_up_is_a_change_never_a_late_echo():
     by, _ = p.commanders(40, np.zeros(40, bool))
     assert p.altered(by)[-1] == "/adaptive_controller: inactive -> activating (step 11)"
     assert not json.loads(p.results(40, np.zeros(40, bool))["lifecycle_json"])[0].get("late")
+
+
+def test_steps_its_wrench_decided_prove_a_node_active_before_any_status():
+    """A 10-step campaign run: the plant's status reader matched after the loop's topics, so no step status or
+    counters came before the controller's start-up events (step 7); the graph named it the one publisher of the
+    wrenches of steps 0-6, which its lifecycle publisher sends only when active: the events are late (D89). After
+    a departure, the graph no longer says so (a step status of a later stamp does)."""
+    p = Provenance(10, T_NS)
+    for k in range(7):
+        p.decided(k, ["adaptive_controller"])
+    for a, b in (("configuring", "inactive"), ("inactive", "activating"), ("activating", "active")):
+        p.transition("adaptive_controller", a, b, 7, 0.7, True)
+    p.transition("other_controller", "inactive", "activating", 7, 0.7, True)       # decided nothing
+    by, _ = p.commanders(10, np.ones(10, bool))
+    assert p.altered(by) == ["/other_controller: inactive -> activating (step 7)"]
+    p.transition("adaptive_controller", "active", "deactivating", 8, 0.8, True)
+    p.decided(8, ["adaptive_controller"])           # the graph's last look: after the departure it proves nothing
+    p.transition("adaptive_controller", "inactive", "activating", 9, 0.9, True)
+    assert p.altered(by)[-2:] == ["/adaptive_controller: active -> deactivating (step 8)",
+                                  "/adaptive_controller: inactive -> activating (step 9)"]

@@ -19,12 +19,13 @@ hears while the loop runs is recorded with its step, and so is a new process of 
 never ends with a plain success (exit code 6, rvd.base.exitcodes.ALTERED).
 
 A transition event carries no time of its own (rcl leaves its ``timestamp`` at 0), and a reliable
-event published before the plant's reader matched can reach it by retransmission after the loop
-has started. So an event of the start-up path (:data:`START_UP`, one step along it) from a node
-already heard to be active (a step status of its own, or counters saying ``active``) that has not
-left ``active`` since is *late*: kept in ``lifecycle_json`` with ``"late": true``, no change of the
-run. Leaving ``active`` is always a change, and so is every event after it until a step status of a
-later stamp shows the node active again; a new process of its name (a restart) counts as leaving (D89).
+event published before the plant's reader matched can reach it by retransmission after the loop has
+started. So an event of the start-up path (:data:`START_UP`, one step along it) from a node already
+heard to be active (a step status of its own, counters saying ``active``, or a step decided by its
+wrench with the graph naming it the one publisher) that has not left ``active`` since is *late*:
+kept in ``lifecycle_json`` with ``"late": true``, no change of the run. Leaving ``active`` is always
+a change, and so is every event after it until a step status of a later stamp shows the node active
+again; a new process of its name (a restart) counts as leaving (D89).
 """
 from __future__ import annotations
 
@@ -101,6 +102,8 @@ class Provenance:
             names = [n for n in names if self.peers.get(n, {}).get("lifecycle_state") == "active"]
         if len(names) == 1:
             self.by_graph[k] = self.index(names[0])
+            if names[0] not in self._left_at:        # its lifecycle publisher sent the wrench: it was active
+                self._heard_active.add(names[0])     # (after a departure only a later step status says so)
 
     def dispute(self, k: int) -> None:
         """Two different wrenches answered step k: from k on, nobody's evidence is enough."""
