@@ -223,3 +223,54 @@ def test_a_forked_node_takes_its_participant_with_it(workspace, tmp_path, packag
     finally:
         s.close()
         lease.release()
+
+
+FIRST_USES = f"""#!{sys.executable}
+import inspect, sys
+unmapped = [n for n, m in list(sys.modules.items())
+            if getattr(m, "__file__", None) and n not in inspect._filesbymodname]
+from numba.core.registry import CPUDispatcher
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import WrenchStamped
+from lifecycle_msgs.msg import TransitionEvent
+from nav_msgs.msg import Odometry
+from rcl_interfaces.msg import ParameterEvent
+from rosgraph_msgs.msg import Clock
+from std_srvs.srv import SetBool, Trigger
+types = [DiagnosticArray, WrenchStamped, TransitionEvent, Odometry, ParameterEvent, Clock, SetBool, Trigger]
+print("type support not loaded", [t.__name__ for t in types if type(t)._TYPE_SUPPORT is None])
+print("modules unmapped", len(unmapped), len(sys.modules))
+kernels = [k for name, m in list(sys.modules.items()) if name.startswith("rvd.") for k in vars(m).values()
+           if isinstance(k, CPUDispatcher)]
+loaded = sum(len(k.overloads) for k in kernels)
+from rvd.params.guard import GuardConfig
+from rvd.params.scenario import VARIANTS, ScenarioConfig
+from rvd.sim.controller_session import ControllerSession
+for variant in VARIANTS:
+    ControllerSession(ScenarioConfig().with_overrides(controller={{"variant": variant}}), GuardConfig(), None).warm_up()
+print("kernels compiled or loaded by the warm-up", sum(len(k.overloads) for k in kernels) - loaded, "of", loaded)
+"""
+
+
+@pytest.mark.ros
+def test_what_a_node_would_load_at_its_first_use_is_loaded_before_the_fork(workspace, tmp_path):
+    """D91: a child of a server started for the run's executables finds the type support of the loop's types
+    loaded, inspect's module table complete (rclpy's logger looks its caller up at every line) and every kernel
+    the controller's warm-up calls already compiled, for every variant: none of it is paid per node per run.
+    Without warm_first_uses each of the three lines fails (tried)."""
+    env = workspace.environment(0)
+    s = WarmStarter(env, ["plant_sim", "state_estimator", "adaptive_controller"])
+    try:
+        script = tmp_path / "first_uses"
+        script.write_text(FIRST_USES)
+        script.chmod(0o755)
+        proc = s.start([str(script)], env)
+        lines = _lines(proc)
+        assert proc.wait(timeout=30) == 0, lines
+    finally:
+        s.close()
+    assert lines[0] == "type support not loaded []", lines
+    unmapped, loaded = (int(v) for v in lines[1].split()[-2:])
+    assert lines[1].startswith("modules unmapped 0 ") and loaded > 500, lines
+    compiled, of = lines[2].split()[-3], int(lines[2].split()[-1])
+    assert compiled == "0" and of > 10, lines

@@ -1,20 +1,21 @@
 """Warm starts (D88): a campaign lane's node processes forked from a server that has imported them once.
 
-A node's process spends 1.5-1.9 s of CPU before its first message: importing rclpy, numpy, scipy,
-numba and the library, then loading the compiled kernels from numba's cache. A lane starts three
-per run. The warm server, one per lane, started once, imports the modules of the run's executables
-(their ``console_scripts`` entry points) and runs every kernel once
-(:func:`rvd.sim.closed_loop.run_closed_loop_estimated` for three steps), then forks one child per start
-request. The child takes the request's argument vector, environment, working directory and standard
-streams, leads a session of its own (as ``start_new_session``), and runs the executable's script as
-``python SCRIPT ARGS`` would, its imports already done, and ends as the interpreter does (its exit
-code, its threads joined, its atexit functions, its streams flushed) but without the teardown of its
-modules (:func:`_end`, D90). DDS is never started in the server: ``rclpy.init`` runs in the child, with
-the child's ROS_DOMAIN_ID. A fork of a threaded process can deadlock: the server forks only with the
+A node's process spends 1.5-1.9 s of CPU before its first message: importing rclpy, numpy, scipy, numba
+and the library, then loading the compiled kernels from numba's cache. A lane starts three per run. The
+warm server, one per lane, started once, imports the modules of the run's executables (their
+``console_scripts`` entry points) and runs every kernel once
+(:func:`rvd.sim.closed_loop.run_closed_loop_estimated` for three steps) and loads what each node would
+load at its first use (:func:`warm_first_uses`, D91), then forks one child per start request. The child
+takes the request's argument vector, environment, working directory and standard streams, leads a
+session of its own (as ``start_new_session``), and runs the executable's script as ``python SCRIPT
+ARGS`` would, its imports already done, and ends as the interpreter does (its exit code, its threads
+joined, its atexit functions, its streams flushed) but without the teardown of its modules
+(:func:`_end`, D90). DDS is never started in the server: ``rclpy.init`` runs in the child, with the
+child's ROS_DOMAIN_ID. A fork of a threaded process can deadlock: the server forks only with the
 LTTng-UST listener threads rcl's tracing library starts (see :func:`_threads_allowed`) and refuses to
 start with any more. What a child takes from the server rather than from its request: what the
-interpreter reads at its start (PYTHONHASHSEED, PYTHONWARNINGS, -X options), the modules of the
-other nodes, already imported, and a single-threaded BLAS (``SERVER_ENV``, also in its environment).
+interpreter reads at its start (PYTHONHASHSEED, PYTHONWARNINGS, -X options), the modules of the other
+nodes, already imported, and a single-threaded BLAS (``SERVER_ENV``, also in its environment).
 
 Protocol: one Unix-socket connection per child. The request is one JSON line ``{"argv", "env",
 "cwd"}`` sent with the child's stdin and stdout (stderr goes to stdout) as SCM_RIGHTS; the server
@@ -89,6 +90,36 @@ def warm_kernels() -> None:
     cfg = ScenarioConfig().with_overrides(timing={"duration_s": 0.3})
     run_closed_loop_estimated(cfg, EstimatorConfig(position_noise_m=1e-3, attitude_noise_rad=1e-4,
                                                    velocity_noise_mps=1e-4, rate_noise_radps=1e-5))
+
+
+def warm_first_uses() -> None:
+    """What every node paid at its first use of something loaded lazily, paid once here instead (D91; per node,
+    timed in a child forked after :func:`warm_kernels` alone: 130-170 ms of CPU before its first message):
+
+    * the C type support of every ROS interface type imported (rclpy loads it at the first publisher,
+      subscription or service of a type, and imports rosidl_generator_py to do it);
+    * the controller's warm-up (:meth:`rvd.sim.controller_session.ControllerSession.warm_up`) for each variant:
+      its kernels with the argument types of decoded messages, which the closed loop does not use;
+    * the table from module files to modules that :mod:`inspect` builds at its first frame lookup (rclpy's
+      logger looks up its caller for every line: the first one stats every loaded module's file, ~10,000
+      calls)."""
+    import inspect
+
+    from rvd.params.guard import GuardConfig
+    from rvd.params.scenario import VARIANTS, ScenarioConfig
+    from rvd.sim.controller_session import ControllerSession
+
+    for name, module in list(sys.modules.items()):
+        parts = name.split(".")
+        if len(parts) == 3 and parts[1] in ("msg", "srv", "action") and parts[2].startswith("_"):
+            for obj in list(vars(module).values()):
+                meta = type(obj)
+                if isinstance(obj, type) and obj.__module__ == name and getattr(meta, "_TYPE_SUPPORT", 0) is None:
+                    meta.__import_type_support__()       # as rclpy.type_support.check_for_type_support does
+    for variant in VARIANTS:
+        cfg = ScenarioConfig().with_overrides(controller={"variant": variant})
+        ControllerSession(cfg, GuardConfig(), log=None).warm_up()
+    inspect.getframeinfo(sys._getframe())
 
 
 class ChildStart:
@@ -187,6 +218,7 @@ def serve(sock_path: str, executables: list[str]):
         if module is not None:
             importlib.import_module(module)
     warm_kernels()
+    warm_first_uses()
     gc.freeze()        # the children never collect what they share with the server (no copy-on-write by gc)
     if _threads() > _threads_allowed():
         print(f"rvd-warm-start: {_threads()} threads after the imports ({_threads_allowed()} expected): "
