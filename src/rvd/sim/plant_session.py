@@ -34,7 +34,7 @@ from rvd.wire.names import ns_to_seconds, seconds_to_ns
 HANDSHAKE_PERIOD_S = 0.5    # step 0 again while the handshake waits
 PROGRESS_PERIOD_S = 2.0     # wall time between progress records (what the launcher's display shows)
 STATUS_WAIT_S = 1.0         # at the end: how long to wait for the controller's last statuses
-STARTUP_TICK_S = 0.05       # the start-up timer; ENDING_TICK_S while the statuses drain
+STARTUP_TICK_S = 0.02       # the start-up timer: it sees the endpoints matched (0.05 s: 25 ms a run)
 ENDING_TICK_S = 0.02
 WARN_PERIOD_S = 5.0         # one warning of a kind every 5 s; the next says how many were suppressed
 OK, WARN, ERROR = 0, 1, 2   # diagnostic levels

@@ -176,6 +176,8 @@ class PlantSim(Node):
                         return
                 self.s.lag_filled()
             elif action == 'handshake':
+                if self.guard.policy != 'off':  # the wrench's publisher named before step 0:
+                    self.guard.look()           # evidence the controller was active (D89)
                 self._publish_step()
             elif action == 'stop':
                 self._stop()
