@@ -2,9 +2,9 @@
 <!--
   Fast DDS default participant profile used by the launcher (rvd.system.launcher, through
   FASTRTPS_DEFAULT_PROFILES_FILE, only when that is not set already):
-  * 100 initial participant announcements 20 ms apart (Fast DDS: 5, 0.1 s apart), so
-    processes started up to two seconds apart discover each other within about 20 ms instead
-    of at the next periodic announcement (3 s); a campaign run's nodes start together and
+  * 150 initial participant announcements 20 ms apart (Fast DDS: 5, 0.1 s apart), so
+    processes started up to three seconds apart discover each other within about 20 ms instead
+    of at the next periodic announcement (1 s here); a campaign run's nodes start together and
     matched after a median 0.11 s instead of 0.19 s (30 announcements 0.1 s apart before,
     docs/benchmarks.md);
   * a participant lease of 4 s announced every 1 s (Fast DDS: 20 s and 3 s), so a process
@@ -21,7 +21,7 @@
             <leaseDuration><sec>4</sec></leaseDuration>
             <leaseAnnouncement><sec>1</sec></leaseAnnouncement>
             <initialAnnouncements>
-              <count>100</count>
+              <count>150</count>
               <period><nanosec>20000000</nanosec></period>
             </initialAnnouncements>
           </discovery_config>
