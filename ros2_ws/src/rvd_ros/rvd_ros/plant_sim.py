@@ -156,12 +156,11 @@ class PlantSim(Node):
                            'estimator' + (' and the recorder' if n else '') + ')')
         if wrench_pubs < 1 or wrench_pubs < self.count_publishers(WRENCH_TOPIC):
             missing.append(f'a publisher of {WRENCH_TOPIC} (the controller)')
-        # the controller's target reader too (docs/interfaces.md, rule 1): with a command lag the
-        # targets of steps 0..D-1 go out once, before the handshake, and are never sent again
+        # at least one target reader (the controller's, docs/interfaces.md rule 1; the scene
+        # publisher has none): with a command lag the targets of steps 0..D-1 go out once
         if self._pub_target.get_subscription_count() < max(
-                1 + n, self.count_subscribers(TARGET_TOPIC)):
-            missing.append(f'subscribers of {TARGET_TOPIC} (the controller'
-                           + (' and the recorder' if n else '') + ')')
+                1, n, self.count_subscribers(TARGET_TOPIC)):
+            missing.append(f'subscribers of {TARGET_TOPIC} (the controller)')
         if n and self._pub_clock.get_subscription_count() < max(
                 n, self.count_subscribers(CLOCK_TOPIC)):
             missing.append(f'subscribers of {CLOCK_TOPIC} (the recorder)')
