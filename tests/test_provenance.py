@@ -172,3 +172,29 @@ def test_steps_its_wrench_decided_prove_a_node_active_before_any_status():
     p.transition("adaptive_controller", "inactive", "activating", 9, 0.9, True)
     assert p.altered(by)[-2:] == ["/adaptive_controller: active -> deactivating (step 8)",
                                   "/adaptive_controller: inactive -> activating (step 9)"]
+
+
+def test_evidence_heard_after_the_start_up_events_makes_them_late_at_the_record():
+    """A campaign run: the four start-up events heard at step 1, the step status of stamp 0 only after them (both
+    retransmitted once the readers matched). At the record the events are late: the node commanded step 0, before
+    step 1, and never left active (D89). A node that left active before its events, or commanded nothing
+    before them, stays a change."""
+    p = Provenance(10, T_NS)
+    for a, b in (("unconfigured", "configuring"), ("configuring", "inactive"), ("inactive", "activating"),
+                 ("activating", "active")):
+        p.transition("adaptive_controller", a, b, 1, 0.1, True)
+    by, _ = p.commanders(10, np.ones(10, bool))
+    assert len(p.altered(by)) == 4                          # nothing says yet that it was active before step 1
+    p.step_status(0, "adaptive_controller")
+    p.step_status(T_NS, "adaptive_controller")
+    by, _ = p.commanders(10, np.ones(10, bool))
+    assert p.altered(by) == []
+    assert all(e["late"] for e in json.loads(p.results(10, np.ones(10, bool))["lifecycle_json"]))
+    p.transition("adaptive_controller", "active", "deactivating", 5, 0.5, True)
+    p.transition("adaptive_controller", "inactive", "activating", 6, 0.6, True)    # after leaving: a change
+    p.transition("other", "inactive", "activating", 2, 0.2, True)
+    p.step_status(2 * T_NS, "other")                                   # commanded step 2 after it, not before
+    by, _ = p.commanders(10, np.ones(10, bool))
+    assert [w.split(" (")[0] for w in p.altered(by) if not w.startswith("hand-over")] == [
+        "/adaptive_controller: active -> deactivating", "/adaptive_controller: inactive -> activating",
+        "/other: inactive -> activating"]

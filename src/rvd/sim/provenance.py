@@ -25,7 +25,9 @@ heard to be active (a step status of its own, counters saying ``active``, or a s
 wrench with the graph naming it the one publisher) that has not left ``active`` since is *late*:
 kept in ``lifecycle_json`` with ``"late": true``, no change of the run. Leaving ``active`` is always
 a change, and so is every event after it until a step status of a later stamp shows the node active
-again; a new process of its name (a restart) counts as leaving (D89).
+again; a new process of its name (a restart) counts as leaving (D89). The evidence may come after the
+event (the statuses' reader can match later): at the record, a start-up event heard at step k whose node
+commanded a step before k (its status, or the graph) and had not left ``active`` by k is late too.
 """
 from __future__ import annotations
 
@@ -66,6 +68,7 @@ class Provenance:
         self.lifecycle: list[dict] = []        # transition events heard while the loop ran
         self._heard_active: set[str] = set()   # nodes heard active, and not heard leaving it since
         self._left_at: dict[str, int] = {}     # node -> the step it was last heard leaving active, or restarted
+        self._first_left: dict[str, int] = {}  # node -> the step it was first heard so
         self.other_source_statuses = 0         # a second node's step status for a stamp
         self.disputed_from = -1                # the first step two sources answered (-1: none)
 
@@ -148,6 +151,21 @@ class Provenance:
     def _left(self, name: str, k: int) -> None:
         self._heard_active.discard(name)
         self._left_at[name] = int(k)
+        self._first_left.setdefault(name, int(k))
+
+    def _late_by_later_evidence(self) -> None:
+        """A start-up event heard at step k is late too when evidence heard after it shows its node commanding
+        an earlier step (its step status of a stamp before k, or the graph's one publisher) and the node was
+        never heard leaving ``active`` up to k: the statuses' reader can match after the events' (D89)."""
+        for e in self.lifecycle:
+            name, k = e["node"], e["step"]
+            if e.get("late") or not _along_start_up(e["from"], e["to"]) or name not in self.names:
+                continue
+            if self._first_left.get(name, k + 1) <= k:
+                continue
+            j = self.names.index(name)
+            if (self.by_status[:k] == j).any() or (self.by_graph[:k] == j).any():
+                e["late"] = True
 
     # --- the record -----------------------------------------------------------------------------
     def commanders(self, n: int, applied) -> tuple[np.ndarray, np.ndarray]:
@@ -196,6 +214,7 @@ class Provenance:
 
     def altered(self, by: np.ndarray) -> list[str]:
         """Why the run is no plain success: hand-overs, state-changing calls, lifecycle transitions."""
+        self._late_by_later_evidence()
         why = [f"hand-over at step {h['step']} (t = {h['t_s']:g} s): {h['from']} -> {h['to']}"
                for h in self.handovers(by)]
         why += [f"{c['node']}: {c['last'] or 'a state-changing call'} (step {c['step']})" for c in self.calls]
@@ -205,6 +224,7 @@ class Provenance:
 
     def results(self, n: int, applied) -> dict:
         by, src = self.commanders(n, applied)
+        self._late_by_later_evidence()
         return {"commanded_by": by, "commanded_by_source": src, "controllers_json": json.dumps(self.shares(by)),
                 "handovers_json": json.dumps(self.handovers(by)), "state_calls_json": json.dumps(self.calls),
                 "lifecycle_json": json.dumps(self.lifecycle), "peers_by_node_json": json.dumps(self.peers),

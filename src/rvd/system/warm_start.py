@@ -115,7 +115,10 @@ def warm_first_uses() -> None:
             for obj in list(vars(module).values()):
                 meta = type(obj)
                 if isinstance(obj, type) and obj.__module__ == name and getattr(meta, "_TYPE_SUPPORT", 0) is None:
-                    meta.__import_type_support__()       # as rclpy.type_support.check_for_type_support does
+                    try:                                 # as rclpy.type_support.check_for_type_support does
+                        meta.__import_type_support__()
+                    except Exception:  # noqa: BLE001 - the node meets it at its first use, as without this
+                        continue
     for variant in VARIANTS:
         cfg = ScenarioConfig().with_overrides(controller={"variant": variant})
         ControllerSession(cfg, GuardConfig(), log=None).warm_up()

@@ -180,7 +180,8 @@ class PlantSim(Node):
             elif action == 'handshake':
                 if self.guard.policy != 'off':  # the wrench's publisher named before step 0:
                     self.guard.look()           # evidence the controller was active (D89)
-                self._publish_step()
+                if not self.s.phases.over:      # (an intrusion that look found may end the run)
+                    self._publish_step()
             elif action == 'stop':
                 self._stop()
                 return
