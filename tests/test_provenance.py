@@ -111,7 +111,8 @@ def test_an_endpoint_the_graph_cannot_name_yet_tells_no_steps_commander():
 def test_late_start_up_events_of_a_node_heard_active_are_kept_and_alter_nothing():
     """A run seen in a campaign: the controller's start-up events (published before the loop) reached the
     plant by retransmission at step 17, after 17 step statuses of its own; they are late, no change (D89).
-    Leaving active, and every event after it, is a change; so is a start-up path of a node never heard active."""
+    Leaving active, and every event after it, is a change; so is a start-up path of a node that did not answer the
+    handshake."""
     p = Provenance(40, T_NS)
     for k in range(17):
         p.step_status(k * T_NS, "adaptive_controller")
@@ -134,9 +135,9 @@ def test_late_start_up_events_of_a_node_heard_active_are_kept_and_alter_nothing(
     p.counters("adaptive_controller", {"lifecycle_state": "active"}, 31, 3.1, True)   # nor counters, after it left
     p.transition("adaptive_controller", "inactive", "activating", 32, 3.2, True)
     assert len(p.altered(by)) == 6
-    p.step_status(33 * T_NS, "adaptive_controller")         # answering a later stamp: active again
-    p.transition("adaptive_controller", "inactive", "activating", 34, 3.4, True)      # a late echo: no change
-    assert len(p.altered(by)) == 6
+    p.step_status(33 * T_NS, "adaptive_controller")         # active again, answering a later stamp:
+    p.transition("adaptive_controller", "inactive", "activating", 34, 3.4, True)      # after a departure, a change
+    assert len(p.altered(by)) == 7
 
 
 def test_a_restarted_node_s_start_up_is_a_change_never_a_late_echo():
@@ -157,8 +158,8 @@ def test_a_restarted_node_s_start_up_is_a_change_never_a_late_echo():
 def test_steps_its_wrench_decided_prove_a_node_active_before_any_status():
     """A 10-step campaign run: the plant's status reader matched after the loop's topics, so no step status or
     counters came before the controller's start-up events (step 7); the graph named it the one publisher of the
-    wrenches of steps 0-6, which its lifecycle publisher sends only when active: the events are late (D89). After
-    a departure, the graph no longer says so (a step status of a later stamp does)."""
+    wrenches of steps 0-6, which its lifecycle publisher sends only when active: it answered the handshake, the
+    events are late (D89). After a departure nothing is."""
     p = Provenance(10, T_NS)
     for k in range(7):
         p.decided(k, ["adaptive_controller"])
@@ -198,3 +199,49 @@ def test_evidence_heard_after_the_start_up_events_makes_them_late_at_the_record(
     assert [w.split(" (")[0] for w in p.altered(by) if not w.startswith("hand-over")] == [
         "/adaptive_controller: active -> deactivating", "/adaptive_controller: inactive -> activating",
         "/other: inactive -> activating"]
+
+
+def test_a_controller_activated_during_the_run_is_a_change_whatever_it_answered():
+    """Only a node that answered the handshake (stamp 0) was active before the loop: a controller activated at step
+    20 with a command lag answers stamp 18 (its status, heard before or after its events), and one whose events
+    come a step after its first answer: both are changes (D89), beside the hand-over."""
+    p = Provenance(40, T_NS)
+    for k in range(16):
+        p.step_status(k * T_NS, "a")
+    p.transition("b", "inactive", "activating", 20, 2.0, True)
+    p.transition("b", "activating", "active", 20, 2.0, True)
+    p.step_status(18 * T_NS, "b")
+    p.step_status(20 * T_NS, "c")
+    p.transition("c", "inactive", "activating", 21, 2.1, True)
+    by, _ = p.commanders(40, np.ones(40, bool))
+    assert [w for w in p.altered(by) if not w.startswith("hand-over")] == [
+        "/b: inactive -> activating (step 20)", "/b: activating -> active (step 20)",
+        "/c: inactive -> activating (step 21)"]
+
+
+def test_a_restart_heard_after_its_start_up_events_is_still_a_change():
+    """The new process's start-up events come before its first counters (a lifecycle publisher): heard at step 10,
+    the new instance at step 12. None of them is late (D89), and the restart is a call of its own."""
+    p = Provenance(40, T_NS)
+    p.counters("adaptive_controller", {"state_calls": "2", "instance": "bench:100"}, 0, 0.0, True)
+    p.step_status(0, "adaptive_controller")
+    for a, b in (("unconfigured", "configuring"), ("configuring", "inactive"), ("inactive", "activating"),
+                 ("activating", "active")):
+        p.transition("adaptive_controller", a, b, 10, 1.0, True)
+    by, _ = p.commanders(40, np.ones(40, bool))
+    assert p.altered(by) == []                          # so far: echoes of the start-up
+    p.counters("adaptive_controller", {"state_calls": "2", "instance": "bench:200"}, 12, 1.2, True)
+    altered = p.altered(by)
+    assert len(altered) == 5 and "restarted (process bench:200" in altered[0], altered
+    assert not any(e.get("late") for e in json.loads(p.results(40, np.ones(40, bool))["lifecycle_json"]))
+
+
+def test_no_evidence_after_a_dispute_from_the_first_step():
+    """Two different wrenches for step 0: nobody's evidence is enough from there (commanders), nor for lateness."""
+    p = Provenance(10, T_NS)
+    p.step_status(0, "adaptive_controller")
+    p.decided(0, ["adaptive_controller"])
+    p.dispute(0)
+    p.transition("adaptive_controller", "inactive", "activating", 3, 0.3, True)
+    by, _ = p.commanders(10, np.ones(10, bool))
+    assert p.altered(by) == ["/adaptive_controller: inactive -> activating (step 3)"]

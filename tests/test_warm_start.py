@@ -227,8 +227,8 @@ def test_a_forked_node_takes_its_participant_with_it(workspace, tmp_path, packag
 
 FIRST_USES = f"""#!{sys.executable}
 import inspect, sys
-unmapped = [n for n, m in list(sys.modules.items())
-            if getattr(m, "__file__", None) and n not in inspect._filesbymodname]
+unmapped = [n for n, m in list(sys.modules.items()) if getattr(m, "__file__", None) and n != "__main__"
+            and inspect._filesbymodname.get(n) != m.__file__]
 from numba.core.registry import CPUDispatcher
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import WrenchStamped
@@ -255,8 +255,9 @@ print("kernels compiled or loaded by the warm-up", sum(len(k.overloads) for k in
 @pytest.mark.ros
 def test_what_a_node_would_load_at_its_first_use_is_loaded_before_the_fork(workspace, tmp_path):
     """D91: a child of a server started for the run's executables finds the type support of the loop's types
-    loaded, inspect's module table complete (rclpy's logger looks its caller up at every line) and every kernel
-    the controller's warm-up calls already compiled, for every variant: none of it is paid per node per run.
+    loaded, inspect's module table complete, each module with its file (rclpy's logger looks its caller up at
+    every line), and every kernel the controller's warm-up calls, for every variant of the default scenario,
+    already compiled: none of it is paid per node per run.
     Without warm_first_uses each of the three lines fails (tried)."""
     env = workspace.environment(0)
     s = WarmStarter(env, ["plant_sim", "state_estimator", "adaptive_controller"])

@@ -20,14 +20,13 @@ never ends with a plain success (exit code 6, rvd.base.exitcodes.ALTERED).
 
 A transition event carries no time of its own (rcl leaves its ``timestamp`` at 0), and a reliable
 event published before the plant's reader matched can reach it by retransmission after the loop has
-started. So an event of the start-up path (:data:`START_UP`, one step along it) from a node already
-heard to be active (a step status of its own, counters saying ``active``, or a step decided by its
-wrench with the graph naming it the one publisher) that has not left ``active`` since is *late*:
-kept in ``lifecycle_json`` with ``"late": true``, no change of the run. Leaving ``active`` is always
-a change, and so is every event after it until a step status of a later stamp shows the node active
-again; a new process of its name (a restart) counts as leaving (D89). The evidence may come after the
-event (the statuses' reader can match later): at the record, a start-up event heard at step k whose node
-commanded a step before k (its status, or the graph) and had not left ``active`` by k is late too.
+started. So an event of the start-up path (:data:`START_UP`, one step along it) is *late*, kept in
+``lifecycle_json`` with ``"late": true`` and no change of the run, when its node answered the
+handshake (its step status of stamp 0, or the graph naming it the one publisher of the first wrench
+taken: it was active before the loop ran), was never heard restarted (a new process of its name) and
+had not been heard leaving ``active`` by the event's step. Everything else is a change: a node that
+became active during the run, whatever it answered since, and every event after a departure (D89).
+Decided at the record on all the evidence heard: a status can arrive after the events.
 """
 from __future__ import annotations
 
@@ -66,9 +65,9 @@ class Provenance:
         self._calls_seen: dict[str, int] = {}
         self.calls: list[dict] = []            # state-changing calls reported while the loop ran
         self.lifecycle: list[dict] = []        # transition events heard while the loop ran
-        self._heard_active: set[str] = set()   # nodes heard active, and not heard leaving it since
-        self._left_at: dict[str, int] = {}     # node -> the step it was last heard leaving active, or restarted
-        self._first_left: dict[str, int] = {}  # node -> the step it was first heard so
+        self._first_left: dict[str, int] = {}  # node -> the step it was first heard leaving active, while running
+        self._restarted: set[str] = set()      # nodes heard restarted (a new process of the name) while running
+        self._first_decided = -1               # the first step a wrench decided (the handshake's answer)
         self.other_source_statuses = 0         # a second node's step status for a stamp
         self.disputed_from = -1                # the first step two sources answered (-1: none)
 
@@ -86,8 +85,6 @@ class Provenance:
         if rem or not 0 <= i <= self.K or not name:
             return
         j = self.index(name)
-        if i > self._left_at.get(self.names[j], -1):  # a lifecycle controller answers only when active
-            self._heard_active.add(self.names[j])      # (a stamp from before it left proves nothing)
         if self.by_status[i] < 0:
             self.by_status[i] = j
         elif self.by_status[i] != j:
@@ -98,6 +95,8 @@ class Provenance:
         /rvd/wrench_cmd: the one publisher, or the one of several distinct nodes whose counters say it
         is active; two endpoints of one name (an impostor, or a restart not yet gone), or one whose node
         the graph has not named yet (""), tell nothing."""
+        if 0 <= k < self.K and self._first_decided < 0:
+            self._first_decided = int(k)
         if not 0 <= k < self.K or not all(publishers):
             return                           # "": an endpoint the graph cannot name yet tells nothing
         names = [fqn(n) for n in publishers]
@@ -105,8 +104,6 @@ class Provenance:
             names = [n for n in names if self.peers.get(n, {}).get("lifecycle_state") == "active"]
         if len(names) == 1:
             self.by_graph[k] = self.index(names[0])
-            if names[0] not in self._left_at:        # its lifecycle publisher sent the wrench: it was active
-                self._heard_active.add(names[0])     # (after a departure only a later step status says so)
 
     def dispute(self, k: int) -> None:
         """Two different wrenches answered step k: from k on, nobody's evidence is enough."""
@@ -119,8 +116,6 @@ class Provenance:
         name = fqn(name)
         before = self.peers.get(name)
         self.peers[name] = dict(values)
-        if values.get("lifecycle_state") == "active" and name not in self._left_at:
-            self._heard_active.add(name)             # after a departure only a later step status says so
         try:
             n = int(values.get("state_calls", 0))
         except ValueError:
@@ -130,7 +125,7 @@ class Provenance:
         if not running or before is None:
             return
         if values.get("instance", "") != before.get("instance", ""):
-            self._left(name, k)                      # a new process: its start-up is no late echo
+            self._restarted.add(name)                # a new process: its start-up is no late echo
             self.calls.append({"node": name, "calls": n, "last": f"restarted (process {values.get('instance', '?')}, "
                                f"was {before.get('instance', '?')})", "step": int(k), "t_s": float(t_s)})
         elif seen is not None and n > seen:
@@ -138,34 +133,35 @@ class Provenance:
                                "step": int(k), "t_s": float(t_s)})
 
     def transition(self, node: str, start: str, goal: str, k: int, t_s: float, running: bool) -> None:
-        """A lifecycle transition event of ``node`` (heard on its ``~/transition_event``); a late one of its
-        start-up path is no change (module docstring)."""
-        name = fqn(node)
-        late = name in self._heard_active and _along_start_up(start, goal)
-        if start == "active":
-            self._left(name, k)
+        """A lifecycle transition event of ``node`` (heard on its ``~/transition_event``), recorded while the
+        loop runs; whether it is a late echo of the start-up is decided at the record (:meth:`_mark_late`)."""
         if running:
-            event = {"node": name, "from": start, "to": goal, "step": int(k), "t_s": float(t_s)}
-            self.lifecycle.append({**event, "late": True} if late else event)
+            name = fqn(node)
+            if start == "active":
+                self._first_left.setdefault(name, int(k))
+            self.lifecycle.append({"node": name, "from": start, "to": goal, "step": int(k), "t_s": float(t_s)})
 
-    def _left(self, name: str, k: int) -> None:
-        self._heard_active.discard(name)
-        self._left_at[name] = int(k)
-        self._first_left.setdefault(name, int(k))
+    def _commanded_the_first_step(self, name: str) -> bool:
+        """It answered the handshake (its step status of stamp 0, or the graph's one publisher of the first wrench
+        taken): it was active before the loop ran."""
+        if name not in self.names or self.disputed_from == 0:
+            return False
+        j = self.names.index(name)
+        k0 = self._first_decided
+        return bool(self.by_status[0] == j or (k0 >= 0 and self.by_graph[k0] == j))
 
-    def _late_by_later_evidence(self) -> None:
-        """A start-up event heard at step k is late too when evidence heard after it shows its node commanding
-        an earlier step (its step status of a stamp before k, or the graph's one publisher) and the node was
-        never heard leaving ``active`` up to k: the statuses' reader can match after the events' (D89)."""
+    def _mark_late(self) -> None:
+        """Each start-up event's ``late`` (module docstring): from a node that answered the handshake, was never
+        restarted and had not left ``active`` by the event's step. Decided on all the evidence heard so far: a
+        status can arrive after the events (its reader can match later)."""
         for e in self.lifecycle:
             name, k = e["node"], e["step"]
-            if e.get("late") or not _along_start_up(e["from"], e["to"]) or name not in self.names:
-                continue
-            if self._first_left.get(name, k + 1) <= k:
-                continue
-            j = self.names.index(name)
-            if (self.by_status[:k] == j).any() or (self.by_graph[:k] == j).any():
+            late = (_along_start_up(e["from"], e["to"]) and name not in self._restarted
+                    and self._first_left.get(name, k + 1) > k and self._commanded_the_first_step(name))
+            if late:
                 e["late"] = True
+            else:
+                e.pop("late", None)
 
     # --- the record -----------------------------------------------------------------------------
     def commanders(self, n: int, applied) -> tuple[np.ndarray, np.ndarray]:
@@ -214,7 +210,7 @@ class Provenance:
 
     def altered(self, by: np.ndarray) -> list[str]:
         """Why the run is no plain success: hand-overs, state-changing calls, lifecycle transitions."""
-        self._late_by_later_evidence()
+        self._mark_late()
         why = [f"hand-over at step {h['step']} (t = {h['t_s']:g} s): {h['from']} -> {h['to']}"
                for h in self.handovers(by)]
         why += [f"{c['node']}: {c['last'] or 'a state-changing call'} (step {c['step']})" for c in self.calls]
@@ -224,7 +220,7 @@ class Provenance:
 
     def results(self, n: int, applied) -> dict:
         by, src = self.commanders(n, applied)
-        self._late_by_later_evidence()
+        self._mark_late()
         return {"commanded_by": by, "commanded_by_source": src, "controllers_json": json.dumps(self.shares(by)),
                 "handovers_json": json.dumps(self.handovers(by)), "state_calls_json": json.dumps(self.calls),
                 "lifecycle_json": json.dumps(self.lifecycle), "peers_by_node_json": json.dumps(self.peers),

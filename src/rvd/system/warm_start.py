@@ -111,7 +111,7 @@ def warm_first_uses() -> None:
 
     for name, module in list(sys.modules.items()):
         parts = name.split(".")
-        if len(parts) == 3 and parts[1] in ("msg", "srv", "action") and parts[2].startswith("_"):
+        if module is not None and len(parts) == 3 and parts[1] in ("msg", "srv", "action") and parts[2].startswith("_"):
             for obj in list(vars(module).values()):
                 meta = type(obj)
                 if isinstance(obj, type) and obj.__module__ == name and getattr(meta, "_TYPE_SUPPORT", 0) is None:

@@ -5,8 +5,8 @@
   * 150 initial participant announcements 20 ms apart (Fast DDS: 5, 0.1 s apart), so
     processes started up to three seconds apart discover each other within about 20 ms instead
     of at the next periodic announcement (1 s here); a campaign run's nodes start together and
-    matched after a median 0.11 s instead of 0.19 s (30 announcements 0.1 s apart before,
-    docs/benchmarks.md);
+    matched after a median 0.11 s instead of 0.19 s (measured with 100 20 ms apart against 30
+    0.1 s apart; docs/benchmarks.md);
   * a participant lease of 4 s announced every 1 s (Fast DDS: 20 s and 3 s), so a process
     killed with SIGKILL leaves the ROS graph within 4 s: a restarted node of the same name is
     then not taken for an impostor by the graph guard (rvd_ros.graph_guard).
