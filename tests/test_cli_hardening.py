@@ -9,6 +9,7 @@ import re
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -246,3 +247,26 @@ def test_ctrl_c_during_the_venv_set_up_exits_130_and_marks_nothing_installed(tmp
     assert not (venv / ".rvd-installed").exists()
     left = [p for p in Path("/proc").iterdir() if p.name.isdigit() and _cmdline_has(p, str(venv))]
     assert not left, "pip left running after Ctrl-C"
+
+
+@pytest.mark.parametrize("ignores,ended_by", [((), signal.SIGINT), (("SIGINT",), signal.SIGTERM),
+                                               (("SIGINT", "SIGTERM"), signal.SIGKILL)])
+def test_an_interrupted_build_that_lingers_is_stopped(monkeypatch, ignores, ended_by):
+    """Ctrl-C during the colcon build: a colcon that lost the SIGINT (seen once in CI under load: the command
+    hung) gets SIGTERM, then SIGKILL, each after its grace (rvd.system.launcher.BUILD_STOP_S)."""
+    from rvd.system import launcher
+
+    monkeypatch.setattr(launcher, "BUILD_STOP_S", (0.5, 0.5))
+    code = ("import signal, time\n" + "".join(f"signal.signal(signal.{s}, signal.SIG_IGN)\n" for s in ignores)
+            + "print('ready', flush=True)\ntime.sleep(60)\n")
+    proc = subprocess.Popen([PY, "-c", code], stdout=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        assert proc.stdout.readline().strip() == "ready"
+        stopper = threading.Thread(target=launcher._stop_build, args=(proc,), daemon=True)
+        stopper.start()
+        stopper.join(timeout=10)                      # a stop that hangs fails here, never hangs the suite
+        assert not stopper.is_alive() and proc.returncode == -ended_by, proc.returncode
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()

@@ -160,8 +160,7 @@ class Workspace:
             code = proc.wait()
             interrupt_point()
         except KeyboardInterrupt:
-            proc.send_signal(signal.SIGINT)
-            proc.wait()
+            _stop_build(proc)
             raise
         if code != 0:
             raise RunError(f"colcon build failed ({' '.join(cmd)}):\n{''.join(lines)[-4000:]}")
@@ -193,6 +192,25 @@ class Workspace:
         env["PYTHONUNBUFFERED"] = "1"
         env.setdefault("RVD_PROGRESS", "0")          # the nodes' logs are files: no progress bars there
         return env
+
+
+BUILD_STOP_S = (10.0, 5.0)   # an interrupted colcon's grace after SIGINT, then after SIGTERM [s]
+
+
+def _stop_build(proc) -> None:
+    """Ctrl-C during the build: SIGINT to colcon's session (as a terminal sends it), then SIGTERM and SIGKILL if
+    it is still there after BUILD_STOP_S: a colcon that lost the SIGINT (seen once in CI, under load) never
+    holds the command past its grace."""
+    for sig, grace in zip((signal.SIGINT, signal.SIGTERM, signal.SIGKILL), (*BUILD_STOP_S, None)):
+        try:
+            os.killpg(proc.pid, sig)
+        except (ProcessLookupError, PermissionError):
+            pass
+        try:
+            proc.wait(timeout=grace)
+            return
+        except subprocess.TimeoutExpired:
+            continue
 
 
 # --- processes ------------------------------------------------------------------------------
