@@ -200,9 +200,9 @@ PLANT_PARAMETERS = {
                                                        "written (full disk); empty: the system's temporary "
                                                        "directory"),
     "wait_for_subscribers": NodeParameter(0, _COUNT,
-                                          "extra subscribers (recorders, the scene publisher) each of /clock, "
-                                          "target and truth must be "
-                                          "matched with, beyond the loop's own, before step 0 is published"),
+                                          "extra readers (recorders, the scene publisher) truth must be matched "
+                                          "with beyond the estimator's, and target and /clock (at least one "
+                                          "target reader: the controller's) before step 0 is published"),
     "watchdog_periods": NodeParameter(5, _POSITIVE_INT,
                                       "zero wrench from the N-th consecutive control step without a fresh valid "
                                       "command on, until commands return (flagged on /rvd/plant/status)"),

@@ -198,20 +198,11 @@ BUILD_STOP_S = (10.0, 5.0)   # an interrupted colcon's grace after SIGINT, then 
 
 
 def _stop_build(proc) -> None:
-    """Ctrl-C during the build: SIGINT to colcon's session (as a terminal sends it), then SIGTERM and SIGKILL if
-    it is still there after BUILD_STOP_S. Seen once in CI under load: colcon deadlocked in its own shutdown (its
-    event thread waiting for a logging lock its interrupted main thread held, the main thread joining it, SIGINT
-    ignored from then on); SIGTERM ends it."""
-    for sig, grace in zip((signal.SIGINT, signal.SIGTERM, signal.SIGKILL), (*BUILD_STOP_S, None)):
-        try:
-            os.killpg(proc.pid, sig)
-        except (ProcessLookupError, PermissionError):
-            pass
-        try:
-            proc.wait(timeout=grace)
-            return
-        except subprocess.TimeoutExpired:
-            continue
+    """Ctrl-C during the build: colcon's session stopped as the nodes are (:func:`stop_processes`: SIGINT, then
+    SIGTERM and SIGKILL after BUILD_STOP_S). Seen once in CI under load: colcon deadlocked in its own shutdown
+    (its event thread waiting for a logging lock its interrupted main thread held, the main thread joining it,
+    SIGINT ignored from then on); SIGTERM ends it."""
+    stop_processes({"colcon": proc}, grace=BUILD_STOP_S, group=True)
 
 
 # --- processes ------------------------------------------------------------------------------
